@@ -1,0 +1,36 @@
+# gcs-loc: the two quick-start commands are `make demo` and `make test`.
+PY ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+export NUMBA_NUM_THREADS ?= 2
+
+.PHONY: demo test lint unit bench clean
+
+$(BIN)/python:
+	$(shell command -v $(PY) >/dev/null 2>&1 || echo python3) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+
+$(VENV)/.stamp-run: pyproject.toml | $(BIN)/python
+	$(BIN)/pip install -q -e .
+	touch $@
+
+$(VENV)/.stamp-dev: pyproject.toml | $(BIN)/python
+	$(BIN)/pip install -q -e '.[dev]'
+	touch $(VENV)/.stamp-run $@
+
+demo: $(VENV)/.stamp-run
+	$(BIN)/gcs-loc validate --crlb missions/*.yaml
+
+lint: $(VENV)/.stamp-dev
+	$(BIN)/ruff check .
+
+unit: $(VENV)/.stamp-dev
+	$(BIN)/pytest -q
+
+test: lint unit
+
+bench: $(VENV)/.stamp-dev
+	$(BIN)/python -m benchmarks
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -1,0 +1,182 @@
+"""``gcs-loc`` command line (``DESIGN.md`` §4, contract).
+
+Exit codes: 0 success, 2 bad input, 3 a drone could not be reached or refused, 1 anything else.
+Errors are printed as one sentence on stderr; ``--debug`` shows the traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from gcs_loc.errors import GcsLocError, InputError, MissionError, exit_code_for
+
+__all__ = ["main", "build_parser"]
+
+
+class _ArgumentParser(argparse.ArgumentParser):
+    """argparse that raises :class:`InputError` (exit 2, one line) instead of printing usage."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise InputError(f"{self.prog}: {message}")
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return v
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return v
+
+
+def _positive_int(text: str) -> int:
+    v = _non_negative_int(text)
+    if v == 0:
+        raise argparse.ArgumentTypeError("must be > 0")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _ArgumentParser(prog="gcs-loc", description=__doc__.splitlines()[0])
+    p.add_argument("--debug", action="store_true", help="show tracebacks on error")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_ArgumentParser)
+
+    v = sub.add_parser("validate", help="check mission files; print every problem; exit 2 if any")
+    v.add_argument("missions", nargs="*", type=Path, metavar="MISSION.yaml")
+    v.add_argument("--schema", action="store_true", help="print the mission JSON Schema")
+    v.add_argument("--crlb", action="store_true", help="also print the CRLB of the start geometry")
+
+    for name, help_ in (
+        ("fly", "fly the mission against real (or externally started SITL) drones"),
+        ("sim", "start the built-in SITL swarm on loopback and fly the mission against it"),
+    ):
+        c = sub.add_parser(name, help=help_)
+        c.add_argument("mission", type=Path, metavar="MISSION.yaml")
+        c.add_argument("--out", type=Path, default=None, help="output folder")
+        c.add_argument("--quiet", action="store_true", help="no live terminal view")
+        if name == "sim":
+            c.add_argument("--speedup", type=_positive_float, default=None)
+            c.add_argument("--seed", type=_non_negative_int, default=None)
+
+    r = sub.add_parser("replay", help="rerun estimation on a recorded tlog")
+    r.add_argument("log", type=Path, metavar="LOG.tlog")
+    r.add_argument("--mission", type=Path, default=None)
+    r.add_argument("--out", type=Path, default=None)
+    r.add_argument("--tick-s", type=_positive_float, default=None)
+    r.add_argument("--plan", action="store_true", help="also run the planner offline")
+    r.add_argument("--quiet", action="store_true")
+
+    t = sub.add_parser("train", help="train the motion-mode CNN and per-mode RNNs")
+    t.add_argument("--out", type=Path, default=None, help="weights file to write")
+    t.add_argument("--seed", type=_non_negative_int, default=0)
+    t.add_argument("--size", choices=("tiny", "default"), default="default")
+    t.add_argument("--quiet", action="store_true")
+
+    e = sub.add_parser("experiment", help="Monte Carlo comparisons (paper Figs. 10-14)")
+    e.add_argument("name")
+    e.add_argument("--runs", type=_positive_int, default=None)
+    e.add_argument("--out", type=Path, default=None)
+    e.add_argument("--engine", choices=("local", "ray"), default="local")
+    e.add_argument("--workers", type=_positive_int, default=None)
+    e.add_argument("--address", default=None)
+    return p
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    from gcs_loc.mission import load_mission, mission_schema
+
+    if args.schema:
+        print(mission_schema())
+        return 0
+    if not args.missions:
+        raise InputError("gcs-loc validate: give at least one MISSION.yaml (or --schema)")
+    bad = 0
+    for path in args.missions:
+        try:
+            mission = load_mission(path)
+        except MissionError as exc:
+            bad += 1
+            for line in exc.lines():
+                print(line, file=sys.stderr)
+            continue
+        print(f"{path}: ok ({mission.name}: {len(mission.vehicles)} vehicles, {mission.ticks} ticks)")
+        if args.crlb:
+            print(f"  {_start_crlb_line(mission)}")
+    return 2 if bad else 0
+
+
+def _start_crlb_line(mission) -> str:  # type: ignore[no-untyped-def]
+    """sqrt(trace CRLB) of the start geometry at the scenario's emitter start (or 1 km east)."""
+    import numpy as np
+
+    from gcs_loc.rss import LogDistanceRssModel
+
+    em = mission.emitter
+    model = LogDistanceRssModel(em.p0_for_model_dbm, em.gamma, em.alpha, em.sigma0_db)
+    uav = np.array([[v.start_x_m, v.start_y_m, v.altitude_m] for v in mission.vehicles])
+    if mission.scenario is not None:
+        tgt = np.array([mission.scenario.emitter_start.x_m, mission.scenario.emitter_start.y_m])
+    else:
+        tgt = uav[:, :2].mean(axis=0) + np.array([1000.0, 0.0])
+    tr = float(model.a_criterion(uav, tgt, unknown_p0=em.unknown_p0))
+    bound = f"{np.sqrt(tr):.1f} m" if np.isfinite(tr) else "inf (degenerate geometry)"
+    return (
+        f"start geometry: emitter at ({tgt[0]:.0f}, {tgt[1]:.0f}) m, "
+        f"sqrt(trace CRLB) = {bound} for one epoch of {len(uav)} drones"
+    )
+
+
+def _lazy(module: str, func: str) -> Callable[[argparse.Namespace], int]:
+    def run(args: argparse.Namespace) -> int:
+        import importlib
+
+        return int(getattr(importlib.import_module(module), func)(args))
+
+    return run
+
+
+HANDLERS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "validate": _cmd_validate,
+    "fly": _lazy("gcs_loc.service.commands", "cmd_fly"),
+    "sim": _lazy("gcs_loc.service.commands", "cmd_sim"),
+    "replay": _lazy("gcs_loc.service.commands", "cmd_replay"),
+    "train": _lazy("gcs_loc.prediction.training", "cmd_train"),
+    "experiment": _lazy("gcs_loc.experiments.commands", "cmd_experiment"),
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    try:
+        args = build_parser().parse_args(argv)
+        return HANDLERS[args.command](args)
+    except KeyboardInterrupt:
+        print("gcs-loc: interrupted", file=sys.stderr)
+        return 130
+    except SystemExit as exc:  # --help
+        return int(exc.code or 0)
+    except Exception as exc:  # noqa: BLE001 - the one place errors become exit codes
+        if debug:
+            raise
+        msg = str(exc) if isinstance(exc, GcsLocError) else f"{type(exc).__name__}: {exc}"
+        print(f"gcs-loc: error: {msg}", file=sys.stderr)
+        return exit_code_for(exc)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

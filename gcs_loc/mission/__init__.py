@@ -1,0 +1,21 @@
+"""Mission files: pydantic models and the YAML loader."""
+
+from gcs_loc.mission.loader import load_mission, mission_schema, parse_mission
+from gcs_loc.mission.models import (
+    Constraints,
+    Emitter,
+    Mission,
+    Obstacle,
+    Origin,
+    Planner,
+    Predictor,
+    Scenario,
+    Segment,
+    SimSettings,
+    Vehicle,
+)
+
+__all__ = [
+    "Mission", "Origin", "Vehicle", "Emitter", "Planner", "Predictor", "Constraints", "Obstacle",
+    "Scenario", "Segment", "SimSettings", "load_mission", "parse_mission", "mission_schema",
+]

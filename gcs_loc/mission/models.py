@@ -1,0 +1,234 @@
+"""Pydantic models of a mission file (``DESIGN.md`` §6).
+
+Every section forbids unknown keys; every number is finite and range-checked, so that a typo or a
+NaN is a precise error with its key path rather than a silently ignored setting.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    field_validator,
+    model_validator,
+)
+
+__all__ = [
+    "Mission",
+    "Origin",
+    "Vehicle",
+    "Emitter",
+    "Planner",
+    "Predictor",
+    "Obstacle",
+    "Constraints",
+    "Scenario",
+    "EmitterStart",
+    "Segment",
+    "SimSettings",
+]
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+# Coordinates beyond this (m) from the origin are not a local mission any more.
+MAX_LOCAL_M = 1.0e6
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, str_strip_whitespace=True)
+
+
+class Origin(_Strict):
+    """Origin of the local East-North-Up frame."""
+
+    lat_deg: Annotated[float, Field(ge=-90, le=90, allow_inf_nan=False)]
+    lon_deg: Annotated[float, Field(ge=-180, le=180, allow_inf_nan=False)]
+    alt_m: Annotated[float, Field(ge=-500, le=10000, allow_inf_nan=False)] = 0.0
+
+
+class Vehicle(_Strict):
+    """One drone: its MAVLink identity, link and start position in the local frame."""
+
+    id: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
+    sysid: Annotated[int, Field(ge=1, le=254)]
+    connection: Annotated[str, Field(min_length=1, max_length=256)]
+    start_x_m: Annotated[float, Field(ge=-MAX_LOCAL_M, le=MAX_LOCAL_M, allow_inf_nan=False)]
+    start_y_m: Annotated[float, Field(ge=-MAX_LOCAL_M, le=MAX_LOCAL_M, allow_inf_nan=False)]
+    altitude_m: Annotated[float, Field(gt=0, le=5000, allow_inf_nan=False)] = 100.0
+
+
+class Emitter(_Strict):
+    """Path-loss model of the emitter: ``p0 − 10 γ log10 d`` dBm, noise σ0²·d^α."""
+
+    p0_dbm: float | Literal["unknown"] = 30.0
+    p0_guess_dbm: Annotated[float, Field(ge=-100, le=100, allow_inf_nan=False)] = 30.0
+    gamma: Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)] = 2.5
+    alpha: Annotated[float, Field(ge=0, le=4, allow_inf_nan=False)] = 1.0
+    sigma0_db: Annotated[float, Field(gt=0, le=20, allow_inf_nan=False)] = 0.13
+    rss_name: Annotated[str, Field(min_length=1, max_length=10)] = "RSS"
+
+    @field_validator("p0_dbm")
+    @classmethod
+    def _p0(cls, v: float | str) -> float | str:
+        if isinstance(v, str):
+            return v
+        if not math.isfinite(v) or not -100 <= v <= 100:
+            raise ValueError("must be a finite power in [-100, 100] dBm or 'unknown'")
+        return v
+
+    @property
+    def unknown_p0(self) -> bool:
+        return self.p0_dbm == "unknown"
+
+    @property
+    def p0_for_model_dbm(self) -> float:
+        """The p0 the model uses: the known value, or the guess when it is estimated."""
+        return self.p0_guess_dbm if isinstance(self.p0_dbm, str) else float(self.p0_dbm)
+
+
+class Planner(_Strict):
+    """MPC horizon, objective and optimiser settings."""
+
+    tick_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 60.0
+    horizon: Annotated[int, Field(ge=1, le=50)] = 5
+    decay: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.8
+    samples: Annotated[int, Field(ge=1, le=4096)] = 64
+    optimizer: Literal["hpso", "pso", "ipso", "hpso8020"] = "hpso"
+    particles: Annotated[int, Field(ge=2, le=10000)] = 60
+    iterations: Annotated[int, Field(ge=1, le=100000)] = 100
+    groups: Annotated[int, Field(ge=1, le=1000)] = 6
+    t_m: Annotated[int, Field(ge=1, le=100000)] = 3
+    t_h: Annotated[int, Field(ge=1, le=100000)] = 9
+    t_g: Annotated[int, Field(ge=1, le=100000)] = 30
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
+
+    @model_validator(mode="after")
+    def _groups_fit(self) -> Planner:
+        if self.groups > self.particles:
+            raise ValueError(f"groups ({self.groups}) must not exceed particles ({self.particles})")
+        return self
+
+
+class Predictor(_Strict):
+    """Target-motion predictor: the paper's CNN+RNN (``nn``) or a baseline."""
+
+    method: Literal["nn", "imm", "cv"] = "nn"
+    weights: Annotated[str, Field(min_length=1, max_length=4096)] | None = None
+    window: Annotated[int, Field(ge=3, le=120)] = 6
+
+
+class Obstacle(_Strict):
+    """A circular no-fly zone in the local frame."""
+
+    x_m: Annotated[float, Field(ge=-MAX_LOCAL_M, le=MAX_LOCAL_M, allow_inf_nan=False)]
+    y_m: Annotated[float, Field(ge=-MAX_LOCAL_M, le=MAX_LOCAL_M, allow_inf_nan=False)]
+    radius_m: Annotated[float, Field(gt=0, le=MAX_LOCAL_M, allow_inf_nan=False)]
+
+
+class Constraints(_Strict):
+    """Motion, obstacle, communication and collision constraints (paper §5.2)."""
+
+    vmax_mps: Pos = 200.0 / 60.0
+    vmin_mps: NonNeg = 0.0
+    dvmax_mps: Pos = 2.0
+    dheading_max_deg: Annotated[float, Field(gt=0, le=180, allow_inf_nan=False)] = 90.0
+    min_separation_m: NonNeg = 30.0
+    comm_range_m: Pos = 3000.0
+    comm_mode: Literal["any", "connected"] = "any"
+    standoff_m: NonNeg = 0.0
+    obstacle_margin_m: NonNeg = 20.0
+    obstacles: Annotated[list[Obstacle], Field(max_length=1000)] = []
+    geofence: Annotated[list[tuple[Finite, Finite]], Field(max_length=10000)] | None = None
+
+    @model_validator(mode="after")
+    def _ranges(self) -> Constraints:
+        if self.vmin_mps > self.vmax_mps:
+            raise ValueError(f"vmin_mps ({self.vmin_mps}) must not exceed vmax_mps ({self.vmax_mps})")
+        if self.geofence is not None and len(self.geofence) < 3:
+            raise ValueError("geofence needs at least 3 vertices")
+        return self
+
+
+class EmitterStart(_Strict):
+    """Where the simulated emitter starts and how it moves at first."""
+
+    x_m: Annotated[float, Field(ge=-MAX_LOCAL_M, le=MAX_LOCAL_M, allow_inf_nan=False)] = 0.0
+    y_m: Annotated[float, Field(ge=-MAX_LOCAL_M, le=MAX_LOCAL_M, allow_inf_nan=False)] = 0.0
+    speed_mps: Annotated[float, Field(ge=0, le=100, allow_inf_nan=False)] = 0.0
+    heading_deg: Annotated[float, Field(ge=-360, le=360, allow_inf_nan=False)] = 0.0
+
+
+class Segment(_Strict):
+    """One scripted motion segment: ``cv``, ``ct`` (turn rate) or ``ca`` (acceleration)."""
+
+    mode: Literal["cv", "ct", "ca"]
+    duration_s: Annotated[float, Field(gt=0, le=1e6, allow_inf_nan=False)]
+    turn_rate_dps: Annotated[float, Field(ge=-180, le=180, allow_inf_nan=False)] = 0.0
+    accel_mps2: Annotated[float, Field(ge=-10, le=10, allow_inf_nan=False)] = 0.0
+
+    @model_validator(mode="after")
+    def _mode_params(self) -> Segment:
+        if self.mode == "ct" and self.turn_rate_dps == 0.0:
+            raise ValueError("a 'ct' segment needs a non-zero turn_rate_dps")
+        if self.mode == "ca" and self.accel_mps2 == 0.0:
+            raise ValueError("a 'ca' segment needs a non-zero accel_mps2")
+        if self.mode != "ct" and self.turn_rate_dps != 0.0:
+            raise ValueError(f"turn_rate_dps is only for 'ct' segments, not '{self.mode}'")
+        if self.mode != "ca" and self.accel_mps2 != 0.0:
+            raise ValueError(f"accel_mps2 is only for 'ca' segments, not '{self.mode}'")
+        return self
+
+
+class Scenario(_Strict):
+    """The simulated emitter's truth (``gcs-loc sim`` and ``sitl-sim --scenario``)."""
+
+    emitter_start: EmitterStart = EmitterStart()
+    segments: Annotated[list[Segment], Field(min_length=1, max_length=10000)]
+
+
+class SimSettings(_Strict):
+    """Settings of the built-in SITL swarm used by ``gcs-loc sim``."""
+
+    speedup: Annotated[float, Field(gt=0, le=10000, allow_inf_nan=False)] = 60.0
+    rss_rate_hz: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 1.0
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
+
+
+class Mission(_Strict):
+    """A whole mission file."""
+
+    name: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
+    origin: Origin
+    vehicles: Annotated[list[Vehicle], Field(min_length=1, max_length=250)]
+    emitter: Emitter = Emitter()
+    planner: Planner = Planner()
+    predictor: Predictor = Predictor()
+    constraints: Constraints = Constraints()
+    duration_s: Annotated[float, Field(gt=0, le=30 * 86400, allow_inf_nan=False)]
+    scenario: Scenario | None = None
+    sim: SimSettings = SimSettings()
+    signing_key: Annotated[str, Field(min_length=1, max_length=4096)] | None = None
+
+    @model_validator(mode="after")
+    def _unique(self) -> Mission:
+        ids = [v.id for v in self.vehicles]
+        dup = sorted({i for i in ids if ids.count(i) > 1})
+        if dup:
+            raise ValueError(f"vehicle ids must be unique, repeated: {', '.join(dup)}")
+        sysids = [v.sysid for v in self.vehicles]
+        dups = sorted({i for i in sysids if sysids.count(i) > 1})
+        if dups:
+            raise ValueError(f"vehicle sysids must be unique, repeated: {dups}")
+        if 255 in sysids:
+            raise ValueError("sysid 255 is the ground station's")
+        return self
+
+    @property
+    def ticks(self) -> int:
+        """Number of planning ticks in the mission."""
+        return max(1, int(round(self.duration_s / self.planner.tick_s)))

@@ -1,0 +1,218 @@
+"""Maximum-likelihood emitter fix from RSS samples.
+
+The negative log-likelihood of the model in :mod:`gcs_loc.rss.model` is, up to a constant,
+
+    2·NLL(θ) = Σ_i e_i² + α ln d_i,   e_i = (r_i − p0 + κ ln d_i) / (σ0 d_i^(α/2))
+
+and since ``d_i ≥ 1`` every term of ``α ln d_i`` is ≥ 0, so the exact NLL is a sum of squares of
+the residuals ``[e_i, sqrt(α ln d_i)]``. It is minimised by ``scipy.optimize.least_squares``
+(trust-region, analytic Jacobian) from the best few points of a coarse grid, so a single bad
+initial guess cannot trap it. With unknown p0 the grid profiles p0 out in closed form (it enters
+the mean linearly) and the refinement estimates (x, y, p0) jointly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import least_squares
+
+from gcs_loc.errors import EstimationError
+from gcs_loc.rss.model import D_MIN_M, LogDistanceRssModel, slant_geometry
+
+__all__ = ["Fix", "locate"]
+
+GRID_N = 61
+N_STARTS = 6
+
+
+@dataclass(frozen=True)
+class Fix:
+    """One emitter fix.
+
+    Attributes
+    ----------
+    pos_m : ndarray, shape (2,)
+        East/north position, metres.
+    cov_m2 : ndarray, shape (2, 2)
+        Covariance: the CRLB (inverse FIM, position block) at the fix; ``inf`` if singular.
+    p0_dbm : float
+        p0 used (the model's) or estimated (unknown-p0 variant).
+    nll : float
+        Negative log-likelihood at the fix (without the constant term).
+    n_samples : int
+        Number of finite samples used.
+    p0_estimated : bool
+        Whether p0 was estimated.
+    """
+
+    pos_m: NDArray[np.float64]
+    cov_m2: NDArray[np.float64]
+    p0_dbm: float
+    nll: float
+    n_samples: int
+    p0_estimated: bool = False
+    extra: dict = field(default_factory=dict, compare=False)
+
+    @property
+    def crlb_rmse_m(self) -> float:
+        """sqrt(trace cov): the bound on the RMS position error at this geometry (m)."""
+        tr = float(np.trace(self.cov_m2))
+        return float(np.sqrt(tr)) if np.isfinite(tr) else float("inf")
+
+
+def _profile_p0(model: LogDistanceRssModel, rss: NDArray, d: NDArray) -> NDArray:
+    """Closed-form ML p0 given ranges d (..., N): weighted mean of r + 10γ log10 d."""
+    w = 1.0 / model.var_db2(d)
+    return np.sum(w * (rss + 10.0 * model.gamma * np.log10(d)), axis=-1) / np.sum(w, axis=-1)
+
+
+def _nll(model: LogDistanceRssModel, rss: NDArray, d: NDArray, p0: NDArray | float) -> NDArray:
+    mu = np.asarray(p0)[..., None] - 10.0 * model.gamma * np.log10(d)
+    var = model.var_db2(d)
+    return 0.5 * np.sum((rss - mu) ** 2 / var + np.log(var), axis=-1)
+
+
+def locate(
+    rss_dbm: ArrayLike,
+    uav_m: ArrayLike,
+    model: LogDistanceRssModel,
+    unknown_p0: bool = False,
+    rng: np.random.Generator | None = None,
+    search_radius_m: float | None = None,
+) -> Fix:
+    """Maximum-likelihood emitter position from RSS samples.
+
+    Parameters
+    ----------
+    rss_dbm : array_like, shape (N,)
+        RSS samples, dBm. Non-finite samples are dropped.
+    uav_m : array_like, shape (N, 2|3)
+        The receiving drone's position at each sample (east, north[, altitude]) in metres: one
+        epoch of M drones, or a window of a moving drone set — it is the same problem.
+    model : LogDistanceRssModel
+    unknown_p0 : bool
+        Estimate p0 jointly (needs ≥ 4 samples) instead of using ``model.p0_dbm`` (needs ≥ 3).
+    rng : numpy.random.Generator, optional
+        If given, the grid is jittered by it (a randomised multi-start); otherwise deterministic.
+    search_radius_m : float, optional
+        Half-width of the start grid around the drones' centroid. Default: from the ranges the
+        RSS implies (known p0) or 5× the drones' spread, at least 3 km (unknown p0).
+
+    Returns
+    -------
+    Fix
+
+    Raises
+    ------
+    EstimationError
+        Too few finite samples, or inconsistent shapes.
+    """
+    rss = np.asarray(rss_dbm, dtype=np.float64).reshape(-1)
+    uav = np.asarray(uav_m, dtype=np.float64)
+    if uav.ndim != 2 or uav.shape[0] != rss.shape[0] or uav.shape[1] not in (2, 3):
+        raise EstimationError(
+            f"locate needs rss (N,) and uav positions (N, 2|3); got {rss.shape} and {uav.shape}"
+        )
+    ok = np.isfinite(rss) & np.all(np.isfinite(uav), axis=1)
+    rss, uav = rss[ok], uav[ok]
+    need = 4 if unknown_p0 else 3
+    if rss.size < need:
+        raise EstimationError(
+            f"a fix needs at least {need} finite RSS samples, got {rss.size}"
+        )
+
+    centre = uav[:, :2].mean(axis=0)
+    spread = float(np.max(np.linalg.norm(uav[:, :2] - centre, axis=1)))
+    if search_radius_m is None:
+        if unknown_p0:
+            radius = max(5.0 * spread, 3000.0)
+        else:
+            d_hat = np.clip(model.range_from_rss_m(rss), D_MIN_M, 1e6)
+            h = uav[:, 2] if uav.shape[1] == 3 else 0.0
+            horiz = np.sqrt(np.maximum(d_hat**2 - h**2, 0.0))
+            radius = float(np.max(horiz)) * 1.5 + spread + 10.0
+    else:
+        radius = float(search_radius_m)
+
+    # --- coarse grid, vectorised over grid points x samples -----------------------------------
+    axis = np.linspace(-radius, radius, GRID_N)
+    gx, gy = np.meshgrid(axis, axis, indexing="ij")
+    grid = centre + np.stack([gx.ravel(), gy.ravel()], axis=-1)  # (G, 2)
+    if rng is not None:
+        grid = grid + rng.uniform(-0.5, 0.5, grid.shape) * (axis[1] - axis[0])
+    d_grid, _ = slant_geometry(uav[None], grid)  # (G, N)
+    p0_grid = _profile_p0(model, rss, d_grid) if unknown_p0 else np.full(len(grid), model.p0_dbm)
+    nll_grid = _nll(model, rss, d_grid, p0_grid)
+    # starts: the best grid-local minima (each no worse than its 8 neighbours), so that a narrow
+    # valley next to a broad one still gets its own start
+    field_ = nll_grid.reshape(GRID_N, GRID_N)
+    padded = np.pad(field_, 1, constant_values=np.inf)
+    neigh = np.stack(
+        [padded[1 + i : GRID_N + 1 + i, 1 + j : GRID_N + 1 + j]
+         for i in (-1, 0, 1) for j in (-1, 0, 1) if (i, j) != (0, 0)]
+    )
+    is_min = np.all(field_ <= neigh, axis=0).ravel() & np.isfinite(nll_grid)
+    cand = np.flatnonzero(is_min)
+    if cand.size == 0:
+        cand = np.argsort(nll_grid)[:1]
+    starts = [int(i) for i in cand[np.argsort(nll_grid[cand])][:N_STARTS]]
+
+    alpha, kappa = model.alpha, model.kappa
+
+    def residuals(theta: NDArray) -> NDArray:
+        d, _ = slant_geometry(uav, theta[:2])
+        p0 = theta[2] if unknown_p0 else model.p0_dbm
+        sig = np.sqrt(model.var_db2(d))
+        e = (rss - p0 + kappa * np.log(d)) / sig
+        s = np.sqrt(np.maximum(alpha * np.log(d), 0.0))
+        return np.concatenate([e, s])
+
+    def jacobian(theta: NDArray) -> NDArray:
+        d, g = slant_geometry(uav, theta[:2])
+        p0 = theta[2] if unknown_p0 else model.p0_dbm
+        sig = np.sqrt(model.var_db2(d))
+        e = (rss - p0 + kappa * np.log(d)) / sig
+        de_dd = kappa / (d * sig) - e * 0.5 * alpha / d
+        s = np.sqrt(np.maximum(alpha * np.log(d), 0.0))
+        ds_dd = np.where(s > 1e-12, alpha / (2.0 * d * np.where(s > 1e-12, s, 1.0)), 0.0)
+        n = rss.size
+        jac = np.zeros((2 * n, 3 if unknown_p0 else 2))
+        jac[:n, :2] = de_dd[:, None] * g
+        jac[n:, :2] = ds_dd[:, None] * g
+        if unknown_p0:
+            jac[:n, 2] = -1.0 / sig
+        return jac
+
+    best: tuple[float, NDArray] | None = None
+    for idx in starts:
+        x0 = grid[idx] if not unknown_p0 else np.append(grid[idx], p0_grid[idx])
+        res = least_squares(residuals, x0, jac=jacobian, method="trf", x_scale="jac")
+        theta = res.x
+        if not np.all(np.isfinite(theta)):
+            continue
+        cost = float(res.cost)  # = NLL minus constant
+        if best is None or cost < best[0]:
+            best = (cost, theta)
+    if best is None:  # every refinement failed: keep the best grid point
+        idx = starts[0]
+        theta = grid[idx] if not unknown_p0 else np.append(grid[idx], p0_grid[idx])
+        best = (float(nll_grid[idx]), theta)
+
+    theta = best[1]
+    pos = np.asarray(theta[:2], dtype=np.float64)
+    p0 = float(theta[2]) if unknown_p0 else model.p0_dbm
+    fit_model = LogDistanceRssModel(p0, model.gamma, model.alpha, model.sigma0_db)
+    cov = fit_model.crlb(uav, pos, unknown_p0=unknown_p0)
+    d_fit, _ = slant_geometry(uav, pos)
+    nll = float(_nll(model, rss, d_fit, p0))
+    return Fix(
+        pos_m=pos,
+        cov_m2=cov,
+        p0_dbm=p0,
+        nll=nll,
+        n_samples=int(rss.size),
+        p0_estimated=unknown_p0,
+    )
