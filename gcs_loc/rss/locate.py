@@ -5,8 +5,9 @@ The negative log-likelihood of the model in :mod:`gcs_loc.rss.model` is, up to a
     2·NLL(θ) = Σ_i e_i² + α ln d_i,   e_i = (r_i − p0 + κ ln d_i) / (σ0 d_i^(α/2))
 
 and since ``d_i ≥ 1`` every term of ``α ln d_i`` is ≥ 0, so the exact NLL is a sum of squares of
-the residuals ``[e_i, sqrt(α ln d_i)]``. It is minimised by ``scipy.optimize.least_squares``
-(trust-region, analytic Jacobian) from the best few points of a coarse grid, so a single bad
+the residuals ``[e_i, sqrt(α ln d_i)]``. It is minimised as a least-squares problem
+— here a Levenberg–Marquardt iteration with the analytic Jacobian, batched over starts — from
+the best few local minima of a coarse grid, so a single bad
 initial guess cannot trap it. With unknown p0 the grid profiles p0 out in closed form (it enters
 the mean linearly) and the refinement estimates (x, y, p0) jointly.
 """
@@ -17,7 +18,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import least_squares
 
 from gcs_loc.errors import EstimationError
 from gcs_loc.rss.model import D_MIN_M, LogDistanceRssModel, slant_geometry
@@ -160,46 +160,16 @@ def locate(
         cand = np.argsort(nll_grid)[:1]
     starts = [int(i) for i in cand[np.argsort(nll_grid[cand])][:N_STARTS]]
 
-    alpha, kappa = model.alpha, model.kappa
-
-    def residuals(theta: NDArray) -> NDArray:
-        d, _ = slant_geometry(uav, theta[:2])
-        p0 = theta[2] if unknown_p0 else model.p0_dbm
-        sig = np.sqrt(model.var_db2(d))
-        e = (rss - p0 + kappa * np.log(d)) / sig
-        s = np.sqrt(np.maximum(alpha * np.log(d), 0.0))
-        return np.concatenate([e, s])
-
-    def jacobian(theta: NDArray) -> NDArray:
-        d, g = slant_geometry(uav, theta[:2])
-        p0 = theta[2] if unknown_p0 else model.p0_dbm
-        sig = np.sqrt(model.var_db2(d))
-        e = (rss - p0 + kappa * np.log(d)) / sig
-        de_dd = kappa / (d * sig) - e * 0.5 * alpha / d
-        s = np.sqrt(np.maximum(alpha * np.log(d), 0.0))
-        ds_dd = np.where(s > 1e-12, alpha / (2.0 * d * np.where(s > 1e-12, s, 1.0)), 0.0)
-        n = rss.size
-        jac = np.zeros((2 * n, 3 if unknown_p0 else 2))
-        jac[:n, :2] = de_dd[:, None] * g
-        jac[n:, :2] = ds_dd[:, None] * g
-        if unknown_p0:
-            jac[:n, 2] = -1.0 / sig
-        return jac
-
-    best: tuple[float, NDArray] | None = None
-    for idx in starts:
-        x0 = grid[idx] if not unknown_p0 else np.append(grid[idx], p0_grid[idx])
-        res = least_squares(residuals, x0, jac=jacobian, method="trf", x_scale="jac")
-        theta = res.x
-        if not np.all(np.isfinite(theta)):
-            continue
-        cost = float(res.cost)  # = NLL minus constant
-        if best is None or cost < best[0]:
-            best = (cost, theta)
-    if best is None:  # every refinement failed: keep the best grid point
-        idx = starts[0]
-        theta = grid[idx] if not unknown_p0 else np.append(grid[idx], p0_grid[idx])
-        best = (float(nll_grid[idx]), theta)
+    thetas = grid[starts]
+    if unknown_p0:
+        thetas = np.column_stack([thetas, p0_grid[starts]])
+    theta, cost = _levenberg_marquardt(model, rss, uav, thetas, unknown_p0)
+    finite = np.isfinite(cost) & np.all(np.isfinite(theta), axis=1)
+    if not np.any(finite):  # every refinement failed: keep the best grid point
+        theta, cost = thetas, nll_grid[starts]
+        finite = np.ones(len(starts), bool)
+    k = int(np.argmin(np.where(finite, cost, np.inf)))
+    best = (float(cost[k]), theta[k])
 
     theta = best[1]
     pos = np.asarray(theta[:2], dtype=np.float64)
@@ -216,3 +186,66 @@ def locate(
         n_samples=int(rss.size),
         p0_estimated=unknown_p0,
     )
+
+
+def _residuals_and_jacobian(
+    model: LogDistanceRssModel, rss: NDArray, uav: NDArray, theta: NDArray, unknown_p0: bool
+) -> tuple[NDArray, NDArray]:
+    """Residuals (S, 2N) = [e_i, sqrt(α ln d_i)] and their Jacobian (S, 2N, n) for S parameter sets."""
+    d, g = slant_geometry(uav[None], theta[:, :2])  # (S, N), (S, N, 2)
+    p0 = theta[:, 2:3] if unknown_p0 else model.p0_dbm
+    sig = np.sqrt(model.var_db2(d))
+    kappa, alpha = model.kappa, model.alpha
+    e = (rss - p0 + kappa * np.log(d)) / sig
+    s = np.sqrt(np.maximum(alpha * np.log(d), 0.0))
+    de_dd = kappa / (d * sig) - e * 0.5 * alpha / d
+    ds_dd = np.where(s > 1e-9, alpha / (2.0 * d * np.where(s > 1e-9, s, 1.0)), 0.0)
+    n_s, n = d.shape
+    jac = np.zeros((n_s, 2 * n, theta.shape[1]))
+    jac[:, :n, :2] = de_dd[..., None] * g
+    jac[:, n:, :2] = ds_dd[..., None] * g
+    if unknown_p0:
+        jac[:, :n, 2] = -1.0 / sig
+    return np.concatenate([e, s], axis=1), jac
+
+
+def _levenberg_marquardt(
+    model: LogDistanceRssModel,
+    rss: NDArray,
+    uav: NDArray,
+    theta0: NDArray,
+    unknown_p0: bool,
+    max_iter: int = 100,
+) -> tuple[NDArray, NDArray]:
+    """Minimise ½‖r(θ)‖² from every row of ``theta0`` (S, n) at once; returns (θ (S, n), cost (S,))."""
+    theta = theta0.astype(np.float64).copy()
+    r, jac = _residuals_and_jacobian(model, rss, uav, theta, unknown_p0)
+    cost = 0.5 * np.sum(r * r, axis=1)
+    lam = np.full(len(theta), 1e-3)
+    eye = np.eye(theta.shape[1])
+    active = np.ones(len(theta), bool)
+    for _ in range(max_iter):
+        a = np.einsum("skn,skm->snm", jac, jac)
+        grad = np.einsum("skn,sk->sn", jac, r)
+        diag = np.einsum("snn->sn", a)
+        damped = a + lam[:, None, None] * (diag[:, :, None] * eye + 1e-12 * eye)
+        try:
+            step = -np.linalg.solve(damped, grad[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            step = -grad / np.maximum(diag, 1e-12)
+        step = np.where(active[:, None] & np.all(np.isfinite(step), axis=1, keepdims=True), step, 0.0)
+        trial = theta + step
+        r_new, jac_new = _residuals_and_jacobian(model, rss, uav, trial, unknown_p0)
+        cost_new = 0.5 * np.sum(r_new * r_new, axis=1)
+        better = np.isfinite(cost_new) & (cost_new < cost) & active
+        theta = np.where(better[:, None], trial, theta)
+        r = np.where(better[:, None], r_new, r)
+        jac = np.where(better[:, None, None], jac_new, jac)
+        small = np.all(np.abs(step) <= 1e-7 * (1.0 + np.abs(theta)), axis=1)
+        rel_gain = (cost - np.where(better, cost_new, cost)) <= 1e-12 * (1.0 + cost)
+        cost = np.where(better, cost_new, cost)
+        lam = np.where(better, np.maximum(lam / 3.0, 1e-9), lam * 4.0)
+        active &= ~((better & (small | rel_gain)) | (lam > 1e12))
+        if not np.any(active):
+            break
+    return theta, cost

@@ -223,17 +223,26 @@ class LogDistanceRssModel:
         out[..., 2, 2] = jpp
         return out
 
-    @staticmethod
-    def _effective_position_info(j: NDArray) -> tuple[NDArray, NDArray, NDArray]:
-        """(a, b, c) of the 2×2 position information, the p0 block eliminated by Schur complement."""
-        if j.shape[-1] == 2:
-            return j[..., 0, 0], j[..., 0, 1], j[..., 1, 1]
-        jpp = j[..., 2, 2]
-        safe = np.where(jpp > 0, jpp, 1.0)
-        bx, by = j[..., 0, 2], j[..., 1, 2]
-        a = j[..., 0, 0] - np.where(jpp > 0, bx * bx / safe, 0.0)
-        b = j[..., 0, 1] - np.where(jpp > 0, bx * by / safe, 0.0)
-        c = j[..., 1, 1] - np.where(jpp > 0, by * by / safe, 0.0)
+    def _effective_position_info(
+        self, uav_m: ArrayLike, target_m: ArrayLike, unknown_p0: bool
+    ) -> tuple[NDArray, NDArray, NDArray]:
+        """(a, b, c) of the 2×2 position information ``[[a, b], [b, c]]``.
+
+        With unknown p0 the p0 row/column is eliminated by the Schur complement
+        ``J_θθ − J_θp J_pθ / J_pp`` (equal to the inverse of the position block of ``inv(J)``).
+        """
+        d, g = slant_geometry(uav_m, target_m)
+        w = self.info_weight(d)
+        gx, gy = g[..., 0], g[..., 1]
+        a = np.sum(w * gx * gx, axis=-1)
+        b = np.sum(w * gx * gy, axis=-1)
+        c = np.sum(w * gy * gy, axis=-1)
+        if unknown_p0:
+            inv_var = 1.0 / self.var_db2(d)
+            jpp = np.sum(inv_var, axis=-1)
+            u = -self.kappa * inv_var / d
+            bx, by = np.sum(u * gx, axis=-1), np.sum(u * gy, axis=-1)
+            a, b, c = a - bx * bx / jpp, b - bx * by / jpp, c - by * by / jpp
         return a, b, c
 
     def crlb(self, uav_m: ArrayLike, target_m: ArrayLike, unknown_p0: bool = False) -> NDArray:
@@ -246,7 +255,7 @@ class LogDistanceRssModel:
         -------
         ndarray, shape (..., 2, 2)
         """
-        a, b, c = self._effective_position_info(self.fim(uav_m, target_m, unknown_p0))
+        a, b, c = self._effective_position_info(uav_m, target_m, unknown_p0)
         det = a * c - b * b
         tr = a + c
         ok = (det > SINGULAR_RTOL * 0.25 * tr * tr) & (tr > 0) & np.isfinite(det)
@@ -266,5 +275,5 @@ class LogDistanceRssModel:
         -------
         ndarray, shape (...)
         """
-        a, b, c = self._effective_position_info(self.fim(uav_m, target_m, unknown_p0))
+        a, b, c = self._effective_position_info(uav_m, target_m, unknown_p0)
         return inverse_trace_2x2(a, b, c)
