@@ -1,5 +1,5 @@
 # gcs-loc: the two quick-start commands are `make demo` and `make test`.
-PY ?= python3.11
+PY ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 BIN := $(VENV)/bin
 export NUMBA_NUM_THREADS ?= 2
@@ -7,7 +7,7 @@ export NUMBA_NUM_THREADS ?= 2
 .PHONY: demo test lint unit bench clean
 
 $(BIN)/python:
-	$(shell command -v $(PY) >/dev/null 2>&1 || echo python3) -m venv $(VENV)
+	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 
 $(VENV)/.stamp-run: pyproject.toml | $(BIN)/python
