@@ -1,0 +1,588 @@
+"""LinkHub: the MAVLink I/O edge of the service — connections, reader threads, heartbeat,
+commands with acknowledgement, guided setpoints and the telemetry log.
+
+Threads: one reader per distinct connection string, blocked in a selector on the port and a
+wake-up socket (no timeouts, no polling), and one timer thread that sends the 1 Hz GCS
+HEARTBEAT and marks silent vehicles lost (``threading.Event.wait`` until the next deadline).
+Callers (the service's tick loop) use the public methods from any thread; blocking calls wait
+on the registry's ``threading.Condition``.
+
+Every frame sent and every good frame received is written to the tlog with its wall-clock time,
+the exact bytes on the wire (signature included).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import selectors
+import socket
+import threading
+import time
+from collections import deque
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+from gcs_loc.errors import VehicleError, VehicleTimeout
+from gcs_loc.link.base import (
+    AUTOPILOT_COMPID,
+    GCS_COMPID,
+    GCS_SYSID,
+    MAV_AUTOPILOT_INVALID,
+    MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_DO_SET_MODE,
+    MAV_CMD_NAV_LAND,
+    MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    MAV_CMD_NAV_TAKEOFF,
+    MAV_CMD_SET_MESSAGE_INTERVAL,
+    MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    MAV_STATE_ACTIVE,
+    MAV_TYPE_GCS,
+    SETPOINT_TYPE_MASK,
+    LinkEvent,
+    PositionSample,
+    RssSample,
+    VehicleSpec,
+    VehicleState,
+)
+from gcs_loc.link.codec import SIGNATURE_REASON, make_codec, mavlink2
+from gcs_loc.link.commands import CommandLongSender
+from gcs_loc.link.ports import Address, Port, open_port
+from gcs_loc.link.registry import VehicleRegistry
+from gcs_loc.link.tlog import TlogWriter
+
+__all__ = ["LinkHub"]
+
+_EARTH_RADIUS_M = 6378137.0
+# Reader: at most this many reads per wake-up before looking at the stop flag again.
+_READ_BURST = 64
+_TCP_RECONNECT_S = 1.0
+
+
+class _Connection:
+    """One port, its receive and send codecs, and its reader thread."""
+
+    def __init__(self, index: int, port: Port, signing_key: bytes | None):
+        self.index = index
+        self.port = port
+        self.link_id = index
+        self.rx = make_codec(GCS_SYSID, GCS_COMPID, signing_key, link_id=index, sign_outgoing=False)
+        self.tx = make_codec(GCS_SYSID, GCS_COMPID, signing_key, link_id=index, sign_outgoing=True)
+        self.tx_lock = threading.Lock()
+        self.addr_by_sysid: dict[int, Address] = {}
+        self.thread: threading.Thread | None = None
+
+
+class LinkHub:
+    """MAVLink links to the mission's vehicles.
+
+    Parameters
+    ----------
+    vehicles : sequence of VehicleSpec
+        The mission's drones (unique sysids). Drones naming the same connection string share one
+        connection, demultiplexed by system id.
+    tlog_path : Path, optional
+        Where to write ``telemetry.tlog`` (every frame in and out); None writes none.
+    signing_key : bytes of length 32, optional
+        Sign everything sent and accept only correctly signed frames from vehicles.
+    rss_name : str
+        NAMED_VALUE_FLOAT name of the RSS samples (dBm).
+    lost_after_s : float
+        Heartbeat silence after which a vehicle is lost, seconds.
+    heartbeat_hz : float
+        Rate of the GCS HEARTBEAT to every link.
+    command_resend_s : float
+        Seconds between resends of an unacknowledged COMMAND_LONG.
+    command_tries : int
+        Sends of a COMMAND_LONG before :class:`~gcs_loc.errors.VehicleTimeout`.
+    mode_confirm_s : float
+        After an accepted mode change, how long to wait for a heartbeat in the new mode.
+    tlog_fsync : bool
+        ``os.fsync`` the tlog on every :meth:`flush_tlog`.
+
+    Examples
+    --------
+    >>> hub = LinkHub([VehicleSpec(1, "udpout:127.0.0.1:14550")])   # doctest: +SKIP
+    >>> with hub:                                                      # doctest: +SKIP
+    ...     hub.wait_ready(10.0)
+    ...     hub.set_mode(1, 4); hub.arm(1); hub.takeoff(1, 20.0)
+    """
+
+    def __init__(
+        self,
+        vehicles: Sequence[VehicleSpec],
+        tlog_path: str | os.PathLike[str] | None = None,
+        signing_key: bytes | None = None,
+        rss_name: str = "RSS",
+        lost_after_s: float = 3.0,
+        heartbeat_hz: float = 1.0,
+        command_resend_s: float = 0.5,
+        command_tries: int = 4,
+        mode_confirm_s: float = 3.0,
+        tlog_fsync: bool = False,
+    ):
+        specs = list(vehicles)
+        if not specs:
+            raise ValueError("LinkHub needs at least one vehicle")
+        sysids = [s.sysid for s in specs]
+        if len(set(sysids)) != len(sysids):
+            raise ValueError(f"vehicle sysids must be unique, got {sysids}")
+        if signing_key is not None and len(bytes(signing_key)) != 32:
+            raise ValueError(f"signing key must be 32 bytes, got {len(bytes(signing_key))}")
+        if heartbeat_hz <= 0 or lost_after_s <= 0:
+            raise ValueError("heartbeat_hz and lost_after_s must be > 0")
+        self.specs = specs
+        self.tlog_path = Path(tlog_path) if tlog_path is not None else None
+        self._key = bytes(signing_key) if signing_key is not None else None
+        self._hb_period_s = 1.0 / heartbeat_hz
+        self.mode_confirm_s = float(mode_confirm_s)
+        self._tlog_fsync = tlog_fsync
+        self.registry = VehicleRegistry(sysids, rss_name=rss_name, lost_after_s=lost_after_s)
+        self.registry.on_alive = self._kick_timer
+        self._enc = mavlink2.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
+        self._commands = CommandLongSender(
+            self.registry,
+            self._send_to,
+            self._enc.command_long_encode,
+            resend_s=command_resend_s,
+            tries=command_tries,
+        )
+        self._strings = list(dict.fromkeys(s.connection for s in specs))
+        self._conns: list[_Connection] = []
+        self._conn_of: dict[int, _Connection] = {}
+        self._tlog: TlogWriter | None = None
+        self._stop = threading.Event()
+        self._timer_wake = threading.Event()
+        self._timer: threading.Thread | None = None
+        self._wake_r: socket.socket | None = None
+        self._wake_w: socket.socket | None = None
+        self._t0_mono_s = time.monotonic()
+        self._started = False
+        # the last problems the reader threads met (a frame that broke a handler, a dead port)
+        self.reader_errors: deque[str] = deque(maxlen=100)
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self) -> LinkHub:
+        """Open every connection and the tlog, start the threads, send the first heartbeat.
+
+        Raises
+        ------
+        VehicleError
+            A connection cannot be opened (nothing stays open).
+        OutputError
+            The tlog cannot be created.
+        """
+        if self._started:
+            return self
+        try:
+            if self.tlog_path is not None:
+                self._tlog = TlogWriter(self.tlog_path, fsync=self._tlog_fsync)
+            for i, conn_str in enumerate(self._strings):
+                self._conns.append(_Connection(i, open_port(conn_str), self._key))
+            by_str = {c.port.connection: c for c in self._conns}
+            self._conn_of = {s.sysid: by_str[s.connection] for s in self.specs}
+            self._wake_r, self._wake_w = socket.socketpair()
+            self._wake_r.setblocking(False)
+        except BaseException:
+            self._close_resources()
+            raise
+        self._started = True
+        self._t0_mono_s = time.monotonic()
+        # A udpout peer (ArduPilot SITL's udpin) learns our address from our first packet.
+        self._send_heartbeats()
+        for c in self._conns:
+            c.thread = threading.Thread(
+                target=self._reader, args=(c,), name=f"link-reader-{c.index}", daemon=True
+            )
+            c.thread.start()
+        self._timer = threading.Thread(target=self._timer_loop, name="link-timer", daemon=True)
+        self._timer.start()
+        return self
+
+    def close(self) -> None:
+        """Stop the threads, close the connections and the tlog (idempotent)."""
+        if not self._started:
+            self._close_resources()
+            return
+        self._started = False
+        self._stop.set()
+        self.registry.close()
+        self._timer_wake.set()
+        if self._wake_w is not None:
+            try:
+                self._wake_w.send(b"x")
+            except OSError:
+                pass
+        threads = [c.thread for c in self._conns] + [self._timer]
+        for t in threads:
+            if t is not None and t is not threading.current_thread():
+                t.join(timeout=5.0)
+        self._close_resources()
+
+    def _close_resources(self) -> None:
+        for c in self._conns:
+            try:
+                c.port.close()
+            except OSError:
+                pass
+        self._conns = []
+        for s in (self._wake_r, self._wake_w):
+            if s is not None:
+                s.close()
+        self._wake_r = self._wake_w = None
+        if self._tlog is not None:
+            self._tlog.close()
+            self._tlog = None
+
+    def __enter__(self) -> LinkHub:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ threads
+
+    def _reader(self, conn: _Connection) -> None:
+        sel = selectors.DefaultSelector()
+        assert self._wake_r is not None
+        sel.register(self._wake_r, selectors.EVENT_READ, None)
+        sel.register(conn.port.fileno(), selectors.EVENT_READ, conn)
+        try:
+            while not self._stop.is_set():
+                for key, _ in sel.select():
+                    if key.data is None:
+                        return
+                    if not self._read_burst(conn):
+                        # stream closed by the peer: dial again until it answers or we stop
+                        sel.unregister(conn.port.fileno())
+                        if not self._redial(conn):
+                            return
+                        sel.register(conn.port.fileno(), selectors.EVENT_READ, conn)
+        except OSError as exc:
+            if not self._stop.is_set():
+                self.reader_errors.append(f"{conn.port.connection}: {exc}")
+        finally:
+            sel.close()
+
+    def _redial(self, conn: _Connection) -> bool:
+        while not self._stop.wait(_TCP_RECONNECT_S):
+            try:
+                conn.port.reconnect()
+            except VehicleError:
+                continue
+            conn.rx.buf = bytearray()
+            conn.rx.buf_index = 0
+            self._send_heartbeat(conn)
+            return True
+        return False
+
+    def _read_burst(self, conn: _Connection) -> bool:
+        """Read and dispatch what is waiting; False when a stream was closed by the peer."""
+        for _ in range(_READ_BURST):
+            got = conn.port.read()
+            if got is None:
+                return True
+            data, addr = got
+            if not data:
+                if conn.port.stream:
+                    return False
+                continue
+            t_unix = time.time()
+            msgs = conn.rx.parse_buffer(data) or []
+            for m in msgs:
+                try:
+                    self._dispatch(conn, m, t_unix, addr)
+                except Exception as exc:  # noqa: BLE001 - one odd frame must not kill the link
+                    self.registry.count("reader_errors")
+                    self.reader_errors.append(f"{type(exc).__name__}: {exc}")
+        return True
+
+    def _dispatch(self, conn: _Connection, m: Any, t_unix: float, addr: Address | None) -> None:
+        if m.get_type() == "BAD_DATA":
+            self.registry.count("messages_bad")
+            if str(getattr(m, "reason", "")).startswith(SIGNATURE_REASON):
+                self.registry.count("messages_unsigned")
+            return
+        if self._tlog is not None:
+            self._tlog.write(m.get_msgbuf(), t_unix, conn.link_id)
+        sysid = m.get_srcSystem()
+        if (
+            addr is not None
+            and m.get_srcComponent() == AUTOPILOT_COMPID
+            and self.registry.has(sysid)
+            and self._conn_of.get(sysid) is conn
+        ):
+            conn.addr_by_sysid[sysid] = addr
+        self.registry.ingest(m, t_unix)
+
+    def _kick_timer(self) -> None:
+        self._timer_wake.set()
+
+    def _timer_loop(self) -> None:
+        next_hb = time.monotonic() + self._hb_period_s  # start() sent the first one
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now >= next_hb:
+                self._send_heartbeats()
+                next_hb += self._hb_period_s
+                if next_hb <= now:  # fell behind (suspended process): do not burst
+                    next_hb = now + self._hb_period_s
+            next_lost = self.registry.check_lost()
+            wait_s = min(next_hb, next_lost) - time.monotonic()
+            self._timer_wake.wait(max(0.0, wait_s))
+            self._timer_wake.clear()
+
+    # ------------------------------------------------------------------ sending
+
+    def _write(self, conn: _Connection, msg: Any, addr: Address | None) -> None:
+        with conn.tx_lock:
+            buf = msg.pack(conn.tx)
+            conn.tx.seq = (conn.tx.seq + 1) % 256
+            conn.port.write(buf, addr)
+            if self._tlog is not None:
+                self._tlog.write(buf, time.time(), conn.link_id)
+        self.registry.count("messages_tx")
+
+    def _send_to(self, sysid: int, msg: Any) -> None:
+        conn = self._conn(sysid)
+        self._write(conn, msg, conn.addr_by_sysid.get(sysid))
+
+    def _conn(self, sysid: int) -> _Connection:
+        if not self._started:
+            raise VehicleError("the link hub is not started (use it as a context manager)")
+        try:
+            return self._conn_of[sysid]
+        except KeyError:
+            raise VehicleError(f"vehicle {sysid} is not in the mission") from None
+
+    def _heartbeat_msg(self) -> Any:
+        return mavlink2.MAVLink_heartbeat_message(
+            MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3
+        )
+
+    def _send_heartbeat(self, conn: _Connection) -> None:
+        try:
+            self._write(conn, self._heartbeat_msg(), None)
+        except OSError as exc:
+            self.reader_errors.append(f"heartbeat on {conn.port.connection}: {exc}")
+
+    def _send_heartbeats(self) -> None:
+        for c in list(self._conns):
+            self._send_heartbeat(c)
+
+    # ------------------------------------------------------------------ public API
+
+    @property
+    def sysids(self) -> list[int]:
+        """The mission's system ids."""
+        return self.registry.sysids
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """``messages_rx``, ``messages_bad``, ``messages_foreign`` and diagnostics.
+
+        ``messages_rx`` counts every good frame received (foreign ones included),
+        ``messages_bad`` BAD_DATA (CRC, framing, refused signatures), ``messages_foreign`` frames
+        from system ids outside the mission, ``messages_ignored`` frames of mission sysids from
+        other components or with MAV_AUTOPILOT_INVALID heartbeats, ``messages_unsigned`` frames
+        refused by signing, ``messages_tx`` frames sent, ``commands_sent`` / ``command_resends``
+        COMMAND_LONG sends, ``setpoints_sent`` SET_POSITION_TARGET_GLOBAL_INT sends.
+        """
+        return self.registry.snapshot_counters()
+
+    def wait_ready(self, timeout_s: float) -> None:
+        """Block until every vehicle has sent a HEARTBEAT and a GLOBAL_POSITION_INT.
+
+        Raises
+        ------
+        VehicleTimeout
+            Naming the silent sysids (also as the exception's ``sysids`` list).
+        """
+        self.registry.wait_ready(timeout_s)
+
+    def state(self, sysid: int) -> VehicleState:
+        """Snapshot of one vehicle (see :class:`VehicleState`)."""
+        return self.registry.state(sysid)
+
+    def states(self) -> dict[int, VehicleState]:
+        """Snapshots of every vehicle, by sysid."""
+        return {s: self.registry.state(s) for s in self.registry.sysids}
+
+    def drain_rss(self) -> list[RssSample]:
+        """RSS samples received since the last call, in arrival order."""
+        return self.registry.drain_rss()
+
+    def drain_positions(self) -> list[PositionSample]:
+        """GLOBAL_POSITION_INT samples received since the last call, in arrival order."""
+        return self.registry.drain_positions()
+
+    def drain_events(self) -> list[LinkEvent]:
+        """``(sysid, "lost" | "regained", t_unix_s)`` events since the last call."""
+        return self.registry.drain_events()
+
+    def wait_vehicle_time(self, t_boot_s: float, timeout_s: float) -> float:
+        """Block until a live vehicle's clock reaches ``t_boot_s`` seconds; its reading (s).
+
+        Raises
+        ------
+        VehicleTimeout
+            Not reached within ``timeout_s`` wall seconds.
+        """
+        return self.registry.wait_vehicle_time(t_boot_s, timeout_s)
+
+    def wait_state(self, sysid: int, predicate: Any, timeout_s: float, what: str) -> VehicleState:
+        """Block until ``predicate(state)`` holds for ``sysid``; the state then.
+
+        Raises
+        ------
+        VehicleTimeout
+            ``"vehicle N did not <what> within T s"``.
+        """
+        if not self.registry.wait_state(predicate, sysid, timeout_s):
+            raise VehicleTimeout(f"vehicle {sysid} did not {what} within {timeout_s:g} s")
+        return self.registry.state(sysid)
+
+    def flush_tlog(self) -> None:
+        """Flush the telemetry log (call once per tick)."""
+        if self._tlog is not None:
+            self._tlog.flush()
+
+    def command_long(self, sysid: int, command: int, params: Iterable[float] = (), name: str = "") -> int:
+        """Send a COMMAND_LONG until acknowledged (see :class:`CommandLongSender`)."""
+        self._conn(sysid)
+        return self._commands.run(sysid, command, tuple(params), name=name)
+
+    def set_mode(self, sysid: int, custom_mode: int) -> None:
+        """Change flight mode (ArduCopter GUIDED = 4) and wait for a heartbeat in that mode.
+
+        Raises
+        ------
+        CommandRejected, VehicleTimeout
+        """
+        self.command_long(
+            sysid, MAV_CMD_DO_SET_MODE, (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode)
+        )
+        if not self.registry.wait_mode(sysid, int(custom_mode), self.mode_confirm_s):
+            now = self.registry.state(sysid).custom_mode
+            raise VehicleTimeout(
+                f"vehicle {sysid} accepted mode {custom_mode} but its heartbeat still reports "
+                f"mode {now} after {self.mode_confirm_s:g} s"
+            )
+
+    def arm(self, sysid: int) -> None:
+        """Arm the motors (MAV_CMD_COMPONENT_ARM_DISARM, param1 = 1)."""
+        self.command_long(sysid, MAV_CMD_COMPONENT_ARM_DISARM, (1,), name="arming")
+
+    def disarm(self, sysid: int, force: bool = False) -> None:
+        """Disarm (``force`` uses ArduPilot's magic 21196 to disarm in flight)."""
+        self.command_long(
+            sysid, MAV_CMD_COMPONENT_ARM_DISARM, (0, 21196 if force else 0), name="disarming"
+        )
+
+    def takeoff(self, sysid: int, alt_m: float) -> None:
+        """Take off to ``alt_m`` metres above home (MAV_CMD_NAV_TAKEOFF, param7)."""
+        self.command_long(sysid, MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, float(alt_m)))
+
+    def rtl(self, sysid: int) -> None:
+        """Return to launch (MAV_CMD_NAV_RETURN_TO_LAUNCH)."""
+        self.command_long(sysid, MAV_CMD_NAV_RETURN_TO_LAUNCH)
+
+    def land(self, sysid: int) -> None:
+        """Land here (MAV_CMD_NAV_LAND)."""
+        self.command_long(sysid, MAV_CMD_NAV_LAND)
+
+    def set_message_interval(self, sysid: int, message_id: int, rate_hz: float) -> None:
+        """Ask for ``message_id`` at ``rate_hz`` (MAV_CMD_SET_MESSAGE_INTERVAL)."""
+        interval_us = 1e6 / rate_hz if rate_hz > 0 else -1.0
+        self.command_long(sysid, MAV_CMD_SET_MESSAGE_INTERVAL, (message_id, interval_us))
+
+    def send_position_target(
+        self,
+        sysid: int,
+        lat_deg: float,
+        lon_deg: float,
+        rel_alt_m: float,
+        vn_mps: float = 0.0,
+        ve_mps: float = 0.0,
+        vd_mps: float = 0.0,
+    ) -> None:
+        """Send a guided setpoint: SET_POSITION_TARGET_GLOBAL_INT, frame GLOBAL_RELATIVE_ALT_INT,
+        position (deg, m above home) plus velocity feed-forward (m/s, NED); not acknowledged —
+        check :meth:`echo_matches`.
+        """
+        for name, val in (("lat_deg", lat_deg), ("lon_deg", lon_deg), ("rel_alt_m", rel_alt_m)):
+            if not math.isfinite(val):
+                raise ValueError(f"setpoint {name} must be finite, got {val}")
+        conn = self._conn(sysid)
+        t_ms = int((time.monotonic() - self._t0_mono_s) * 1000) & 0xFFFFFFFF
+        msg = self._enc.set_position_target_global_int_encode(
+            t_ms,
+            sysid,
+            AUTOPILOT_COMPID,
+            MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            SETPOINT_TYPE_MASK,
+            int(round(lat_deg * 1e7)),
+            int(round(lon_deg * 1e7)),
+            float(rel_alt_m),
+            float(vn_mps),
+            float(ve_mps),
+            float(vd_mps),
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+        )
+        self._write(conn, msg, conn.addr_by_sysid.get(sysid))
+        self.registry.count("setpoints_sent")
+
+    def wait_echo(
+        self,
+        sysid: int,
+        lat_deg: float,
+        lon_deg: float,
+        rel_alt_m: float,
+        timeout_s: float,
+        tol_m: float = 1.0,
+    ) -> bool:
+        """Block (on the registry's Condition) until :meth:`echo_matches` holds or the timeout
+        passes; whether it matched."""
+        return self.registry.wait_for(
+            lambda: self._echo_ok(sysid, lat_deg, lon_deg, rel_alt_m, tol_m, locked=True),
+            timeout_s,
+        )
+
+    def echo_matches(
+        self, sysid: int, lat_deg: float, lon_deg: float, rel_alt_m: float, tol_m: float = 1.0
+    ) -> bool:
+        """Whether the vehicle's last POSITION_TARGET_GLOBAL_INT is within ``tol_m`` of the given
+        target, horizontally and vertically. An echo in an AMSL frame (GLOBAL, GLOBAL_INT) is
+        converted with the vehicle's home altitude (from GLOBAL_POSITION_INT). False before any
+        echo.
+        """
+        return self._echo_ok(sysid, lat_deg, lon_deg, rel_alt_m, tol_m, locked=False)
+
+    def _echo_ok(
+        self,
+        sysid: int,
+        lat_deg: float,
+        lon_deg: float,
+        rel_alt_m: float,
+        tol_m: float,
+        locked: bool,
+    ) -> bool:
+        echo, home_amsl_m = self.registry.echo(sysid, locked=locked)
+        if echo is None:
+            return False
+        if echo.frame in (0, 5):
+            if not math.isfinite(home_amsl_m):
+                return False
+            echo_rel_m = echo.alt_m - home_amsl_m
+        else:
+            echo_rel_m = echo.alt_m
+        dn = math.radians(echo.lat_deg - lat_deg) * _EARTH_RADIUS_M
+        de = math.radians(echo.lon_deg - lon_deg) * _EARTH_RADIUS_M * math.cos(math.radians(lat_deg))
+        return math.hypot(dn, de) <= tol_m and abs(echo_rel_m - rel_alt_m) <= tol_m

@@ -1,0 +1,458 @@
+"""The vehicle registry: per-sysid state fed by decoded messages, behind one Condition.
+
+The registry never touches sockets: the hub's reader threads call :meth:`VehicleRegistry.ingest`
+with decoded messages, and any thread may read snapshots, drain queues or block on the shared
+``threading.Condition`` until something it waits for arrives (a heartbeat, a position, an
+acknowledgement, a vehicle clock reading). No waiting here polls.
+
+Rules (DESIGN.md §3, issue 6):
+
+- only system ids of the mission are acted on; everything else counts as ``messages_foreign``;
+- only the autopilot component (compid 1) updates state; other components of a mission sysid
+  (companions, cameras, radios) count as ``messages_ignored``;
+- a HEARTBEAT with ``MAV_AUTOPILOT_INVALID`` (or from a GCS) never counts as the vehicle's;
+- a vehicle is *lost* ``lost_after_s`` after its last heartbeat and *regained* when heard again.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+from gcs_loc.errors import VehicleError, VehicleTimeout
+from gcs_loc.link.base import (
+    AUTOPILOT_COMPID,
+    GCS_SYSID,
+    MAV_AUTOPILOT_INVALID,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    MAV_TYPE_GCS,
+    LinkEvent,
+    PositionSample,
+    RssSample,
+    VehicleState,
+)
+
+__all__ = ["VehicleRegistry"]
+
+# A vehicle clock that steps back by more than this is taken as a reboot (the clock restarts).
+_REBOOT_STEP_MS = 5000
+_NAN = float("nan")
+
+
+@dataclass
+class _Echo:
+    frame: int
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    t_mono_s: float
+
+
+@dataclass
+class _Vehicle:
+    sysid: int
+    heard: bool = False
+    lost: bool = True
+    last_hb_mono_s: float = -math.inf
+    armed: bool = False
+    custom_mode: int = -1
+    system_status: int = -1
+    time_boot_ms: int = -1
+    position_time_boot_ms: int = -1
+    lat_deg: float = _NAN
+    lon_deg: float = _NAN
+    alt_amsl_m: float = _NAN
+    relative_alt_m: float = _NAN
+    vn_mps: float = _NAN
+    ve_mps: float = _NAN
+    vd_mps: float = _NAN
+    battery_voltage_v: float = _NAN
+    battery_remaining_pct: int = -1
+    echo: _Echo | None = None
+    heartbeats: int = 0
+    # command id -> (number of acks seen, last result)
+    acks: dict[int, tuple[int, int]] = field(default_factory=dict)
+
+
+class VehicleRegistry:
+    """State of the mission's vehicles, keyed by system id; thread-safe.
+
+    Parameters
+    ----------
+    sysids : iterable of int
+        The mission's system ids.
+    rss_name : str
+        NAMED_VALUE_FLOAT name carrying RSS (dBm).
+    lost_after_s : float
+        Heartbeat silence after which a vehicle is lost, seconds.
+    queue_max : int
+        Bound of the RSS and position queues; beyond it the oldest samples are dropped (and
+        counted as ``samples_dropped``) so that a caller that stops draining cannot exhaust memory.
+    clock : callable
+        Monotonic clock, seconds (``time.monotonic``).
+    """
+
+    def __init__(
+        self,
+        sysids: Iterable[int],
+        rss_name: str = "RSS",
+        lost_after_s: float = 3.0,
+        queue_max: int = 200_000,
+        clock: Callable[[], float] = time.monotonic,
+    ):
+        self._vehicles = {int(s): _Vehicle(int(s)) for s in sysids}
+        self.rss_name = rss_name
+        self.lost_after_s = float(lost_after_s)
+        self._clock = clock
+        self.cond = threading.Condition(threading.RLock())
+        self.queue_max = int(queue_max)
+        self._rss: deque[RssSample] = deque(maxlen=self.queue_max)
+        self._positions: deque[PositionSample] = deque(maxlen=self.queue_max)
+        self.closed = False
+        self._events: list[LinkEvent] = []
+        self.counters = {
+            "messages_rx": 0,
+            "messages_bad": 0,
+            "messages_foreign": 0,
+            "messages_ignored": 0,
+            "messages_unsigned": 0,
+            "messages_tx": 0,
+            "commands_sent": 0,
+            "command_resends": 0,
+            "setpoints_sent": 0,
+            "samples_dropped": 0,
+        }
+        # Called (outside the lock) when a vehicle comes alive, so a timer can re-plan its wake-up.
+        self.on_alive: Callable[[], None] | None = None
+
+    @property
+    def sysids(self) -> list[int]:
+        """The mission's system ids, in the order given."""
+        return list(self._vehicles)
+
+    def has(self, sysid: int) -> bool:
+        """Whether ``sysid`` belongs to the mission."""
+        return sysid in self._vehicles
+
+    def _vehicle(self, sysid: int) -> _Vehicle:
+        try:
+            return self._vehicles[sysid]
+        except KeyError:
+            raise VehicleError(f"vehicle {sysid} is not in the mission") from None
+
+    # ---------------------------------------------------------------- ingest (reader threads)
+
+    def count(self, name: str, n: int = 1) -> None:
+        """Add ``n`` to counter ``name``."""
+        with self.cond:
+            self.counters[name] = self.counters.get(name, 0) + n
+
+    def ingest(self, msg: Any, t_unix_s: float) -> bool:
+        """Apply one decoded, non-BAD_DATA message.
+
+        Returns
+        -------
+        bool
+            True when it came from a mission vehicle's autopilot (state may have changed).
+        """
+        sysid = msg.get_srcSystem()
+        compid = msg.get_srcComponent()
+        mtype = msg.get_type()
+        alive = False
+        with self.cond:
+            self.counters["messages_rx"] += 1
+            v = self._vehicles.get(sysid)
+            if v is None:
+                self.counters["messages_foreign"] += 1
+                return False
+            if compid != AUTOPILOT_COMPID:
+                self.counters["messages_ignored"] += 1
+                return False
+            if mtype == "HEARTBEAT":
+                if msg.autopilot == MAV_AUTOPILOT_INVALID or msg.type == MAV_TYPE_GCS:
+                    self.counters["messages_ignored"] += 1
+                    return False
+                alive = self._heartbeat(v, msg, t_unix_s)
+            elif mtype == "GLOBAL_POSITION_INT":
+                self._position(v, msg)
+            elif mtype == "NAMED_VALUE_FLOAT":
+                self._named_float(v, msg)
+            elif mtype == "SYS_STATUS":
+                v.battery_voltage_v = msg.voltage_battery * 1e-3 if msg.voltage_battery != 65535 else _NAN
+                v.battery_remaining_pct = int(msg.battery_remaining)
+            elif mtype == "COMMAND_ACK":
+                target = getattr(msg, "target_system", 0)
+                if target not in (0, GCS_SYSID):
+                    return True
+                seen, _ = v.acks.get(msg.command, (0, 0))
+                v.acks[msg.command] = (seen + 1, int(msg.result))
+            elif mtype == "POSITION_TARGET_GLOBAL_INT":
+                v.echo = _Echo(
+                    int(msg.coordinate_frame),
+                    msg.lat_int * 1e-7,
+                    msg.lon_int * 1e-7,
+                    float(msg.alt),
+                    self._clock(),
+                )
+            t_ms = getattr(msg, "time_boot_ms", None)
+            if t_ms is not None:
+                self._advance_clock(v, int(t_ms))
+            self.cond.notify_all()
+        if alive and self.on_alive is not None:
+            self.on_alive()
+        return True
+
+    def _heartbeat(self, v: _Vehicle, msg: Any, t_unix_s: float) -> bool:
+        was_alive = not v.lost
+        v.last_hb_mono_s = self._clock()
+        v.heartbeats += 1
+        v.armed = bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+        v.custom_mode = int(msg.custom_mode)
+        v.system_status = int(msg.system_status)
+        if v.heard and v.lost:
+            self._events.append(LinkEvent(v.sysid, "regained", t_unix_s))
+        v.heard = True
+        v.lost = False
+        return not was_alive
+
+    def _position(self, v: _Vehicle, msg: Any) -> None:
+        v.position_time_boot_ms = int(msg.time_boot_ms)
+        v.lat_deg = msg.lat * 1e-7
+        v.lon_deg = msg.lon * 1e-7
+        v.alt_amsl_m = msg.alt * 1e-3
+        v.relative_alt_m = msg.relative_alt * 1e-3
+        v.vn_mps = msg.vx * 1e-2
+        v.ve_mps = msg.vy * 1e-2
+        v.vd_mps = msg.vz * 1e-2
+        if len(self._positions) == self.queue_max:
+            self.counters["samples_dropped"] += 1
+        self._positions.append(
+            PositionSample(
+                v.sysid,
+                int(msg.time_boot_ms),
+                v.lat_deg,
+                v.lon_deg,
+                v.relative_alt_m,
+                v.vn_mps,
+                v.ve_mps,
+            )
+        )
+
+    def _named_float(self, v: _Vehicle, msg: Any) -> None:
+        name = msg.name
+        if isinstance(name, bytes):
+            name = name.decode("ascii", errors="replace")
+        if name.rstrip("\x00") == self.rss_name:
+            if len(self._rss) == self.queue_max:
+                self.counters["samples_dropped"] += 1
+            self._rss.append(RssSample(v.sysid, int(msg.time_boot_ms), float(msg.value)))
+
+    @staticmethod
+    def _advance_clock(v: _Vehicle, t_ms: int) -> None:
+        if t_ms > v.time_boot_ms or t_ms < v.time_boot_ms - _REBOOT_STEP_MS:
+            v.time_boot_ms = t_ms
+
+    # ---------------------------------------------------------------- timers (timer thread)
+
+    def check_lost(self) -> float:
+        """Mark vehicles silent for ``lost_after_s`` as lost.
+
+        Returns
+        -------
+        float
+            Monotonic time of the next possible loss (``inf`` when none is alive).
+        """
+        now = self._clock()
+        t_unix = time.time()
+        nxt = math.inf
+        with self.cond:
+            changed = False
+            for v in self._vehicles.values():
+                if v.lost:
+                    continue
+                deadline = v.last_hb_mono_s + self.lost_after_s
+                if now >= deadline:
+                    v.lost = True
+                    changed = True
+                    self._events.append(LinkEvent(v.sysid, "lost", t_unix))
+                else:
+                    nxt = min(nxt, deadline)
+            if changed:
+                self.cond.notify_all()
+        return nxt
+
+    # ---------------------------------------------------------------- readers (any thread)
+
+    def state(self, sysid: int) -> VehicleState:
+        """Snapshot of one vehicle."""
+        v = self._vehicle(sysid)
+        with self.cond:
+            return self._snapshot(v)
+
+    def _snapshot(self, v: _Vehicle) -> VehicleState:
+        return VehicleState(
+            sysid=v.sysid,
+            heard=v.heard,
+            lost=v.lost,
+            armed=v.armed,
+            custom_mode=v.custom_mode,
+            system_status=v.system_status,
+            time_boot_ms=v.time_boot_ms,
+            position_time_boot_ms=v.position_time_boot_ms,
+            lat_deg=v.lat_deg,
+            lon_deg=v.lon_deg,
+            alt_amsl_m=v.alt_amsl_m,
+            relative_alt_m=v.relative_alt_m,
+            vn_mps=v.vn_mps,
+            ve_mps=v.ve_mps,
+            vd_mps=v.vd_mps,
+            battery_voltage_v=v.battery_voltage_v,
+            battery_remaining_pct=v.battery_remaining_pct,
+            last_heartbeat_age_s=self._clock() - v.last_hb_mono_s,
+        )
+
+    def drain_rss(self) -> list[RssSample]:
+        with self.cond:
+            out = list(self._rss)
+            self._rss.clear()
+        return out
+
+    def drain_positions(self) -> list[PositionSample]:
+        with self.cond:
+            out = list(self._positions)
+            self._positions.clear()
+        return out
+
+    def drain_events(self) -> list[LinkEvent]:
+        with self.cond:
+            out, self._events = self._events, []
+        return out
+
+    def snapshot_counters(self) -> dict[str, int]:
+        with self.cond:
+            return dict(self.counters)
+
+    def echo(self, sysid: int, locked: bool = False) -> tuple[_Echo | None, float]:
+        """The last setpoint echo and the vehicle's home altitude AMSL (nan when unknown).
+
+        ``locked``: the caller already holds ``cond`` (inside a ``wait_for`` predicate).
+        """
+        v = self._vehicle(sysid)
+        if locked:
+            return v.echo, v.alt_amsl_m - v.relative_alt_m
+        with self.cond:
+            return v.echo, v.alt_amsl_m - v.relative_alt_m
+
+    # ---------------------------------------------------------------- blocking waits
+
+    def close(self) -> None:
+        """Wake every waiter: blocked calls raise :class:`VehicleError` from now on."""
+        with self.cond:
+            self.closed = True
+            self.cond.notify_all()
+
+    def _wait(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        """Wait on the condition (lock held by the caller) until ``predicate`` or timeout.
+
+        Raises
+        ------
+        VehicleError
+            The hub was closed while (or before) waiting.
+        """
+        ok = self.cond.wait_for(lambda: self.closed or predicate(), timeout=max(0.0, timeout_s))
+        if self.closed:
+            raise VehicleError("the link hub was closed while waiting for the vehicles")
+        return ok
+
+    def wait_ready(self, timeout_s: float) -> None:
+        """Block until every vehicle is alive (recent heartbeat) and has sent a position.
+
+        Raises
+        ------
+        VehicleTimeout
+            Naming the silent sysids (also in the exception's ``sysids`` attribute).
+        """
+        vs = list(self._vehicles.values())
+
+        def ready(v: _Vehicle) -> bool:
+            return not v.lost and v.position_time_boot_ms >= 0
+
+        with self.cond:
+            if self._wait(lambda: all(ready(v) for v in vs), timeout_s):
+                return
+            missing = [v for v in vs if not ready(v)]
+            parts = []
+            for v in missing:
+                if not v.heard:
+                    what = "no heartbeat" if v.position_time_boot_ms >= 0 else "no heartbeat or position"
+                elif v.lost:
+                    what = "heartbeat lost"
+                else:
+                    what = "no position"
+                parts.append(f"{v.sysid} ({what})")
+        err = VehicleTimeout(
+            f"vehicle{'s' if len(missing) > 1 else ''} {', '.join(parts)} silent after "
+            f"{timeout_s:g} s"
+        )
+        err.sysids = [v.sysid for v in missing]  # type: ignore[attr-defined]
+        raise err
+
+    def wait_for(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        """Block until ``predicate()`` (evaluated under the lock on every update) or timeout."""
+        with self.cond:
+            return self._wait(predicate, timeout_s)
+
+    def ack_mark(self, sysid: int, command: int) -> int:
+        """The number of acks seen so far for (sysid, command): pass it to :meth:`wait_ack`."""
+        with self.cond:
+            return self._vehicle(sysid).acks.get(command, (0, 0))[0]
+
+    def wait_ack(self, sysid: int, command: int, mark: int, timeout_s: float) -> int | None:
+        """Block until an ack newer than ``mark`` arrives; its MAV_RESULT, or None on timeout."""
+        v = self._vehicle(sysid)
+        with self.cond:
+            if self._wait(lambda: v.acks.get(command, (0, 0))[0] > mark, timeout_s):
+                return v.acks[command][1]
+            return None
+
+    def wait_mode(self, sysid: int, custom_mode: int, timeout_s: float) -> bool:
+        """Block until the vehicle's heartbeat reports ``custom_mode``."""
+        v = self._vehicle(sysid)
+        with self.cond:
+            return self._wait(lambda: v.custom_mode == custom_mode, timeout_s)
+
+    def wait_state(
+        self, predicate: Callable[[VehicleState], bool], sysid: int, timeout_s: float
+    ) -> bool:
+        """Block until ``predicate(state(sysid))`` holds (re-evaluated on every update)."""
+        v = self._vehicle(sysid)
+        with self.cond:
+            return self._wait(lambda: predicate(self._snapshot(v)), timeout_s)
+
+    def wait_vehicle_time(self, t_boot_s: float, timeout_s: float) -> float:
+        """Block until a live vehicle's clock reaches ``t_boot_s``; the newest clock, seconds.
+
+        Raises
+        ------
+        VehicleTimeout
+            No live vehicle reached ``t_boot_s`` in ``timeout_s`` (wall seconds).
+        """
+        target_ms = t_boot_s * 1000.0
+        vs = list(self._vehicles.values())
+
+        def newest() -> int:
+            return max((v.time_boot_ms for v in vs if not v.lost), default=-1)
+
+        with self.cond:
+            if self._wait(lambda: newest() >= target_ms, timeout_s):
+                return newest() / 1000.0
+            now_ms = newest()
+        have = f"the newest live clock reads {now_ms / 1000:.3f} s" if now_ms >= 0 else "none is alive"
+        raise VehicleTimeout(
+            f"no vehicle reached boot time {t_boot_s:.3f} s within {timeout_s:g} s ({have})"
+        )
