@@ -1,0 +1,28 @@
+"""sitl_sim: a multi-vehicle MAVLink 2 SITL swarm that standard clients can fly.
+
+In-process API (``docs/interfaces.md``)::
+
+    from sitl_sim import SwarmConfig, VehicleConfig, RfConfig, Scenario, start_swarm
+    with start_swarm(cfg) as swarm:
+        swarm.ports; swarm.sim_time_s; swarm.emitter_truth(t_s)
+"""
+
+from sitl_sim.config import FaultConfig, RfConfig, SwarmConfig, VehicleConfig
+from sitl_sim.errors import SitlConfigError, SitlError, SitlRuntimeError
+from sitl_sim.scenario import EmitterStart, Scenario, Segment
+from sitl_sim.swarm import Swarm, start_swarm
+
+__all__ = [
+    "SwarmConfig",
+    "VehicleConfig",
+    "RfConfig",
+    "FaultConfig",
+    "Scenario",
+    "EmitterStart",
+    "Segment",
+    "Swarm",
+    "start_swarm",
+    "SitlError",
+    "SitlConfigError",
+    "SitlRuntimeError",
+]
