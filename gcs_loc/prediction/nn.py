@@ -1,0 +1,142 @@
+"""The paper's combined network behind the predictor interface: CNN mode → per-mode GRU.
+
+Prediction method (``docs/prediction.md``): the window is normalised (:mod:`.networks`); the CNN
+gives mode probabilities; each per-mode GRU gives a Gaussian per horizon step (trained by negative
+log-likelihood on noisy windows, so its spread is the network's own uncertainty about the true
+future given noisy fixes). The predictive distribution is the mixture over modes weighted by the CNN
+probabilities; ``K`` samples are drawn from it in one vectorised step (:func:`.base.sample_mixture`).
+One forward pass serves any ``K``.
+
+Fewer fixes than the network's window (early in a mission) fall back to the CV Kalman filter; more
+fixes use the last ``window`` of them. Horizons beyond the trained one are extended at the last
+predicted velocity with a linearly growing spread.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from gcs_loc.errors import WeightsError
+from gcs_loc.prediction.base import MODES, MotionPredictor, PredictiveMixture, batch_dt
+from gcs_loc.prediction.cv import CvKalmanPredictor
+from gcs_loc.prediction.networks import StackedHorizonRnn, normalise_windows, window_features
+from gcs_loc.prediction.store import NetBundle, load_weights
+
+__all__ = ["NnPredictor", "single_thread"]
+
+
+@contextmanager
+def single_thread() -> Iterator[None]:
+    """Run torch single-threaded inside the block, restoring the caller's setting after.
+
+    These networks are tiny and latency-bound: on a busy CPU intra-op threads cost 20× in
+    latency (measured: 1.6 ms vs 43 ms median per call at load 6 on 2 cores).
+    """
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+class NnPredictor(MotionPredictor):
+    """CNN + per-mode GRU predictor (``method: nn``), or the single GRU (``single=True``).
+
+    Parameters
+    ----------
+    bundle : NetBundle
+        Trained networks (:func:`gcs_loc.prediction.store.load_weights`).
+    window : int, optional
+        The mission's window; must be >= the networks' window.
+    single : bool
+        Use the mode-blind single GRU instead of CNN + per-mode GRUs (paper Fig. 11 comparison).
+    """
+
+    method = "nn"
+
+    def __init__(self, bundle: NetBundle, window: int | None = None, single: bool = False):
+        self.bundle = bundle.eval()
+        self.net_window = bundle.cfg.window
+        if window is not None and int(window) < self.net_window:
+            raise WeightsError(
+                f"the weights need a window of at least {self.net_window} fixes, "
+                f"the mission gives {window}"
+            )
+        self.single = bool(single)
+        self.fallback = CvKalmanPredictor()
+        self.stacked = StackedHorizonRnn(bundle.rnns)  # the three mode GRUs in one call
+
+    @classmethod
+    def from_file(cls, path: Path, window: int | None = None, single: bool = False) -> NnPredictor:
+        """Load weights from ``path`` (:class:`gcs_loc.errors.WeightsError` if unusable)."""
+        return cls(load_weights(Path(path)), window=window, single=single)
+
+    # -- network evaluation ------------------------------------------------------------------
+    def mode_probs(self, fixes_m: NDArray[np.float64]) -> NDArray[np.float64]:
+        """CNN mode probabilities (B, 3) over :data:`MODES` for windows (B, W_net, 2)."""
+        u, _, _, _ = normalise_windows(fixes_m[:, -self.net_window:])
+        with single_thread(), torch.inference_mode():
+            logits = self.bundle.cnn(window_features(u))
+            return torch.softmax(logits, -1).double().numpy()
+
+    def classify(self, fixes_m: NDArray[np.float64], dt_s: float | NDArray) -> NDArray[np.str_]:
+        """Mode names (B,) for windows (B, W, 2), W >= the networks' window."""
+        x = np.asarray(fixes_m, dtype=np.float64)
+        if x.ndim != 3 or x.shape[1] < self.net_window:
+            raise ValueError(f"need windows of >= {self.net_window} fixes, got shape {x.shape}")
+        batch_dt(dt_s, x.shape[0])
+        return np.asarray(MODES)[np.argmax(self.mode_probs(x), axis=1)]
+
+    def modes_batch(self, fixes_m, dt_s):
+        x = np.asarray(fixes_m, dtype=np.float64)
+        if x.shape[1] < self.net_window:
+            return np.full(x.shape[0], MODES[0])
+        return self.classify(x, dt_s)
+
+    def predict_batch(self, fixes_m, dt_s, horizon, cov_m2=None) -> PredictiveMixture:
+        x = np.asarray(fixes_m, dtype=np.float64)
+        b = x.shape[0]
+        batch_dt(dt_s, b)
+        if x.shape[1] < self.net_window:
+            return self.fallback.predict_batch(x, dt_s, horizon, cov_m2)
+        x = x[:, -self.net_window:]
+        u, origin, rot, scale = normalise_windows(x)
+        feats = window_features(u)
+        with single_thread(), torch.inference_mode():
+            if self.single:
+                mean_t, chol_t = self.bundle.single(feats)
+                mean_t, chol_t = mean_t[:, None], chol_t[:, None]
+                w = np.ones((b, 1))
+            else:
+                w = torch.softmax(self.bundle.cnn(feats), -1).double().numpy()
+                mean_t, chol_t = self.stacked(feats)
+            mean_u = mean_t.double().numpy()  # (B, J, Hn, 2)
+            chol_u = chol_t.double().numpy()  # (B, J, Hn, 2, 2)
+        chol_u = chol_u * self.bundle.spread["single" if self.single else "nn"]
+        mean_u, chol_u = _extend(mean_u, chol_u, int(horizon))
+        s = scale[:, None, None, None]
+        mean = origin[:, None, None] + s * np.einsum("bij,bkhj->bkhi", rot, mean_u)
+        chol = s[..., None] * np.einsum("bij,bkhjl->bkhil", rot, chol_u)
+        return PredictiveMixture(w, mean, chol)
+
+
+def _extend(
+    mean: NDArray[np.float64], chol: NDArray[np.float64], horizon: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Cut or extend (B, J, Hn, 2) means and (B, J, Hn, 2, 2) factors to ``horizon`` steps."""
+    hn = mean.shape[2]
+    if horizon <= hn:
+        return mean[:, :, :horizon], chol[:, :, :horizon]
+    extra = np.arange(1, horizon - hn + 1)[None, None, :, None]
+    vel = mean[:, :, -1] - (mean[:, :, -2] if hn > 1 else 0.0)
+    grow = chol[:, :, -1] / hn  # spread per step, roughly linear growth
+    mean_x = mean[:, :, -1:] + extra * vel[:, :, None]
+    chol_x = chol[:, :, -1:] + extra[..., None] * grow[:, :, None]
+    return np.concatenate([mean, mean_x], 2), np.concatenate([chol, chol_x], 2)

@@ -1,0 +1,237 @@
+"""Training of the mode CNN, the per-mode GRUs and the single GRU (``gcs-loc train``).
+
+Seeded end to end: data from ``numpy.random.default_rng(seed)``, network initialisation under
+``torch.random.fork_rng`` seeded with ``seed`` (the caller's global torch state is untouched),
+batches shuffled by the numpy generator. Sizes (``--size``): ``default`` is what the package ships,
+``tiny`` is a seconds-long run for tests.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from gcs_loc.prediction.base import MODES
+from gcs_loc.prediction.data import TrajectoryBatch, generate_windows
+from gcs_loc.prediction.networks import (
+    NetConfig,
+    gaussian_nll,
+    normalise_windows,
+    window_features,
+)
+from gcs_loc.prediction.store import NetBundle, check_writable, save_weights
+
+__all__ = ["TrainSize", "SIZES", "train_bundle", "cmd_train", "DEFAULT_OUT"]
+
+DEFAULT_OUT = Path("gcs-loc-weights.pt")
+
+
+@dataclass(frozen=True)
+class TrainSize:
+    """Budget of one training run."""
+
+    net: NetConfig
+    n_train: int
+    n_val: int
+    epochs: int
+    batch: int
+    lr: float
+
+
+SIZES: dict[str, TrainSize] = {
+    "tiny": TrainSize(NetConfig(cnn_channels=8, hidden=16), 3000, 600, 2, 256, 3e-3),
+    "default": TrainSize(NetConfig(), 300_000, 6000, 10, 256, 3e-3),
+}
+
+
+def _tensors(data: TrajectoryBatch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Features (B, W, 4), normalised future (B, H, 2) and mode labels (B,)."""
+    u, origin, rot, scale = normalise_windows(data.fixes_m)
+    fut = np.einsum("bji,bhj->bhi", rot, data.future_m - origin[:, None]) / scale[:, None, None]
+    return (
+        window_features(u),
+        torch.from_numpy(fut.astype(np.float32)),
+        torch.from_numpy(data.mode.astype(np.int64)),
+    )
+
+
+def _batches(n: int, batch: int, rng: np.random.Generator) -> list[NDArray[np.int64]]:
+    perm = rng.permutation(n)
+    return [perm[i: i + batch] for i in range(0, n, batch)]
+
+
+def train_bundle(
+    size: TrainSize,
+    seed: int,
+    progress: Callable[[int, int, str], None] | None = None,
+) -> NetBundle:
+    """Train all networks.
+
+    Parameters
+    ----------
+    size : TrainSize
+    seed : int
+    progress : callable(done, total, description), optional
+        Called after every optimiser step.
+
+    Returns
+    -------
+    NetBundle
+        With ``meta``: seed, sizes, validation accuracy and NLLs, seconds taken.
+    """
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    cfg = size.net
+    train = generate_windows(size.n_train, rng, window=cfg.window, horizon=cfg.horizon)
+    val = generate_windows(size.n_val, rng, window=cfg.window, horizon=cfg.horizon)
+    xf, yf, lab = _tensors(train)
+    vxf, vyf, vlab = _tensors(val)
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        bundle = NetBundle(cfg)
+
+    n = size.n_train
+    steps_per_epoch = 3 * ((n + size.batch - 1) // size.batch) + 3
+    total = size.epochs * steps_per_epoch
+    done = 0
+
+    def fit(module: torch.nn.Module, idx_all: NDArray[np.int64], loss_fn, name: str) -> None:
+        nonlocal done
+        opt = torch.optim.Adam(module.parameters(), lr=size.lr)
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(
+            opt, T_max=size.epochs * max(1, (idx_all.size + size.batch - 1) // size.batch)
+        )
+        module.train()
+        for ep in range(size.epochs):
+            for b in _batches(idx_all.size, size.batch, rng):
+                idx = torch.from_numpy(idx_all[b])
+                loss = loss_fn(module, idx)
+                opt.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(module.parameters(), 5.0)
+                opt.step()
+                sched.step()
+                done += 1
+                if progress is not None:
+                    progress(done, total, f"{name} epoch {ep + 1}/{size.epochs}")
+        module.eval()
+
+    def ce(module, idx):
+        return torch.nn.functional.cross_entropy(module(xf[idx]), lab[idx])
+
+    def nll(module, idx):
+        mean, chol = module(xf[idx])
+        return gaussian_nll(mean, chol, yf[idx])
+
+    all_idx = np.arange(n)
+    fit(bundle.cnn, all_idx, ce, "mode CNN")
+    for j, rnn in enumerate(bundle.rnns):
+        fit(rnn, np.flatnonzero(train.mode == j), nll, f"{MODES[j]} GRU")
+    fit(bundle.single, all_idx, nll, "single GRU")
+    if progress is not None:
+        progress(total, total, "done")
+
+    with torch.inference_mode():
+        acc = float((bundle.cnn(vxf).argmax(-1) == vlab).float().mean())
+        per_mode = {}
+        for j, rnn in enumerate(bundle.rnns):
+            sel = vlab == j
+            m, c = rnn(vxf[sel])
+            per_mode[MODES[j]] = float(gaussian_nll(m, c, vyf[sel]))
+        m, c = bundle.single(vxf)
+        single_nll = float(gaussian_nll(m, c, vyf))
+    bundle.spread = {
+        "nn": fit_spread(bundle, val, single=False, seed=seed),
+        "single": fit_spread(bundle, val, single=True, seed=seed),
+    }
+    bundle.meta = {
+        "created_by": "gcs-loc train",
+        "seed": int(seed),
+        "n_train": int(size.n_train),
+        "epochs": int(size.epochs),
+        "val_mode_accuracy": acc,
+        "val_nll_per_mode": per_mode,
+        "val_nll_single": single_nll,
+        "spread": dict(bundle.spread),
+        "train_seconds": float(time.perf_counter() - t0),
+        "torch": str(torch.__version__),
+    }
+    return bundle
+
+
+def fit_spread(
+    bundle: NetBundle, val: TrajectoryBatch, single: bool, seed: int, k: int = 64
+) -> float:
+    """Factor on the predicted spread that brings the 90 % sample-ellipse coverage to 0.90.
+
+    The coverage (over all validation windows and horizon steps, ``k`` samples each, the same
+    draws for every candidate) grows with the factor; bisection on a log scale in [0.5, 4].
+    """
+    from gcs_loc.prediction.base import sample_mixture
+    from gcs_loc.prediction.evaluation import ellipse_coverage
+    from gcs_loc.prediction.nn import NnPredictor
+
+    bundle.spread["single" if single else "nn"] = 1.0
+    mix = NnPredictor(bundle, single=single).predict_batch(
+        val.fixes_m, val.dt_s, bundle.cfg.horizon
+    )
+
+    def coverage(f: float) -> float:
+        scaled = type(mix)(mix.weights, mix.mean_m, mix.chol_m * f)
+        samples = sample_mixture(scaled, k, np.random.default_rng(seed))
+        return float(ellipse_coverage(samples, val.future_m).mean())
+
+    lo, hi = np.log(0.5), np.log(4.0)
+    for _ in range(12):
+        mid = 0.5 * (lo + hi)
+        if coverage(float(np.exp(mid))) < 0.90:
+            lo = mid
+        else:
+            hi = mid
+    return float(np.exp(0.5 * (lo + hi)))
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    """``gcs-loc train [--out FILE] [--seed N] [--size tiny|default] [--quiet]``."""
+    size = SIZES[getattr(args, "size", "default") or "default"]
+    seed = int(getattr(args, "seed", 0) or 0)
+    out = Path(args.out) if getattr(args, "out", None) is not None else DEFAULT_OUT
+    quiet = bool(getattr(args, "quiet", False))
+    check_writable(out)  # fail before minutes of training, not after
+    threads = torch.get_num_threads()
+    # one thread: these small networks train fastest single-threaded on a shared CPU
+    torch.set_num_threads(1)
+    try:
+        if quiet:
+            bundle = train_bundle(size, seed)
+        else:
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+            with Progress(
+                TextColumn("{task.description:<22}"), BarColumn(),
+                TextColumn("{task.percentage:>5.1f}%"), TimeElapsedColumn(),
+            ) as bar:
+                task = bar.add_task("generating data", total=None)
+
+                def tick(done: int, total: int, desc: str) -> None:
+                    bar.update(task, completed=done, total=total, description=desc)
+
+                bundle = train_bundle(size, seed, tick)
+        save_weights(bundle, out)
+    finally:
+        torch.set_num_threads(threads)
+    if not quiet:
+        meta: dict[str, Any] = bundle.meta
+        print(
+            f"wrote {out}: validation mode accuracy {meta['val_mode_accuracy']:.4f}, "
+            f"{meta['train_seconds']:.0f} s"
+        )
+    return 0
