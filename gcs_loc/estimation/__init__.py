@@ -1,0 +1,20 @@
+"""Estimation stage: RSS ingest (time alignment), localisation per tick, target tracking."""
+
+from gcs_loc.estimation.base import Localiser, TickBatch, Tracker, TrackEstimate
+from gcs_loc.estimation.ingest import IngestCounters, InterpolatingRssIngest
+from gcs_loc.estimation.localiser import MaximumLikelihoodLocaliser
+from gcs_loc.estimation.pipeline import EstimationPipeline, TickEstimate
+from gcs_loc.estimation.tracker import ConstantVelocityKalmanTracker
+
+__all__ = [
+    "TickBatch",
+    "TrackEstimate",
+    "Localiser",
+    "Tracker",
+    "InterpolatingRssIngest",
+    "IngestCounters",
+    "MaximumLikelihoodLocaliser",
+    "ConstantVelocityKalmanTracker",
+    "EstimationPipeline",
+    "TickEstimate",
+]

@@ -1,0 +1,179 @@
+"""Pre-flight: every drone heard and positioned, GUIDED, armed, at altitude, at its start.
+
+Each step is confirmed twice, by ``COMMAND_ACK`` (inside the hub) and by telemetry (mode in the
+heartbeat, armed flag, altitude reached, start position reached). All waits are on vehicle time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from gcs_loc.errors import VehicleTimeout
+from gcs_loc.geo import LocalFrame
+from gcs_loc.mission import Mission
+from gcs_loc.service.clock import VehicleClock
+
+__all__ = ["PreflightSettings", "run_preflight", "COPTER_GUIDED"]
+
+COPTER_GUIDED = 4
+
+
+@dataclass(frozen=True)
+class PreflightSettings:
+    """Tolerances and time limits of the pre-flight.
+
+    Attributes
+    ----------
+    ready_timeout_s : float
+        Wall seconds to hear a heartbeat and a position from every drone.
+    alt_fraction : float
+        Take-off is complete at this fraction of the mission altitude.
+    start_tolerance_m : float
+        A drone is at its start within this horizontal distance.
+    climb_rate_mps : float
+        Slowest climb expected; bounds the take-off wait (vehicle time) with ``margin_s``.
+    transit_speed_mps : float
+        Slowest transit expected to the start positions.
+    margin_s : float
+        Extra vehicle seconds granted to each wait.
+    step_s : float
+        Vehicle seconds between checks (and setpoint re-sends).
+    """
+
+    ready_timeout_s: float = 30.0
+    alt_fraction: float = 0.95
+    start_tolerance_m: float = 5.0
+    climb_rate_mps: float = 1.0
+    transit_speed_mps: float = 1.0
+    margin_s: float = 60.0
+    step_s: float = 1.0
+
+
+def _wait_vehicle(
+    clock: VehicleClock,
+    done: Callable[[], bool],
+    limit_s: float,
+    step_s: float,
+    pump: Callable[[], None],
+    on_step: Callable[[float], None],
+    what: Callable[[], str],
+) -> float:
+    t = clock.now_s()
+    deadline = t + limit_s
+    while True:
+        pump()
+        if done():
+            return t
+        if t >= deadline:
+            raise VehicleTimeout(f"{what()} within {limit_s:.0f} s of vehicle time")
+        t = clock.wait_until(t + step_s)
+        on_step(t)
+
+
+def run_preflight(
+    hub: Any,
+    mission: Mission,
+    clock: VehicleClock,
+    pump: Callable[[], None],
+    say: Callable[[str], None],
+    settings: PreflightSettings = PreflightSettings(),
+) -> float:
+    """Bring every drone of the mission to its start position at its altitude, in GUIDED.
+
+    Parameters
+    ----------
+    hub : LinkHub (entered)
+    mission : Mission
+    clock : VehicleClock
+    pump : callable
+        Called between waits (drains the hub's samples into the estimation ingest).
+    say : callable
+        Progress sentences for the operator.
+    settings : PreflightSettings
+
+    Returns
+    -------
+    float
+        Vehicle time at the end of the pre-flight, seconds.
+
+    Raises
+    ------
+    VehicleTimeout
+        A drone stayed silent (naming them) or did not reach altitude / its start.
+    CommandRejected
+        A drone refused a mode change, arming or take-off.
+    """
+    frame = LocalFrame(mission.origin.lat_deg, mission.origin.lon_deg, mission.origin.alt_m)
+    vehicles = list(mission.vehicles)
+    hub.wait_ready(settings.ready_timeout_s)
+    say(f"{len(vehicles)} drones heard, each with a position")
+    pump()
+    for v in vehicles:
+        hub.set_mode(v.sysid, COPTER_GUIDED)
+    say("all drones in GUIDED")
+    climbing = []
+    for v in vehicles:
+        st = hub.state(v.sysid)
+        airborne = st.armed and st.relative_alt_m >= settings.alt_fraction * v.altitude_m
+        if airborne:
+            continue
+        hub.arm(v.sysid)
+        hub.takeoff(v.sysid, float(v.altitude_m))
+        climbing.append(v)
+    if climbing:
+        say(f"taking off: {', '.join(v.id for v in climbing)}")
+
+    def low() -> list[str]:
+        return [
+            v.id for v in vehicles
+            if not hub.state(v.sysid).relative_alt_m >= settings.alt_fraction * v.altitude_m
+        ]
+
+    top = max(v.altitude_m for v in vehicles)
+    _wait_vehicle(
+        clock, lambda: not low(), top / settings.climb_rate_mps + settings.margin_s,
+        settings.step_s, pump, lambda _t: None,
+        lambda: f"{', '.join(low())} did not reach the mission altitude",
+    )
+    say("all drones at mission altitude")
+
+    start = np.array([[v.start_x_m, v.start_y_m] for v in vehicles])
+    lat, lon, _ = frame.to_geodetic(start[:, 0], start[:, 1], 0.0)
+
+    def off_start() -> list[int]:
+        out = []
+        for i, v in enumerate(vehicles):
+            st = hub.state(v.sysid)
+            xy = frame.to_local(st.lat_deg, st.lon_deg)[:2]
+            if not np.hypot(*(xy - start[i])) <= settings.start_tolerance_m:
+                out.append(i)
+        return out
+
+    away = off_start()
+    if away:
+        far = max(
+            float(np.hypot(*(frame.to_local(hub.state(vehicles[i].sysid).lat_deg,
+                                            hub.state(vehicles[i].sysid).lon_deg)[:2]
+                             - start[i])))
+            for i in away
+        )
+
+        def resend(_t: float) -> None:
+            for i in off_start():
+                v = vehicles[i]
+                hub.send_position_target(v.sysid, float(lat[i]), float(lon[i]),
+                                         float(v.altitude_m), 0.0, 0.0, 0.0)
+
+        say(f"flying {len(away)} drone(s) to their start positions")
+        resend(0.0)
+        _wait_vehicle(
+            clock, lambda: not off_start(), far / settings.transit_speed_mps + settings.margin_s,
+            settings.step_s, pump, resend,
+            lambda: f"{', '.join(vehicles[i].id for i in off_start())} did not reach the start",
+        )
+    say("all drones at their start positions")
+    return clock.now_s()

@@ -1,0 +1,142 @@
+"""Safety of what is sent: every step checked before it goes out, RTL for every drone at the end."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from gcs_loc.errors import GcsLocError
+from gcs_loc.mission import Constraints
+
+__all__ = ["SetpointGuard", "return_all_to_launch", "path_conflicts", "closing_pairs"]
+
+
+def _pair_min_distance(prev: NDArray, nxt: NDArray) -> NDArray[np.float64]:
+    """(M, M) smallest distance between drones i and j moving in step along straight lines
+    from ``prev`` to ``nxt`` (both (M, 2)) over the same time."""
+    r0 = prev[:, None, :] - prev[None, :, :]
+    r1 = nxt[:, None, :] - nxt[None, :, :]
+    dr = r1 - r0
+    den = np.sum(dr * dr, axis=-1)
+    s = np.clip(-np.sum(r0 * dr, axis=-1) / np.where(den > 0, den, 1.0), 0.0, 1.0)
+    closest = r0 + s[..., None] * dr
+    return np.linalg.norm(closest, axis=-1)
+
+
+def path_conflicts(
+    prev_m: ArrayLike, next_m: ArrayLike, alive: ArrayLike, min_separation_m: float
+) -> list[str]:
+    """Pairs of drones whose straight, simultaneous paths of one step pass closer than the
+    minimum separation (lost drones hold: their path is a point).
+
+    Parameters
+    ----------
+    prev_m, next_m : array_like, shape (M, 2)
+    alive : array_like of bool, shape (M,)
+    min_separation_m : float
+
+    Returns
+    -------
+    list of str
+        One sentence per conflicting pair.
+    """
+    prev = np.asarray(prev_m, dtype=np.float64)
+    nxt = np.where(np.asarray(alive, bool)[:, None], np.asarray(next_m, dtype=np.float64), prev)
+    if prev.shape[0] < 2 or min_separation_m <= 0:
+        return []
+    d = _pair_min_distance(prev, nxt)
+    iu = np.triu_indices(prev.shape[0], 1)
+    bad = np.flatnonzero(d[iu] < min_separation_m)
+    return [
+        f"the paths of drones {iu[0][k] + 1} and {iu[1][k] + 1} pass {d[iu][k]:.0f} m apart "
+        f"(minimum {min_separation_m:.0f} m)"
+        for k in bad
+    ]
+
+
+def closing_pairs(
+    pos_m: ArrayLike, vel_mps: ArrayLike, min_separation_m: float, horizon_s: float
+) -> NDArray[np.bool_]:
+    """(M,) drones that, flying on as commanded, would come within the minimum separation of
+    another within ``horizon_s`` while getting closer (the runtime guard of the stream)."""
+    p = np.asarray(pos_m, dtype=np.float64)
+    v = np.asarray(vel_mps, dtype=np.float64)
+    known = np.all(np.isfinite(p), axis=1)
+    p = np.where(known[:, None], p, 0.0)
+    d_min = _pair_min_distance(p, p + v * horizon_s)
+    rel_v = v[:, None] - v[None, :]
+    closing = np.sum((p[:, None] - p[None, :]) * rel_v, axis=-1) < 0
+    pair = (d_min < min_separation_m) & closing & known[:, None] & known[None, :]
+    np.fill_diagonal(pair, False)
+    return np.any(pair, axis=1)
+
+
+class SetpointGuard:
+    """Refuses a swarm step that breaks a hard constraint; the refused step becomes a hold.
+
+    Parameters
+    ----------
+    constraints : Constraints
+    check : callable
+        ``check(prev_m, next_m, constraints, alive) -> list[str]``
+        (:func:`gcs_loc.planning.check_positions`).
+    """
+
+    def __init__(self, constraints: Constraints, check: Callable[..., list[str]]) -> None:
+        self.constraints = constraints
+        self._check = check
+        self.refused = 0
+
+    def vet(
+        self, prev_m: ArrayLike, next_m: ArrayLike, alive: ArrayLike
+    ) -> tuple[NDArray[np.float64], list[str]]:
+        """The step to fly and why it was refused.
+
+        Parameters
+        ----------
+        prev_m, next_m : array_like, shape (M, 2)
+            Where the drones are commanded from and to, local metres.
+        alive : array_like of bool, shape (M,)
+
+        Returns
+        -------
+        (step_m, reasons)
+            ``next_m`` when it is safe (``reasons`` empty); otherwise ``prev_m`` (hold) and the
+            violations.
+        """
+        prev = np.asarray(prev_m, dtype=np.float64)
+        nxt = np.asarray(next_m, dtype=np.float64)
+        alive_b = np.asarray(alive, dtype=bool)
+        if nxt.shape != prev.shape or not np.all(np.isfinite(nxt[alive_b])):
+            self.refused += 1
+            return prev.copy(), ["the plan's next positions are not finite"]
+        reasons = list(self._check(prev, nxt, self.constraints, alive_b))
+        reasons += path_conflicts(prev, nxt, alive_b, self.constraints.min_separation_m)
+        if reasons:
+            self.refused += 1
+            return prev.copy(), reasons
+        return nxt.copy(), []
+
+
+def return_all_to_launch(
+    hub: Any, sysids: Sequence[int], say: Callable[[str], None]
+) -> list[str]:
+    """Command RTL (ACK-confirmed) to every armed, reachable drone; the failures as sentences.
+
+    A drone that is lost is still tried (its uplink may work); one never heard, or on the
+    ground and disarmed, needs no RTL.
+    """
+    problems: list[str] = []
+    for sysid in sysids:
+        st = hub.state(sysid)
+        if not st.heard or (not st.armed and not st.lost):
+            continue
+        try:
+            hub.rtl(sysid)
+            say(f"vehicle {sysid}: RTL confirmed")
+        except GcsLocError as exc:
+            problems.append(f"vehicle {sysid}: RTL not confirmed ({exc})")
+    return problems

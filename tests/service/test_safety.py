@@ -1,0 +1,89 @@
+"""The guard in front of every setpoint, and the localiser's local refinement."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gcs_loc.estimation import (
+    ConstantVelocityKalmanTracker,
+    EstimationPipeline,
+    InterpolatingRssIngest,
+    MaximumLikelihoodLocaliser,
+    TickBatch,
+)
+from gcs_loc.geo import LocalFrame
+from gcs_loc.mission import Constraints
+from gcs_loc.planning import check_positions
+from gcs_loc.rss import LogDistanceRssModel
+from gcs_loc.service.safety import SetpointGuard, closing_pairs, path_conflicts
+
+
+def test_crossing_paths_are_refused_even_when_the_end_points_are_far_apart() -> None:
+    prev = np.array([[0.0, 0.0], [100.0, 0.0]])
+    nxt = np.array([[100.0, 10.0], [0.0, 10.0]])  # they swap places: they meet half way
+    assert path_conflicts(prev, nxt, np.ones(2, bool), 30.0)
+    assert not path_conflicts(prev, prev + [[0.0, 50.0]], np.ones(2, bool), 30.0)
+    # a lost drone holds: its path is a point
+    assert not path_conflicts(prev, np.array([[0.0, 40.0], [-50.0, 0.0]]),
+                              np.array([True, False]), 30.0)
+
+
+def test_guard_passes_a_safe_step_and_turns_an_unsafe_one_into_a_hold() -> None:
+    c = Constraints(min_separation_m=30.0, obstacles=[{"x_m": 200, "y_m": 0, "radius_m": 50}],
+                    geofence=[(-1000, -1000), (1000, -1000), (1000, 1000), (-1000, 1000)])
+    guard = SetpointGuard(c, check_positions)
+    prev = np.array([[0.0, 0.0], [0.0, 100.0]])
+    ok, why = guard.vet(prev, prev + [[10.0, 0.0]], np.ones(2, bool))
+    assert not why and np.allclose(ok, prev + [[10.0, 0.0]])
+    held, why = guard.vet(prev, np.array([[400.0, 0.0], [0.0, 100.0]]), np.ones(2, bool))
+    assert why and np.allclose(held, prev)  # straight through the obstacle
+    held, why = guard.vet(prev, np.array([[0.0, 0.0], [2000.0, 100.0]]), np.ones(2, bool))
+    assert why and np.allclose(held, prev)  # out of the fence
+    held, why = guard.vet(prev, np.array([[np.nan, 0.0], [0.0, 100.0]]), np.ones(2, bool))
+    assert why and guard.refused == 3
+
+
+def test_runtime_guard_stops_drones_about_to_meet() -> None:
+    pos = np.array([[0.0, 0.0], [40.0, 0.0], [500.0, 0.0]])
+    vel = np.array([[3.0, 0.0], [-3.0, 0.0], [3.0, 0.0]])
+    assert closing_pairs(pos, vel, 30.0, 3.0).tolist() == [True, True, False]
+    assert not closing_pairs(pos, -vel, 30.0, 3.0).any()  # moving apart
+
+
+def _ring_batch(rng: np.random.Generator, model: LogDistanceRssModel, target,
+                spread_m: float = 60.0) -> TickBatch:
+    """Five drones ``spread_m`` apart 1.5 km from the emitter: with 60 m the likelihood is an
+    arc, with a few hundred metres it has distinct modes."""
+    base = np.array([[0, 0], [1, 0], [0, 1], [-1, 0], [0, -1]], float) * spread_m
+    uav = np.concatenate([np.c_[base, np.full(5, 100.0)]] * 30)
+    rss = model.simulate(uav, np.asarray(target, float), rng)
+    return TickBatch(0.0, 30.0, np.tile(np.arange(1, 6), 30), np.linspace(0, 29, 150), rss, uav)
+
+
+def test_local_refinement_finds_the_mode_next_to_its_start() -> None:
+    model = LogDistanceRssModel(30.0, 2.5, 1.0, 0.13)
+    loc = MaximumLikelihoodLocaliser(model)
+    target = np.array([1300.0, 840.0])
+    batch = _ring_batch(np.random.default_rng(5), model, target, spread_m=300.0)
+    near = loc.localise_near(batch, target + [100.0, -100.0])
+    assert np.hypot(*(near.pos_m - target)) < 400.0
+    glob = loc.localise(batch)
+    assert np.hypot(*(near.pos_m - glob.pos_m)) < 1.0  # one mode here: both find it
+    assert near.nll == glob.nll or abs(near.nll - glob.nll) < 1e-3
+    assert near.cov_m2.shape == (2, 2) and np.all(np.isfinite(near.cov_m2))
+
+
+def test_pipeline_keeps_the_track_on_its_mode_of_the_ring() -> None:
+    model = LogDistanceRssModel(30.0, 2.5, 1.0, 0.13)
+    frame = LocalFrame(47.0, 8.0, 400.0)
+    target = np.array([1300.0, 840.0])
+    tracker = ConstantVelocityKalmanTracker()
+    tracker.update(0.0, target + [50.0, 50.0], np.eye(2) * 100.0**2)
+    pipe = EstimationPipeline(InterpolatingRssIngest(frame, [1, 2, 3, 4, 5]),
+                              MaximumLikelihoodLocaliser(model), tracker, model)
+    rng = np.random.default_rng(9)
+    errs = []
+    for _ in range(6):
+        est = pipe.estimate(_ring_batch(rng, model, target))
+        errs.append(float(np.hypot(*(est.track.pos_m - target))))
+    assert max(errs) < 500.0

@@ -1,0 +1,71 @@
+"""Constant-velocity Kalman tracker over noisy fixes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gcs_loc.errors import EstimationError
+from gcs_loc.estimation import ConstantVelocityKalmanTracker
+
+
+def _run(rng: np.random.Generator, sigma_m: float, n: int, dt: float, v: np.ndarray,
+         tracker: ConstantVelocityKalmanTracker):
+    p0 = np.array([1000.0, 500.0])
+    errs = []
+    for k in range(n):
+        t = k * dt
+        truth = p0 + v * t
+        z = truth + rng.normal(0.0, sigma_m, 2)
+        tracker.update(t, z, np.eye(2) * sigma_m**2)
+        errs.append(np.linalg.norm(tracker.estimate(t).pos_m - truth))
+    return np.array(errs)
+
+
+def test_tracker_beats_the_raw_fixes_and_learns_the_velocity() -> None:
+    rng = np.random.default_rng(3)
+    v = np.array([1.0, -0.5])
+    sigma = 40.0
+    tr = ConstantVelocityKalmanTracker(accel_std_mps2=0.01)
+    errs = _run(rng, sigma, 40, 30.0, v, tr)
+    # raw fix RMS error is sigma*sqrt(2) = 57 m; the filtered track must be much better late on
+    assert np.sqrt(np.mean(errs[20:] ** 2)) < 0.6 * sigma * np.sqrt(2)
+    est = tr.estimate(39 * 30.0)
+    np.testing.assert_allclose(est.vel_mps, v, atol=0.3)
+    assert est.cov.shape == (4, 4)
+    assert np.all(np.linalg.eigvalsh(est.cov) > 0)
+
+
+def test_prediction_moves_with_the_velocity_and_leaves_state_alone() -> None:
+    tr = ConstantVelocityKalmanTracker()
+    for k in range(10):
+        tr.update(10.0 * k, [10.0 * k, 0.0], np.eye(2))
+    e1 = tr.estimate(100.0)
+    e2 = tr.estimate(100.0)
+    assert e1.pos_m[0] == pytest.approx(100.0, abs=1.0)
+    np.testing.assert_array_equal(e1.pos_m, e2.pos_m)
+    assert e1.pos_cov_m2[0, 0] < tr.estimate(200.0).pos_cov_m2[0, 0]
+
+
+def test_degenerate_fixes_are_skipped_and_no_track_raises() -> None:
+    tr = ConstantVelocityKalmanTracker()
+    assert not tr.initialised
+    with pytest.raises(EstimationError):
+        tr.estimate(0.0)
+    assert tr.update(0.0, [0.0, 0.0], np.full((2, 2), np.inf)) is False
+    assert tr.update(0.0, [np.nan, 0.0], np.eye(2)) is False
+    assert not tr.initialised
+    assert tr.update(0.0, [1.0, 2.0], np.eye(2)) is True
+    assert tr.initialised
+
+
+def test_outlier_is_gated_then_a_persistent_jump_restarts_the_track() -> None:
+    tr = ConstantVelocityKalmanTracker(gate_chi2=25.0, max_rejects=2)
+    for k in range(5):
+        assert tr.update(float(k), [0.0, 0.0], np.eye(2) * 4.0)
+    assert tr.update(5.0, [500.0, 0.0], np.eye(2) * 4.0) is False  # mirror fix: gated
+    assert tr.estimate(5.0).pos_m[0] == pytest.approx(0.0, abs=1.0)
+    assert tr.update(6.0, [500.0, 0.0], np.eye(2) * 4.0) is False
+    assert tr.update(7.0, [500.0, 0.0], np.eye(2) * 4.0) is True  # third in a row: restart
+    assert tr.restarts == 1
+    assert tr.estimate(7.0).pos_m[0] == pytest.approx(500.0)
