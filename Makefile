@@ -19,7 +19,7 @@ $(VENV)/.stamp-dev: pyproject.toml | $(BIN)/python
 	touch $(VENV)/.stamp-run $@
 
 demo: $(VENV)/.stamp-run
-	$(BIN)/gcs-loc validate --crlb missions/*.yaml
+	$(BIN)/gcs-loc sim missions/quick.yaml
 
 lint: $(VENV)/.stamp-dev
 	$(BIN)/ruff check .

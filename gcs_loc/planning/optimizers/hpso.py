@@ -1,0 +1,120 @@
+"""The paper's time-period hierarchical PSO (§4.2–4.4, eqs. 26–27).
+
+Particles are grouped by hierarchical clustering of their positions (``scipy.cluster.hierarchy``,
+Ward linkage, cut into at most G groups) and regrouped every ``t_g`` iterations. Three layers:
+
+- bottom: every particle and its personal best;
+- middle: each group's best, *refreshed only every* ``t_m`` iterations;
+- high: the best of the middle layer, refreshed only every ``t_h`` iterations.
+
+Velocity update (eq. 27, with both mod-weighted social terms scaled by ``social_scale`` = s;
+``s = 1`` gives the paper's literal weights)::
+
+    v ← w v + c1 r1 (pbest − x) + s · mod(t, t_m)/t_m · r2 (pM_g − x)
+                                 + s · mod(t, t_h)/t_h · r3 (pH − x)
+
+The default ``s = 2.0`` comes from the sweep in ``docs/planner.md``: the literal weights
+(s = 1) were 5–8 % worse than plain PSO from a cold start; s = 2 was the least bad and tied
+with warm starts.
+
+Right after a refresh the mod weight is 0 (explore around the personal best), then it grows
+towards 1 until the next refresh (the clock model of §4.4).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.cluster.hierarchy import fcluster, linkage
+
+from gcs_loc.errors import PlanningError
+from gcs_loc.planning.optimizers.base import Objective, SwarmOptimizer
+
+__all__ = ["TimePeriodHpsoOptimizer", "cluster_groups"]
+
+
+def cluster_groups(x: NDArray, groups: int) -> NDArray[np.intp]:
+    """Group labels 0..G'-1 (G' ≤ groups) of the rows of x (P, D) by Ward hierarchical clustering."""
+    if groups <= 1 or x.shape[0] < 2:
+        return np.zeros(x.shape[0], dtype=np.intp)
+    z = linkage(x, method="ward")
+    labels = fcluster(z, t=min(groups, x.shape[0]), criterion="maxclust")
+    _, dense = np.unique(labels, return_inverse=True)
+    return dense.astype(np.intp)
+
+
+def group_best(f: NDArray, labels: NDArray, n_groups: int) -> NDArray[np.intp]:
+    """Index of the lowest f in each group (groups 0..n_groups-1, every group non-empty)."""
+    order = np.lexsort((f, labels))
+    first = np.searchsorted(labels[order], np.arange(n_groups))
+    return order[first]
+
+
+class TimePeriodHpsoOptimizer(SwarmOptimizer):
+    """Hierarchical time-period PSO (the paper's method).
+
+    Parameters
+    ----------
+    groups : int
+        G, number of groups of the middle layer.
+    t_m, t_h, t_g : int
+        Refresh period of the middle-layer bests, of the high-layer best, and regrouping period.
+    social_scale : float
+        Factor on both mod-weighted social terms (1 = literal eq. 27; default 2.0, tuned).
+    """
+
+    name = "hpso"
+
+    def __init__(
+        self,
+        particles: int = 60,
+        iterations: int = 100,
+        groups: int = 6,
+        t_m: int = 3,
+        t_h: int = 9,
+        t_g: int = 30,
+        social_scale: float = 2.0,
+        **kw,
+    ):
+        super().__init__(particles, iterations, **kw)
+        if not 1 <= groups <= particles:
+            raise PlanningError(f"groups must be in [1, particles], got {groups}")
+        if min(t_m, t_h, t_g) < 1:
+            raise PlanningError("t_m, t_h and t_g must be >= 1")
+        self.groups = int(groups)
+        self.t_m, self.t_h, self.t_g = int(t_m), int(t_h), int(t_g)
+        self.social_scale = float(social_scale)
+
+    def _run(self, fun: Objective, x: NDArray, v: NDArray, rng: np.random.Generator):
+        f = fun(x)
+        pbest_x, pbest_f = x.copy(), f.copy()
+        evals = x.shape[0]
+        labels = cluster_groups(x, self.groups)
+        n_groups = int(labels.max()) + 1
+        mid = pbest_x[group_best(pbest_f, labels, n_groups)].copy()  # (G, D)
+        mid_f = pbest_f[group_best(pbest_f, labels, n_groups)].copy()
+        high = mid[int(np.argmin(mid_f))].copy()
+        history = [float(pbest_f.min())]
+        for t in range(self.iterations):
+            wm = (t % self.t_m) / self.t_m
+            wh = (t % self.t_h) / self.t_h
+            self._step(
+                x, v, t, [pbest_x, mid[labels], high],
+                [self.c1, self.social_scale * wm, self.social_scale * wh], rng,
+            )
+            f = fun(x)
+            evals += x.shape[0]
+            better = f < pbest_f
+            pbest_x[better] = x[better]
+            pbest_f[better] = f[better]
+            tt = t + 1
+            if tt % self.t_g == 0:
+                labels = cluster_groups(x, self.groups)
+                n_groups = int(labels.max()) + 1
+            if tt % self.t_m == 0 or tt % self.t_g == 0:
+                gb = group_best(pbest_f, labels, n_groups)
+                mid, mid_f = pbest_x[gb].copy(), pbest_f[gb].copy()
+            if tt % self.t_h == 0:
+                high = mid[int(np.argmin(mid_f))].copy()
+            history.append(float(pbest_f.min()))
+        return pbest_x, pbest_f, history, evals

@@ -1,0 +1,122 @@
+"""Motion map (constraints by construction), violation measures and the pre-send check."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from matplotlib.path import Path
+from scipy.sparse.csgraph import connected_components
+
+from gcs_loc.errors import PlanningError
+from gcs_loc.mission.models import Constraints, Obstacle
+from gcs_loc.planning import check_positions
+from gcs_loc.planning.constraints import (
+    ConstraintArrays,
+    comm_violation,
+    geofence_violation,
+    motion_step,
+    motion_violations,
+    obstacle_violation,
+    rollout,
+    separation_violation,
+)
+
+finite = st.floats(-1.0, 1.0, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    vx=st.floats(-6, 6), vy=st.floats(-6, 6), u0=finite, u1=finite,
+    vmax=st.floats(1.0, 10.0), vmin_frac=st.floats(0.0, 0.9), dv=st.floats(0.05, 5.0),
+    dhead=st.floats(1.0, 180.0),
+)
+def test_motion_step_satisfies_motion_constraints(vx, vy, u0, u1, vmax, vmin_frac, dv, dhead):
+    c = ConstraintArrays.from_mission(Constraints(
+        vmax_mps=vmax, vmin_mps=vmin_frac * vmax, dvmax_mps=dv, dheading_max_deg=dhead))
+    v = np.array([[vx, vy]])
+    speed = float(np.hypot(vx, vy))
+    w = motion_step(v, np.array([[u0, u1]]), c)
+    assert np.hypot(*(w - v)[0]) <= dv * (1 + 1e-9) + 1e-9, "|dv| is limited by construction"
+    # from a state inside the speed band every constraint holds; outside it, |dv| still does
+    if c.vmin_mps + 1e-9 <= speed <= vmax - 1e-9:
+        assert motion_violations(v, w, c) == []
+
+
+def test_motion_step_reaches_the_extremes():
+    c = ConstraintArrays.from_mission(Constraints(vmax_mps=8.0, dvmax_mps=2.0, dheading_max_deg=30))
+    v = np.array([5.0, 0.0])
+    np.testing.assert_allclose(motion_step(v, [0.0, 1.0], c), [7.0, 0.0])  # full throttle
+    np.testing.assert_allclose(motion_step(v, [0.0, -1.0], c), [3.0, 0.0])  # full brake
+    w = motion_step(v, [1.0, 0.0], c)
+    turn = np.degrees(np.arctan2(w[1], w[0]))
+    assert turn == pytest.approx(np.degrees(np.arcsin(2.0 / 5.0)))  # the |dv| disc limits the turn
+    w0 = motion_step(np.zeros(2), [0.5, 1.0], c)  # from rest: any heading, up to dvmax
+    assert np.hypot(*w0) == pytest.approx(2.0)
+
+
+def test_rollout_integrates_positions(constraint_arrays):
+    u = np.zeros((1, 1, 3, 2))
+    u[..., 1] = 1.0
+    pos, vel = rollout(u, [[0.0, 0.0]], [[1.0, 0.0]], 10.0, constraint_arrays)
+    np.testing.assert_allclose(vel[0, 0, :, 0], [4.0, 7.0, 8.0])  # +3 m/s per tick, capped at 8
+    np.testing.assert_allclose(pos[0, 0, :, 0], [40.0, 110.0, 190.0])
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.integers(0, 10_000))
+def test_geofence_matches_matplotlib_point_in_polygon(seed):
+    rng = np.random.default_rng(seed)
+    ang = np.sort(rng.uniform(0, 2 * np.pi, 7))
+    poly = np.column_stack([np.cos(ang), np.sin(ang)]) * rng.uniform(50, 200, (7, 1))
+    pts = rng.uniform(-220, 220, (200, 2))
+    viol = geofence_violation(pts, poly)
+    inside = Path(poly).contains_points(pts)
+    np.testing.assert_array_equal(viol > 0, ~inside)
+    nearest_vertex = np.min(np.linalg.norm(pts[:, None] - poly[None], axis=-1), axis=1)
+    assert np.all(viol[~inside] <= nearest_vertex[~inside] + 1e-9)
+
+
+def test_comm_connected_matches_graph_components():
+    rng = np.random.default_rng(2)
+    for _ in range(50):
+        pos = rng.uniform(0, 1000, (7, 2))
+        rng_m = rng.uniform(100, 600)
+        d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
+        n_comp, _ = connected_components(d <= rng_m, directed=False)
+        assert (comm_violation(pos, rng_m, True) == 0) == (n_comp == 1)
+        lonely = np.any(np.min(d + np.diag(np.full(7, np.inf)), axis=1) > rng_m)
+        assert (comm_violation(pos, rng_m, False) > 0) == lonely
+
+
+def test_obstacle_violation_along_segment():
+    obs = np.array([[0.0, 0.0, 10.0]])
+    # both ends are outside but the segment passes through the centre
+    assert obstacle_violation(np.array([-50.0, 0.0]), np.array([50.0, 0.0]), obs) == pytest.approx(10.0)
+    assert obstacle_violation(np.array([-50.0, 20.0]), np.array([50.0, 20.0]), obs) == 0.0
+
+
+def test_separation_counts_fixed_drones():
+    pos = np.array([[0.0, 0.0], [100.0, 0.0]])
+    assert separation_violation(pos, 30.0) == 0.0
+    assert separation_violation(pos, 30.0, np.array([[10.0, 0.0]])) == pytest.approx(20.0)
+
+
+def test_check_positions_reports_each_violation():
+    c = Constraints(min_separation_m=30, obstacles=[Obstacle(x_m=0, y_m=100, radius_m=20)],
+                    obstacle_margin_m=5, geofence=[(-200, -200), (200, -200), (200, 200), (-200, 200)])
+    prev = np.array([[0.0, 0.0], [50.0, 0.0], [-100.0, 0.0]])
+    ok = np.array([[0.0, 50.0], [60.0, 0.0], [-100.0, 0.0]])
+    assert check_positions(prev, ok, c, np.ones(3, bool)) == []
+    bad = np.array([[0.0, 200.0], [250.0, 0.0], [-100.0, 10.0]])  # through obstacle, out, too close
+    msgs = check_positions(prev, np.vstack([bad[:2], [[-100.0, 10.0]]]), c, np.ones(3, bool))
+    assert any("obstacle" in s for s in msgs)
+    assert any("geofence" in s for s in msgs)
+    close = np.array([[0.0, 0.0], [10.0, 0.0], [-100.0, 0.0]])
+    assert any("apart" in s for s in check_positions(prev, close, c, np.ones(3, bool)))
+    with pytest.raises(PlanningError):
+        check_positions(prev, ok[:2], c, np.ones(3, bool))
+    assert check_positions(prev, np.full((3, 2), np.nan), c, np.ones(3, bool)) == [
+        "positions are not finite"
+    ]
