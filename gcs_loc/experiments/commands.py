@@ -1,0 +1,27 @@
+"""``gcs-loc experiment NAME [--runs N] [--out DIR] [--engine local|ray] [--workers N]
+[--address A]``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from gcs_loc.experiments.base import ExperimentOptions
+from gcs_loc.experiments.runner import run_experiment
+
+__all__ = ["cmd_experiment"]
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    """Run (or resume) one experiment; print where its outputs are and its table."""
+    report = run_experiment(
+        args.name, runs=args.runs, out_dir=args.out, engine=args.engine,
+        workers=getattr(args, "workers", None), address=getattr(args, "address", None),
+        options=ExperimentOptions(), progress=sys.stderr.isatty(),
+    )
+    table = report.out_dir / "table.md"
+    if table.is_file():
+        print(table.read_text(encoding="utf-8"))
+    print(f"{report.summary['experiment']}: {report.summary['runs']} runs per method "
+          f"({report.computed} computed, {report.reused} reused); outputs in {report.out_dir}")
+    return 0

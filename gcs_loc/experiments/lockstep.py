@@ -1,0 +1,478 @@
+"""A mission flown in process: the service's per-tick logic against the simulator in lockstep.
+
+No sockets, and simulated time steps the loop (the wall clock only times the work): the swarm's
+kinematics (:class:`sitl_sim.physics.PointMassSwarmModel`,
+the very model ``sitl_sim`` flies, with its default airframe limits), the emitter's truth
+(:class:`sitl_sim.Scenario`) and the RSS sensor (:meth:`gcs_loc.rss.LogDistanceRssModel.simulate`
+at ``sim.rss_rate_hz``, on true 3-D positions) are stepped at the physics rate, and the ground
+station's side runs the same objects as ``gcs-loc sim`` (:class:`gcs_loc.estimation.EstimationPipeline`
+with the ML localiser and the CV Kalman tracker, the mission's predictor and planner,
+:class:`gcs_loc.service.safety.SetpointGuard`, :class:`gcs_loc.service.metrics.SummaryAccumulator`).
+
+It mirrors :class:`gcs_loc.service.runner.MissionRunner` tick for tick (``docs/RESULTS.md``, "Method"):
+
+* the tick ``[t0, t1)`` is closed ``close_grace_s`` after ``t1``; its samples are localised, the track
+  updated and reported at ``t1``; the window of the last ``predictor.window`` track positions (with
+  their covariances) goes to ``mode_of`` and ``predict_samples``; the planner plans from the
+  drones' positions at ``t1`` and their velocities at the close;
+* the plan is vetted by the guard and flown from the next setpoint stream on (``stream_period_s``
+  later), each drone by pure pursuit along the commanded segment at the pace of a tick
+  (``min(dist / tick, speed_fraction * vmax)``, part of it as feed-forward), with setpoints
+  streamed every ``stream_period_s`` and the service's runtime separation stop;
+* the last tick is estimated but not planned; a tick whose estimation or planning raises a
+  :class:`gcs_loc.errors.GcsLocError` makes the swarm hold, as the service does.
+
+What differs from the wire: planning takes no simulated time (the service keeps streaming the old
+step while the planner thinks), the ground station knows each drone's position exactly at each
+RSS sample (the service interpolates ``GLOBAL_POSITION_INT``), and the drones start at altitude
+over their start points at ``t = 0`` (no take-off).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gcs_loc.errors import GcsLocError
+from gcs_loc.estimation import (
+    ConstantVelocityKalmanTracker,
+    EstimationPipeline,
+    InterpolatingRssIngest,
+    MaximumLikelihoodLocaliser,
+    TickBatch,
+)
+from gcs_loc.geo import LocalFrame
+from gcs_loc.mission import Mission
+from gcs_loc.planning import SwarmState, check_positions
+from gcs_loc.rss import LogDistanceRssModel
+from gcs_loc.service.metrics import SummaryAccumulator
+from gcs_loc.service.runner import RunnerSettings, warm_up
+from gcs_loc.service.safety import SetpointGuard, closing_pairs
+
+__all__ = ["LockstepSettings", "PursuitCommander", "LockstepWorld", "fly_lockstep", "model_of"]
+
+
+def model_of(mission: Mission) -> LogDistanceRssModel:
+    """The mission's path-loss model (p0 is the guess when it is ``unknown``), as the service."""
+    em = mission.emitter
+    return LogDistanceRssModel(em.p0_for_model_dbm, em.gamma, em.alpha, em.sigma0_db)
+
+
+@dataclass(frozen=True)
+class LockstepSettings:
+    """Timing of the lockstep loop (sim seconds).
+
+    Attributes
+    ----------
+    runner : RunnerSettings
+        The service's tick-loop settings (stream period, close grace, feed-forward share, speed
+        fraction): the very defaults ``gcs-loc sim`` flies with.
+    physics_dt_s : float
+        Physics step (``sitl_sim`` default 0.1 s).
+    max_speed_mps, max_accel_mps2 : float
+        Airframe limits (``sitl_sim.VehicleConfig`` defaults).
+    """
+
+    runner: RunnerSettings = field(default_factory=RunnerSettings)
+    physics_dt_s: float = 0.1
+    max_speed_mps: float = 12.0
+    max_accel_mps2: float = 3.0
+
+
+class PursuitCommander:
+    """The service's setpoint logic: each drone flies its commanded segment by pure pursuit.
+
+    A copy of ``MissionRunner._command`` / ``_carrot`` on arrays (the experiments ask the service
+    to factor it out so that both share one implementation): the setpoint leads the drone along
+    its segment by ``(1 - feedforward_fraction) / kp`` seconds of travel, that share of the
+    segment's speed goes as feed-forward, speeds are capped at ``speed_fraction * vmax``, and
+    drones about to come within the separation (+5 m) of another stop where they are
+    (:func:`gcs_loc.service.safety.closing_pairs`).
+
+    Parameters
+    ----------
+    m : int
+        Number of drones.
+    tick_s, vmax_mps, min_separation_m : float
+    settings : RunnerSettings
+    """
+
+    def __init__(self, m: int, tick_s: float, vmax_mps: float, min_separation_m: float,
+                 settings: RunnerSettings) -> None:
+        self.tick_s = float(tick_s)
+        self.vmax_mps = float(vmax_mps)
+        self.min_separation_m = float(min_separation_m)
+        self.st = settings
+        self.has_cmd = np.zeros(m, dtype=bool)
+        self.from_m = np.zeros((m, 2))
+        self.to_m = np.zeros((m, 2))
+        self.speed_mps = np.zeros(m)
+        self.along_m = np.zeros(m)
+        self.stopped = np.zeros(m, dtype=bool)
+        self.separation_stops = 0
+
+    def command(self, i: int, from_m: NDArray, to_m: NDArray) -> None:
+        """Fly drone ``i`` from ``from_m`` to ``to_m`` (2,) at the pace of a tick."""
+        d = np.asarray(to_m, float) - np.asarray(from_m, float)
+        dist = float(np.hypot(*d))
+        cap = self.st.speed_fraction * self.vmax_mps
+        self.from_m[i] = from_m
+        self.to_m[i] = to_m
+        self.speed_mps[i] = min(dist / self.tick_s, cap) if dist > 0 else 0.0
+        self.along_m[i] = 0.0
+        self.has_cmd[i] = True
+
+    def carrot(self, here_m: NDArray) -> tuple[NDArray, NDArray]:
+        """(M, 2) setpoints and (M, 2) feed-forward velocities for drones at ``here_m`` (M, 2)."""
+        d = self.to_m - self.from_m
+        length = np.hypot(d[:, 0], d[:, 1])
+        unit = d / np.where(length > 0, length, 1.0)[:, None]
+        along = np.sum((here_m - self.from_m) * unit, axis=1)
+        along = np.clip(np.where(np.isfinite(along), along, self.along_m), 0.0, length)
+        self.along_m = along
+        st = self.st
+        lead_s = (1.0 - st.feedforward_fraction) / st.vehicle_kp_per_s
+        tgt = np.minimum(along + self.speed_mps * lead_s, length)
+        pos = self.from_m + unit * tgt[:, None]
+        moving = (length - along) > 0.5
+        vel = np.where(moving[:, None], unit * (st.feedforward_fraction * self.speed_mps)[:, None],
+                       0.0)
+        horizon = 2.0 * st.stream_period_s + lead_s + 1.0
+        stop = closing_pairs(here_m, unit * self.speed_mps[:, None], self.min_separation_m + 5.0,
+                             horizon) & np.all(np.isfinite(here_m), axis=1)
+        if np.any(stop):
+            self.separation_stops += int(np.count_nonzero(stop & ~self.stopped))
+            pos = np.where(stop[:, None], here_m, pos)
+            vel = np.where(stop[:, None], 0.0, vel)
+        self.stopped = stop
+        return pos, vel
+
+
+class LockstepWorld:
+    """The simulated side: drones (sitl_sim kinematics in GUIDED flight), emitter, RSS sensor.
+
+    Parameters
+    ----------
+    mission : Mission
+        Vehicles (start points, altitudes), emitter model, scenario, ``sim.rss_rate_hz``.
+    rng : numpy.random.Generator
+        RSS noise.
+    settings : LockstepSettings
+    """
+
+    def __init__(self, mission: Mission, rng: np.random.Generator,
+                 settings: LockstepSettings = LockstepSettings()) -> None:
+        from sitl_sim import Scenario
+        from sitl_sim.physics import POS, PointMassSwarmModel
+
+        if mission.scenario is None:
+            self.scenario = Scenario.stationary(0.0, 0.0)
+        else:
+            self.scenario = Scenario.from_dict(mission.scenario.model_dump(exclude_defaults=True))
+        m = len(mission.vehicles)
+        s = settings
+        start = np.array([[v.start_x_m, v.start_y_m] for v in mission.vehicles], dtype=np.float64)
+        self.model = PointMassSwarmModel(
+            start, vmax_mps=np.full(m, s.max_speed_mps), amax_mps2=np.full(m, s.max_accel_mps2),
+            climb_mps=np.full(m, 2.5), descent_mps=np.full(m, 1.5),
+            battery_mah=np.full(m, 20000.0), hover_current_a=np.full(m, 12.0))
+        alt = np.array([v.altitude_m for v in mission.vehicles], dtype=np.float64)
+        self.model.pos_m[:, 2] = alt
+        self.model.target_m[:] = self.model.pos_m
+        self.model.mode[:] = POS
+        self.model.armed[:] = True
+        self.altitude_m = alt
+        self.rss_model = model_of(mission)
+        self.rng = rng
+        self.dt_s = float(s.physics_dt_s)
+        self.step_count = 0
+
+    @property
+    def t_s(self) -> float:
+        return self.step_count * self.dt_s
+
+    def step(self) -> None:
+        self.model.step(self.dt_s)
+        self.step_count += 1
+
+    def pos_xy(self) -> NDArray[np.float64]:
+        """(M, 2) true east/north positions, m."""
+        return self.model.pos_m[:, :2].copy()
+
+    def vel_xy(self) -> NDArray[np.float64]:
+        return self.model.vel_mps[:, :2].copy()
+
+    def set_targets(self, pos_m: NDArray, vel_mps: NDArray) -> None:
+        """A guided setpoint for every drone: position (M, 2) at its altitude, feed-forward."""
+        self.model.target_m[:, :2] = pos_m
+        self.model.target_m[:, 2] = self.altitude_m
+        self.model.ff_mps[:, :2] = vel_mps
+        self.model.ff_mps[:, 2] = 0.0
+
+    def rss(self) -> tuple[NDArray, NDArray]:
+        """One RSS epoch: (M,) dBm of every drone and its (M, 3) true position."""
+        tgt = self.truth(self.t_s)
+        pos = self.model.pos_m.copy()
+        return self.rss_model.simulate(pos, tgt, self.rng), pos
+
+    def truth(self, t_s: float) -> NDArray[np.float64]:
+        return np.asarray(self.scenario.emitter_truth(t_s), dtype=np.float64)
+
+
+def _steps(t_s: float, dt_s: float) -> int:
+    return int(round(t_s / dt_s))
+
+
+def fly_lockstep(
+    mission: Mission,
+    predictor: Any,
+    planner: Any,
+    seeds: np.random.SeedSequence,
+    ticks: int | None = None,
+    settings: LockstepSettings = LockstepSettings(),
+) -> dict[str, Any]:
+    """Fly ``mission`` in lockstep with the given predictor and planner.
+
+    Parameters
+    ----------
+    mission : Mission
+    predictor : MotionPredictor
+        ``predict_samples`` and ``mode_of`` (``docs/interfaces.md``).
+    planner : SwarmPlanner
+        ``plan(state, samples, rng)`` and ``reset()``.
+    seeds : numpy.random.SeedSequence
+        Spawns the RSS-noise stream and the ground station's stream (predictor samples and
+        planner, one generator as in the service).
+    ticks : int, optional
+        Planning ticks to fly (default ``mission.ticks``).
+    settings : LockstepSettings
+
+    Returns
+    -------
+    dict
+        Per tick (lists of length T): ``t_s``, ``err_m`` (NaN before the first track),
+        ``crlb_rmse_m``, ``mode``, ``est_x_m``, ``est_y_m``, ``true_x_m``, ``true_y_m``,
+        ``est_ms``, ``predict_ms``, ``plan_ms`` (NaN when not planned), ``uav_m`` (T, M, 2);
+        and the service's summary figures (``rmse_m``, ``final_error_m``, ``crlb_rmse_m_mean``,
+        ``min_separation_m``, ``max_speed_mps``, ``comm_connected_fraction``,
+        ``obstacle_violations``, ``geofence_violations``), ``holds``, ``refused``,
+        ``total_time_s`` (estimation + prediction + planning, wall seconds) and
+        ``time_per_point_s``.
+    """
+    rss_ss, gcs_ss = seeds.spawn(2)
+    world = LockstepWorld(mission, np.random.default_rng(rss_ss), settings)
+    rng = np.random.default_rng(gcs_ss)
+    n_ticks = int(ticks) if ticks is not None else mission.ticks
+    m = len(mission.vehicles)
+    sysids = np.array([v.sysid for v in mission.vehicles], dtype=np.int64)
+    p = mission.planner
+    tick_s = float(p.tick_s)
+    model = model_of(mission)
+    frame = LocalFrame(mission.origin.lat_deg, mission.origin.lon_deg, mission.origin.alt_m)
+    pipeline = EstimationPipeline(
+        InterpolatingRssIngest(frame, sysids.tolist()),
+        MaximumLikelihoodLocaliser(model, mission.emitter.unknown_p0),
+        ConstantVelocityKalmanTracker(), model, mission.emitter.unknown_p0)
+    guard = SetpointGuard(mission.constraints, check_positions)
+    acc = SummaryAccumulator(mission.constraints, m)
+    cmd = PursuitCommander(m, tick_s, mission.constraints.vmax_mps,
+                           mission.constraints.min_separation_m, settings.runner)
+    window: deque[tuple[NDArray, NDArray]] = deque(maxlen=mission.predictor.window)
+    alive = np.ones(m, dtype=bool)
+    warm_up(mission, predictor, planner, SwarmState)
+
+    dt = world.dt_s
+    rss_every = max(1, _steps(1.0 / mission.sim.rss_rate_hz, dt))
+    stream_every = max(1, _steps(settings.runner.stream_period_s, dt))
+    tick_steps = _steps(tick_s, dt)
+    grace_steps = _steps(settings.runner.close_grace_s, dt)
+    here = world.pos_xy()
+    for i in range(m):
+        cmd.command(i, here[i], here[i])
+    world.set_targets(*cmd.carrot(here))
+
+    rows: dict[str, list] = {k: [] for k in (
+        "t_s", "err_m", "crlb_rmse_m", "mode", "est_x_m", "est_y_m", "true_x_m", "true_y_m",
+        "est_ms", "predict_ms", "plan_ms", "uav_m")}
+    holds = 0
+    samples_t: list[float] = []
+    samples_rss: list[NDArray] = []
+    samples_pos: list[NDArray] = []
+    flight_t: list[float] = []
+    flight_pos: list[NDArray] = []
+    flight_speed: list[NDArray] = []
+    snap_pos: NDArray = here
+    pending: tuple[int, Any] | None = None  # (apply step, plan or hold reason)
+    total_steps = n_ticks * tick_steps + grace_steps
+    t_start_s = 0.0
+    tick = 0
+    for k in range(1, total_steps + 1):
+        world.step()
+        t = world.t_s
+        if k % rss_every == 0:
+            rss, pos3 = world.rss()
+            samples_t.append(t)
+            samples_rss.append(rss)
+            samples_pos.append(pos3)
+        if k % stream_every == 0:
+            flight_t.append(t)
+            flight_pos.append(world.pos_xy())
+            flight_speed.append(np.hypot(*world.vel_xy().T))
+        if k % tick_steps == 0:
+            snap_pos = world.pos_xy()  # the drones' positions at the tick's end
+        if tick < n_ticks and k == (tick + 1) * tick_steps + grace_steps:
+            t_end_s = t_start_s + tick_s
+            batch, kept = _cut(samples_t, samples_rss, samples_pos, sysids, t_start_s, t_end_s)
+            samples_t, samples_rss, samples_pos = kept
+            n_fl = sum(1 for ft in flight_t if ft < t_end_s - 1e-9)
+            if n_fl:
+                acc.add_flight(np.stack(flight_pos[:n_fl], axis=1),
+                               np.concatenate(flight_speed[:n_fl]))
+            flight_t, flight_pos = flight_t[n_fl:], flight_pos[n_fl:]
+            flight_speed = flight_speed[n_fl:]
+            plan = tick < n_ticks - 1
+            state = SwarmState(pos_m=snap_pos, vel_mps=world.vel_xy(), alive=alive,
+                               altitude_m=world.altitude_m) if plan else None
+            out = _tick_job(pipeline, predictor, planner, window, rng, mission, batch, state)
+            _record(rows, out, pipeline, world, batch, t_end_s, snap_pos, acc)
+            if plan:
+                pending = (k + stream_every, out)
+            t_start_s = t_end_s
+            tick += 1
+        if pending is not None and k == pending[0]:
+            out = pending[1]
+            pending = None
+            here = world.pos_xy()
+            if out["result"] is not None:
+                result = out["result"]
+                acc.add_plan_ms(out["plan_ms"])
+                prev = np.where(cmd.has_cmd[:, None], cmd.carrot(here)[0], snap_pos)
+                step, reasons = guard.vet(prev, result.next_pos_m, alive)
+                if reasons:
+                    holds += 1
+                for i in range(m):
+                    cmd.command(i, prev[i], step[i])
+            else:
+                holds += 1
+                hold = cmd.carrot(here)[0]
+                for i in range(m):
+                    cmd.command(i, hold[i], hold[i])
+            world.set_targets(*cmd.carrot(here))
+        elif k % stream_every == 0:
+            world.set_targets(*cmd.carrot(world.pos_xy()))
+
+    figs = acc.figures()
+    plan_s = np.array(rows["plan_ms"], dtype=np.float64) / 1e3
+    work_s = (np.array(rows["est_ms"]) + np.nan_to_num(np.array(rows["predict_ms"]))) / 1e3 \
+        + np.nan_to_num(plan_s)
+    planned = np.isfinite(plan_s)
+    rec: dict[str, Any] = {k: v for k, v in rows.items()}
+    rec["uav_m"] = np.asarray(rows["uav_m"]).tolist()
+    rec.update({
+        "rmse_m": _num(figs["rmse_m"]),
+        "final_error_m": _num(figs["final_error_m"]),
+        "crlb_rmse_m_mean": _num(figs["crlb_rmse_m"]),
+        "min_separation_m": _num(figs["min_separation_m"]),
+        "max_speed_mps": _num(figs["max_speed_mps"]),
+        "comm_connected_fraction": _num(figs["comm_connected_fraction"]),
+        "obstacle_violations": int(figs["obstacle_violations"] or 0),
+        "geofence_violations": int(figs["geofence_violations"] or 0),
+        "holds": int(holds),
+        "separation_stops": int(cmd.separation_stops),
+        "refused": int(guard.refused),
+        "ticks": len(rows["t_s"]),
+        "total_time_s": float(np.sum(work_s)),
+        "time_per_point_s": float(np.mean(work_s[planned])) if planned.any() else math.nan,
+    })
+    return rec
+
+
+def _num(v: Any) -> float:
+    return float(v) if v is not None else math.nan
+
+
+def _cut(t_l: list[float], rss_l: list[NDArray], pos_l: list[NDArray], sysids: NDArray,
+         t0: float, t1: float) -> tuple[TickBatch, tuple[list, list, list]]:
+    """The batch of epochs with ``t0 <= t < t1`` (sample order: time, then sysid) and the rest."""
+    eps = 1e-9
+    take = [j for j, t in enumerate(t_l) if t0 - eps <= t < t1 - eps]
+    rest = [j for j, t in enumerate(t_l) if t >= t1 - eps]
+    m = sysids.size
+    if take:
+        t_a = np.repeat(np.array([t_l[j] for j in take]), m)
+        rss = np.concatenate([rss_l[j] for j in take])
+        uav = np.concatenate([pos_l[j] for j in take])
+        sid = np.tile(sysids, len(take))
+        ok = np.isfinite(rss)
+        batch = TickBatch(t0, t1, sid[ok], t_a[ok], rss[ok], uav[ok])
+    else:
+        batch = TickBatch(t0, t1, np.zeros(0, np.int64), np.zeros(0), np.zeros(0),
+                          np.zeros((0, 3)))
+    kept = ([t_l[j] for j in rest], [rss_l[j] for j in rest], [pos_l[j] for j in rest])
+    return batch, kept
+
+
+def _tick_job(pipeline: EstimationPipeline, predictor: Any, planner: Any,
+              window: deque, rng: np.random.Generator, mission: Mission, batch: TickBatch,
+              state: SwarmState | None) -> dict[str, Any]:
+    """Localise → track → predict → plan (the service's worker job), timed."""
+    out: dict[str, Any] = {"est": None, "mode": "", "result": None, "est_ms": math.nan,
+                           "predict_ms": math.nan, "plan_ms": math.nan}
+    t0 = time.perf_counter()
+    try:
+        est = pipeline.estimate(batch)
+    except GcsLocError:
+        out["est_ms"] = (time.perf_counter() - t0) * 1e3
+        return out
+    out["est_ms"] = (time.perf_counter() - t0) * 1e3
+    out["est"] = est
+    if est.track is not None:
+        window.append((est.track.pos_m.copy(), est.track.pos_cov_m2.copy()))
+    if state is None or not window:
+        return out
+    p = mission.planner
+    fixes = np.array([w[0] for w in window])
+    cov = np.array([w[1] for w in window])
+    try:
+        t1 = time.perf_counter()
+        out["mode"] = str(predictor.mode_of(fixes, float(p.tick_s)))
+        samples = predictor.predict_samples(fixes, float(p.tick_s), p.horizon, p.samples, rng,
+                                            cov_m2=cov)
+        t2 = time.perf_counter()
+        out["predict_ms"] = (t2 - t1) * 1e3
+        out["result"] = planner.plan(state, samples, rng)
+        out["plan_ms"] = (time.perf_counter() - t2) * 1e3
+    except GcsLocError:
+        out["result"] = None
+    return out
+
+
+def _record(rows: dict[str, list], out: dict[str, Any], pipeline: EstimationPipeline,
+            world: LockstepWorld, batch: TickBatch, t_end_s: float, uav_m: NDArray,
+            acc: SummaryAccumulator) -> None:
+    """One tick's row (the service's ``track.csv`` columns) into ``rows`` and the summary."""
+    true = world.truth(t_end_s)
+    est = out["est"]
+    track = est.track if est is not None else None
+    pos = track.pos_m if track is not None else np.full(2, np.nan)
+    err = float(np.hypot(*(pos - true))) if track is not None else math.nan
+    crlb = pipeline.crlb_rmse_m(batch, true)
+    acc.add_tick(err, crlb, track is not None)
+    rows["t_s"].append(float(t_end_s))
+    rows["err_m"].append(err)
+    rows["crlb_rmse_m"].append(float(crlb))
+    rows["mode"].append(out["mode"])
+    rows["est_x_m"].append(float(pos[0]))
+    rows["est_y_m"].append(float(pos[1]))
+    rows["true_x_m"].append(float(true[0]))
+    rows["true_y_m"].append(float(true[1]))
+    rows["est_ms"].append(float(out["est_ms"]))
+    rows["predict_ms"].append(float(out["predict_ms"]))
+    rows["plan_ms"].append(float(out["plan_ms"]))
+    rows["uav_m"].append(np.asarray(uav_m, dtype=np.float64).copy())
