@@ -8,7 +8,10 @@ acceleration noise of spectral density ``q = accel_std_mps2²``, i.e. over a ste
 Each fix enters with its own covariance (the CRLB at the fix, ``Fix.cov_m2``). A fix whose
 Mahalanobis distance from the prediction exceeds the gate is rejected (a mirror solution or an
 outlier); after ``max_rejects`` rejections in a row the track is restarted at the new fix, since
-then it is the track, not the fixes, that is wrong.
+then it is the track, not the fixes, that is wrong. Only an *informative* accepted fix (its
+covariance trace at most ``informative_ratio`` times the track's predicted position covariance
+trace) ends such a run of rejections: a vague fix far away passes any gate by its own huge
+covariance, and must not keep a wrong track alive.
 """
 
 from __future__ import annotations
@@ -35,6 +38,9 @@ class ConstantVelocityKalmanTracker:
         Mahalanobis² gate for a fix (2 d.o.f.); ``None`` accepts every fix.
     max_rejects : int
         Consecutive gated-out fixes after which the track restarts at the fix.
+    informative_ratio : float
+        An accepted fix resets the count of consecutive rejections only when
+        ``trace(R) <= informative_ratio * trace(P_pos)`` (prediction's position covariance).
     max_cov_ratio : float or None
         Cap on the ratio of the largest to the smallest eigenvalue of a fix's covariance: the
         small eigenvalues are raised to ``λ_max / max_cov_ratio``. With the drones bunched far
@@ -50,6 +56,7 @@ class ConstantVelocityKalmanTracker:
         gate_chi2: float | None = 25.0,
         max_rejects: int = 2,
         max_cov_ratio: float | None = 4.0,
+        informative_ratio: float = 10.0,
     ) -> None:
         if accel_std_mps2 <= 0 or init_speed_std_mps <= 0:
             raise EstimationError("tracker noise levels must be > 0")
@@ -58,6 +65,7 @@ class ConstantVelocityKalmanTracker:
         self.gate_chi2 = gate_chi2
         self.max_rejects = int(max_rejects)
         self.max_cov_ratio = max_cov_ratio
+        self.informative_ratio = float(informative_ratio)
         self._x: NDArray[np.float64] | None = None
         self._p: NDArray[np.float64] | None = None
         self._t_s = 0.0
@@ -161,7 +169,8 @@ class ConstantVelocityKalmanTracker:
         self._p = ikh @ p @ ikh.T + k @ r @ k.T  # Joseph form
         self._p = 0.5 * (self._p + self._p.T)
         self._t_s = float(t_s)
-        self._rejects = 0
+        if np.trace(r) <= self.informative_ratio * np.trace(p[:2, :2]):
+            self._rejects = 0
         return True
 
     def estimate(self, t_s: float) -> TrackEstimate:

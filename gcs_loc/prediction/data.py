@@ -29,6 +29,10 @@ Noise (``noise=``):
 * ``"white"``: isotropic white Gaussian noise, σ log-uniform 0.5–5 m per axis (the paper's §6.1
   data: tracks with "standard Gaussian white noise").
 * ``"default"``: per window 50 % ``crlb``, 20 % ``mixed``, 20 % ``heavy``, 10 % ``white``.
+* ``"mission"``: the noise the service actually feeds the predictor in the shipped missions
+  (``docs/prediction.md``, "Fix noise in the missions"): the ``crlb`` covariance shape rescaled so
+  that its RMS per axis over the window's mean true step per tick is log-uniform in
+  :data:`MISSION_RATIO_RANGE` (0.5–5); Gaussian fixes.
 * ``"none"``: exact positions (tests).
 
 Everything is drawn from the one :class:`numpy.random.Generator` passed in.
@@ -44,9 +48,11 @@ from numpy.typing import NDArray
 from gcs_loc.prediction.base import MODES
 from gcs_loc.rss import LogDistanceRssModel
 
-__all__ = ["TrajectoryBatch", "generate_windows", "NOISE_KINDS"]
+__all__ = ["TrajectoryBatch", "generate_windows", "NOISE_KINDS", "MISSION_RATIO_RANGE"]
 
-NOISE_KINDS = ("default", "crlb", "mixed", "heavy", "white", "none")
+NOISE_KINDS = ("default", "crlb", "mixed", "heavy", "white", "mission", "none")
+#: fix noise (RMS per axis) / true step per tick of the ``mission`` noise, log-uniform.
+MISSION_RATIO_RANGE = (0.5, 5.0)
 VMIN_MPS = 0.25
 VMAX_MPS = 200.0 / 60.0
 SPEED_RANGE_MPS = (30.0 / 60.0, 180.0 / 60.0)
@@ -221,8 +227,13 @@ def generate_windows(
         if noise == "default":
             kind = rng.choice(4, size=n, p=[0.5, 0.2, 0.2, 0.1])
         else:
-            kind = np.full(n, {"crlb": 0, "mixed": 1, "heavy": 2, "white": 3}[noise])
+            kind = np.full(n, {"crlb": 0, "mixed": 1, "heavy": 2, "white": 3, "mission": 0}[noise])
         base = _crlb_cov(n, rng, LogDistanceRssModel())  # (B, 2, 2)
+        if noise == "mission":
+            ratio = np.exp(rng.uniform(*np.log(MISSION_RATIO_RANGE), size=n))
+            step = np.linalg.norm(np.diff(truth, axis=1), axis=-1).mean(1)
+            sd = np.sqrt(np.trace(base, axis1=-2, axis2=-1) / 2.0)
+            base = base * ((ratio * step / sd) ** 2)[:, None, None]
         jitter = np.exp(rng.normal(0.0, 0.2, size=(n, window)))  # fix-to-fix variation
         cov = base[:, None] * jitter[:, :, None, None]
         white_sd = np.exp(rng.uniform(np.log(0.5), np.log(5.0), size=n))

@@ -2,8 +2,9 @@
 
 Seeded end to end: data from ``numpy.random.default_rng(seed)``, network initialisation under
 ``torch.random.fork_rng`` seeded with ``seed`` (the caller's global torch state is untouched),
-batches shuffled by the numpy generator. Sizes (``--size``): ``default`` is what the package ships,
-``tiny`` is a seconds-long run for tests.
+batches shuffled by the numpy generator. Sizes (``--size``): ``default`` is what the package ships
+as ``weights/default.pt``, ``long`` a 12-fix window (``weights/w12.pt``, for missions with
+``predictor.window >= 12``), ``tiny`` a seconds-long run for tests.
 """
 
 from __future__ import annotations
@@ -44,11 +45,25 @@ class TrainSize:
     epochs: int
     batch: int
     lr: float
+    mission_frac: float = 0.0  # share of training windows with the ``mission`` fix noise
+
+
+def _draw(n: int, rng: np.random.Generator, size: TrainSize) -> TrajectoryBatch:
+    """``n`` training windows: the ``default`` noise mix, plus ``mission_frac`` mission noise."""
+    cfg = size.net
+    n_m = int(round(n * size.mission_frac))
+    a = generate_windows(n - n_m, rng, window=cfg.window, horizon=cfg.horizon)
+    if n_m == 0:
+        return a
+    b = generate_windows(n_m, rng, window=cfg.window, horizon=cfg.horizon, noise="mission")
+    return TrajectoryBatch(*(np.concatenate([getattr(a, f), getattr(b, f)]) for f in (
+        "fixes_m", "cov_m2", "truth_m", "future_m", "dt_s", "mode", "switched")))
 
 
 SIZES: dict[str, TrainSize] = {
     "tiny": TrainSize(NetConfig(cnn_channels=8, hidden=16), 3000, 600, 2, 256, 3e-3),
     "default": TrainSize(NetConfig(), 300_000, 6000, 10, 256, 3e-3),
+    "long": TrainSize(NetConfig(window=12), 200_000, 6000, 8, 256, 3e-3, mission_frac=0.3),
 }
 
 
@@ -90,8 +105,8 @@ def train_bundle(
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     cfg = size.net
-    train = generate_windows(size.n_train, rng, window=cfg.window, horizon=cfg.horizon)
-    val = generate_windows(size.n_val, rng, window=cfg.window, horizon=cfg.horizon)
+    train = _draw(size.n_train, rng, size)
+    val = _draw(size.n_val, rng, size)
     xf, yf, lab = _tensors(train)
     vxf, vyf, vlab = _tensors(val)
     with torch.random.fork_rng():
@@ -157,6 +172,7 @@ def train_bundle(
         "seed": int(seed),
         "n_train": int(size.n_train),
         "epochs": int(size.epochs),
+        "mission_frac": float(size.mission_frac),
         "val_mode_accuracy": acc,
         "val_nll_per_mode": per_mode,
         "val_nll_single": single_nll,
@@ -200,7 +216,7 @@ def fit_spread(
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    """``gcs-loc train [--out FILE] [--seed N] [--size tiny|default] [--quiet]``."""
+    """``gcs-loc train [--out FILE] [--seed N] [--size tiny|default|long] [--quiet]``."""
     size = SIZES[getattr(args, "size", "default") or "default"]
     seed = int(getattr(args, "seed", 0) or 0)
     out = Path(args.out) if getattr(args, "out", None) is not None else DEFAULT_OUT

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gcs_loc.prediction.data import VMAX_MPS, generate_windows
+from gcs_loc.prediction.data import MISSION_RATIO_RANGE, VMAX_MPS, generate_windows
+from gcs_loc.prediction.evaluation import noise_to_step
 
 
 def test_shapes_and_seed():
@@ -71,6 +72,21 @@ def test_noise_is_as_the_covariance_says(noise):
         assert abs(np.mean(maha) - 2.0) < 0.1  # chi-square with 2 dof
     else:  # heavier tails than Gaussian
         assert np.mean(maha > 13.8) > 0.005  # P(chi2_2 > 13.8) = 0.001
+
+
+def test_mission_noise_is_scaled_to_the_step_per_tick():
+    d = generate_windows(4000, np.random.default_rng(3), noise="mission")
+    ratio = noise_to_step(d)
+    lo, hi = MISSION_RATIO_RANGE
+    assert lo * 0.8 < ratio.min() and ratio.max() < hi * 1.25  # jitter ±20 % around the draw
+    # log-uniform: the median is near the geometric mean of the range
+    assert abs(np.log(np.median(ratio)) - 0.5 * np.log(lo * hi)) < 0.1
+    err = d.fixes_m - d.truth_m
+    maha = np.einsum("bwi,bwij,bwj->bw", err, np.linalg.inv(d.cov_m2), err)
+    assert abs(np.mean(maha) - 2.0) < 0.1  # Gaussian with the stated covariance
+    same = generate_windows(4000, np.random.default_rng(3), noise="crlb")
+    # the same trajectories as the other kinds: only the noise differs
+    np.testing.assert_array_equal(d.truth_m, same.truth_m)
 
 
 def test_bad_arguments():

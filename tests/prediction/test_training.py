@@ -51,6 +51,20 @@ def test_global_torch_rng_is_untouched(tmp_path):
     assert torch.equal(torch.rand(3), expect)
 
 
+def test_long_size_mixes_in_mission_noise():
+    from dataclasses import replace
+
+    from gcs_loc.prediction.evaluation import noise_to_step
+    from gcs_loc.prediction.training import SIZES, _draw
+
+    size = replace(SIZES["long"], n_train=2000)
+    assert size.net.window == 12
+    d = _draw(1000, np.random.default_rng(0), size)
+    assert d.fixes_m.shape == (1000, 12, 2)
+    ratio = noise_to_step(d)
+    assert abs(np.mean(ratio > 0.45) - size.mission_frac) < 0.05  # the default mix is below
+
+
 def test_unwritable_output_is_an_error(tmp_path, capsys):
     blocker = tmp_path / "file"
     blocker.write_text("x")

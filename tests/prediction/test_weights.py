@@ -98,3 +98,20 @@ def test_pickled_code_is_not_executed(tmp_path):
 def test_window_shorter_than_the_networks_is_refused():
     with pytest.raises(WeightsError, match="window"):
         build_predictor(Predictor(method="nn", window=3))
+
+
+def test_shipped_long_window_weights_load_and_beat_the_short_window():
+    path = default_weights_path().with_name("w12.pt")
+    assert path.is_file() and path.stat().st_size < 2_000_000
+    bundle = load_weights(path)
+    assert bundle.cfg.window == 12 and bundle.meta["created_by"] == "gcs-loc train"
+    long = build_predictor(Predictor(method="nn", window=12, weights=str(path)))
+    short = build_predictor(Predictor(method="nn"))
+    from gcs_loc.prediction.data import generate_windows
+
+    d = generate_windows(900, np.random.default_rng(81), window=12, horizon=5)
+    acc_long = np.mean(long.classify(d.fixes_m, d.dt_s) == d.mode_names())
+    acc_short = np.mean(short.classify(d.fixes_m, d.dt_s) == d.mode_names())  # last 6 fixes
+    assert acc_long >= 0.93 and acc_long > acc_short + 0.05, (acc_long, acc_short)
+    with pytest.raises(WeightsError, match="window"):
+        build_predictor(Predictor(method="nn", window=6, weights=str(path)))

@@ -69,3 +69,44 @@ def test_outlier_is_gated_then_a_persistent_jump_restarts_the_track() -> None:
     assert tr.update(7.0, [500.0, 0.0], np.eye(2) * 4.0) is True  # third in a row: restart
     assert tr.restarts == 1
     assert tr.estimate(7.0).pos_m[0] == pytest.approx(500.0)
+
+
+def test_a_wrong_first_fix_is_abandoned_despite_vague_fixes_in_between() -> None:
+    """A track started 3.4 km off must not be kept alive by vague far-away local modes that pass
+    the gate only by their own huge covariance (found in the fig13 experiment's lost runs)."""
+    from gcs_loc.estimation.base import TickBatch
+    from gcs_loc.estimation.ingest import InterpolatingRssIngest
+    from gcs_loc.estimation.localiser import MaximumLikelihoodLocaliser
+    from gcs_loc.estimation.pipeline import EstimationPipeline
+    from gcs_loc.geo import LocalFrame
+    from gcs_loc.rss import LogDistanceRssModel
+
+    model = LogDistanceRssModel(30.0, 2.5, 1.0, 0.13)
+    target = np.array([1300.0, 840.0])
+    tracker = ConstantVelocityKalmanTracker()
+    tracker.update(0.0, target + [3000.0, 1500.0], np.eye(2) * 100.0**2)
+    pipe = EstimationPipeline(InterpolatingRssIngest(LocalFrame(47.0, 8.0, 400.0), [1, 2, 3, 4, 5]),
+                              MaximumLikelihoodLocaliser(model), tracker, model)
+    rng = np.random.default_rng(1)
+    ang = np.arange(5) * 2 * np.pi / 5
+    base = target + 400 * np.c_[np.cos(ang), np.sin(ang)]
+    uav = np.concatenate([np.c_[base, np.full(5, 100.0)]] * 30)
+    errs = []
+    for k in range(8):
+        batch = TickBatch(30.0 * k, 30.0 * (k + 1), np.tile(np.arange(1, 6), 30),
+                          30.0 * k + np.linspace(0, 29, 150), model.simulate(uav, target, rng), uav)
+        errs.append(float(np.hypot(*(pipe.estimate(batch).track.pos_m - target))))
+    assert errs[0] > 3000.0  # the wrong track first rejects the good fix
+    assert max(errs[4:]) < 100.0, errs  # then restarts on the data and stays there
+
+
+def test_vague_accepted_fixes_do_not_reset_the_rejection_count() -> None:
+    tr = ConstantVelocityKalmanTracker(max_rejects=2)
+    tr.update(0.0, [0.0, 0.0], np.eye(2) * 25.0)
+    far = [5000.0, 0.0]
+    assert not tr.update(10.0, far, np.eye(2) * 25.0)
+    assert not tr.update(20.0, far, np.eye(2) * 25.0)
+    assert tr.update(30.0, [80_000.0, 0.0], np.eye(2) * 1e10)  # vague: passes the gate
+    assert tr.update(40.0, far, np.eye(2) * 25.0)  # third informative rejection → restart
+    assert tr.restarts == 1
+    np.testing.assert_allclose(tr.estimate(40.0).pos_m, far)
