@@ -11,9 +11,14 @@ __all__ = ["CvKalmanPredictor", "cv_filter"]
 
 
 def _safe_chol(cov: NDArray[np.float64], floor_m2: float = 1e-6) -> NDArray[np.float64]:
-    """Cholesky of (..., 2, 2) covariances, symmetrised and floored so it never fails."""
-    c = 0.5 * (cov + np.swapaxes(cov, -1, -2)) + floor_m2 * np.eye(2)
-    return np.asarray(np.linalg.cholesky(c), dtype=np.float64)
+    """Cholesky of (..., 2, 2) covariances, symmetrised and with eigenvalues floored at
+    ``floor_m2`` so it never fails (a Kalman update can leave a slightly indefinite matrix)."""
+    c = 0.5 * (cov + np.swapaxes(cov, -1, -2))
+    c = np.where(np.isfinite(c), c, 0.0)
+    w, v = np.linalg.eigh(c)
+    w = np.maximum(w, floor_m2)
+    c = (v * w[..., None, :]) @ np.swapaxes(v, -1, -2)
+    return np.asarray(np.linalg.cholesky(0.5 * (c + np.swapaxes(c, -1, -2))), dtype=np.float64)
 
 
 def cv_filter(
