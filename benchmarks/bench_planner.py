@@ -61,8 +61,12 @@ def _samples(rng, tgt, vel, h, k, dt):
     return tgt + vel * dt * steps + rng.normal(0.0, 1.0, (h, k, 2)) * (30.0 * steps)
 
 
-def _closed_loop(mission, ticks, rng, collect=None, parallel=None):
-    """Fly the planner against a CV emitter; return per-tick plan times (s)."""
+def _closed_loop(mission, ticks, rng, collect=None, parallel=None, cpu=None):
+    """Fly the planner against a CV emitter; return per-tick plan times (s).
+
+    ``cpu``: a list that receives each tick's process CPU time (s): on a loaded machine the
+    wall time includes waiting for a core, the CPU time (serial kernel) does not.
+    """
     planner = build_planner(mission, parallel=parallel)
     m = len(mission.vehicles)
     p = mission.planner
@@ -76,9 +80,12 @@ def _closed_loop(mission, ticks, rng, collect=None, parallel=None):
         state = SwarmState(pos, vel, np.ones(m, bool), np.full(m, 100.0))
         if collect is not None:  # before planning: the planner still holds the previous plan
             collect(t, planner, state, samples)
+        c0 = time.process_time()
         t0 = time.perf_counter()
         res = planner.plan(state, samples, rng)
         times.append(time.perf_counter() - t0)
+        if cpu is not None:
+            cpu.append(time.process_time() - c0)
         pos, vel = res.next_pos_m, res.next_vel_mps
         tgt = tgt + tvel * p.tick_s
     return np.array(times), planner
@@ -119,37 +126,47 @@ def bench_kernel(repeats):
     return rows
 
 
-def bench_tick(ticks, cases=(("hpso", None), ("pso", None), ("hpso", True), ("hpso", False))):
+def bench_tick(ticks, cases=(("hpso", None), ("pso", None), ("hpso", True))):
     out = {}
     print("\n### (a) tick wall time: M=5 H=5 K=64 N=60 T=100 (goal <= 30 ms)\n")
-    print("| optimizer | kernel threads | ticks | median ms | p95 ms | evaluations/tick |")
-    print("|---|---|---|---|---|---|")
+    print("| optimizer | kernel threads | ticks | median ms | p95 ms | median CPU ms | "
+          "evaluations/tick |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|")
     for name, parallel in cases:
         mission = _mission(optimizer=name)
         _closed_loop(mission, 2, np.random.default_rng(1), parallel=parallel)  # JIT and caches
-        times, planner = _closed_loop(mission, ticks, np.random.default_rng(2), parallel=parallel)
-        mode = {None: "auto", True: "parallel", False: "serial"}[parallel]
+        cpu = []
+        times, planner = _closed_loop(
+            mission, ticks, np.random.default_rng(2), parallel=parallel, cpu=cpu
+        )
+        mode = {None: "serial (default)", True: "parallel", False: "serial"}[parallel]
         row = {"ticks": ticks, "median_ms": float(np.median(times) * 1e3),
-               "p95_ms": float(np.percentile(times, 95) * 1e3), "evaluations": 60 * 101}  # fmt: skip
+               "p95_ms": float(np.percentile(times, 95) * 1e3), "evaluations": 60 * 101,
+               "cpu_median_ms": float(np.median(cpu) * 1e3),
+               "loadavg": os.getloadavg()[0]}  # fmt: skip
         out[f"{name}/{mode}"] = row
-        print(f"| {name} | {mode} | {ticks} | {row['median_ms']:.1f} | {row['p95_ms']:.1f} | 6060 |")
+        print(f"| {name} | {mode} | {ticks} | {row['median_ms']:.1f} | {row['p95_ms']:.1f} | "
+              f"{row['cpu_median_ms']:.1f} | 6060 |")  # fmt: skip
     return out
 
 
 def bench_scaling(ticks):
     out = {}
     print("\n### (b) scaling: H=3 K=32 N=60 T=100 (goals: M=20 <= 120 ms, M=50 <= 150 ms)\n")
-    print("| M | median ms | p95 ms | x M=5 |")
-    print("|---|---|---|---|")
+    print("| M | median ms | p95 ms | x M=5 | median CPU ms |")
+    print("|---|---|---|---|---|")
     for m in (5, 10, 20, 50):
         mission = _mission(m=m, horizon=3, samples=32)
         _closed_loop(mission, 1, np.random.default_rng(1))
-        times, _ = _closed_loop(mission, ticks, np.random.default_rng(3))
+        cpu = []
+        times, _ = _closed_loop(mission, ticks, np.random.default_rng(3), cpu=cpu)
         out[m] = {"median_ms": float(np.median(times) * 1e3),
-                  "p95_ms": float(np.percentile(times, 95) * 1e3)}  # fmt: skip
+                  "p95_ms": float(np.percentile(times, 95) * 1e3),
+                  "cpu_median_ms": float(np.median(cpu) * 1e3), "loadavg": os.getloadavg()[0]}  # fmt: skip
     for m, row in out.items():
         row["ratio_vs_m5"] = row["median_ms"] / out[5]["median_ms"]
-        print(f"| {m} | {row['median_ms']:.1f} | {row['p95_ms']:.1f} | {row['ratio_vs_m5']:.2f} |")
+        print(f"| {m} | {row['median_ms']:.1f} | {row['p95_ms']:.1f} | {row['ratio_vs_m5']:.2f} | "
+              f"{row['cpu_median_ms']:.1f} |")  # fmt: skip
     return out
 
 
@@ -197,8 +214,10 @@ def bench_pyswarms(instances, repeats):
     d = int(np.prod(shape))
     for cost, s, _ in instances[:repeats]:
 
-        def f(x, cost=cost, s=s):
-            return cost(x.reshape((-1,) + shape), s)
+        bound = cost.bind(s)  # the same bound objective for both optimisers
+
+        def f(x, bound=bound):
+            return bound(x.reshape((-1,) + shape))
 
         runs = np.array([_pyswarms_pair(f, d, seed) for seed in range(3)])
         rows.append((runs[:, 0].min(), runs[:, 1].min(), runs[0, 2], runs[0, 3]))

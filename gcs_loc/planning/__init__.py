@@ -40,8 +40,10 @@ def build_planner(
     warm_start : bool
         MPC warm start from the previous tick's plan.
     parallel : bool or None
-        Run the cost kernel on numba's threads (``NUMBA_NUM_THREADS``) or on the calling thread;
-        ``None``: decide each tick from the machine's load (same results either way).
+        Run the cost kernel on numba's threads (``NUMBA_NUM_THREADS``, ``True``) or on the
+        calling thread (``False``; ``None``, the default, is serial: the safe choice on a machine
+        shared with other work). Same results either way; see
+        :class:`~gcs_loc.planning.mpc.MpcSwarmPlanner`.
 
     Returns
     -------

@@ -127,6 +127,11 @@ class _CostBase:
         self.evaluations += u.shape[0]
         return u, s
 
+    def bind(self, samples_m: ArrayLike):
+        """``cost(u (P, M, H, 2)) -> (P,)`` for these samples, validated (and copied) once."""
+        s = check_samples(samples_m).copy()
+        return lambda candidates: self(candidates, s)
+
 
 class CrlbReferenceCost(_CostBase):
     """Slow, obviously correct float64 objective (loops over particles and steps)."""
@@ -259,67 +264,105 @@ def _fence_violation(x, y, fence):
 
 @nb.njit(inline="always", **_JIT)
 def _violations(pos, h, pos0, fixed, obstacles, fence, tmean, cpar, connected, scratch):
-    """Violation (m) of the positions at step h of one particle; pos (M, H, 2)."""
+    """Violation (m) of the positions at step h of one particle; pos (M, H, 2).
+
+    Exact early-outs keep the large-M cost down: an obstacle is measured only when it is within
+    its radius of the step's bounding box; the communication constraint is skipped when the
+    swarm's bounding-box diagonal is within range (then every pair is, so every nearest
+    neighbour and every spanning-tree edge is too); the separation pass over pairs is a
+    branch-free sum over contiguous copies (vectorised) and sums violations only for a drone that has one.
+    """
     m = pos.shape[0]
     minsep, comm, standoff = cpar[4], cpar[5], cpar[6]
     total = 0.0
-    near2 = scratch[0]
+    xmin = np.inf
+    xmax = -np.inf
+    ymin = np.inf
+    ymax = -np.inf
+    xs = scratch[3]
+    ys = scratch[4]
     for i in range(m):
         xi, yi = pos[i, h, 0], pos[i, h, 1]
+        xs[i] = xi
+        ys[i] = yi
+        xmin = min(xmin, xi)
+        xmax = max(xmax, xi)
+        ymin = min(ymin, yi)
+        ymax = max(ymax, yi)
         if h == 0:
             px, py = pos0[i, 0], pos0[i, 1]
         else:
             px, py = pos[i, h - 1, 0], pos[i, h - 1, 1]
+        sx0 = min(px, xi)
+        sx1 = max(px, xi)
+        sy0 = min(py, yi)
+        sy1 = max(py, yi)
         for o in range(obstacles.shape[0]):
-            d = _seg_dist(px, py, xi, yi, obstacles[o, 0], obstacles[o, 1])
-            total += max(obstacles[o, 2] - d, 0.0)
-        total += _fence_violation(xi, yi, fence)
+            ox, oy, r = obstacles[o, 0], obstacles[o, 1], obstacles[o, 2]
+            if ox < sx0 - r or ox > sx1 + r or oy < sy0 - r or oy > sy1 + r:
+                continue  # farther than r from the segment's bounding box: no violation
+            d = _seg_dist(px, py, xi, yi, ox, oy)
+            total += max(r - d, 0.0)
+        if not (cpar[7] <= xi <= cpar[9] and cpar[8] <= yi <= cpar[10]):
+            total += _fence_violation(xi, yi, fence)  # outside the fence's inner box
         if standoff > 0.0:
             d = math.sqrt((xi - tmean[h, 0]) ** 2 + (yi - tmean[h, 1]) ** 2)
             total += max(standoff - d, 0.0)
         for j in range(fixed.shape[0]):
             d = math.sqrt((xi - fixed[j, 0]) ** 2 + (yi - fixed[j, 1]) ** 2)
             total += max(minsep - d, 0.0)
-        if not connected:
-            near2[i] = np.inf
-    # pairs once each; square roots only where a constraint is close to binding
+    if m < 2:
+        return total
+    # separation: pairs once each; square roots only for a drone with a pair too close
     minsep2 = minsep * minsep
-    for i in range(m):
-        xi, yi = pos[i, h, 0], pos[i, h, 1]
-        for j in range(i + 1, m):
-            d2 = (xi - pos[j, h, 0]) ** 2 + (yi - pos[j, h, 1]) ** 2
-            if d2 < minsep2:
-                total += minsep - math.sqrt(d2)
-            if not connected:
+    for i in range(m - 1):
+        xi, yi = xs[i], ys[i]
+        close = 0.0
+        for j in range(i + 1, m):  # branch-free over contiguous copies: vectorises
+            close += max(minsep2 - ((xi - xs[j]) ** 2 + (yi - ys[j]) ** 2), 0.0)
+        if close > 0.0:
+            for j in range(i + 1, m):
+                d2 = (xi - xs[j]) ** 2 + (yi - ys[j]) ** 2
+                if d2 < minsep2:
+                    total += minsep - math.sqrt(d2)
+    if (xmax - xmin) ** 2 + (ymax - ymin) ** 2 <= comm * comm:
+        return total  # every pair within range: both communication modes hold
+    if not connected:
+        near2 = scratch[0]
+        for i in range(m):
+            near2[i] = np.inf
+        for i in range(m):
+            xi, yi = pos[i, h, 0], pos[i, h, 1]
+            for j in range(i + 1, m):
+                d2 = (xi - pos[j, h, 0]) ** 2 + (yi - pos[j, h, 1]) ** 2
                 near2[i] = min(near2[i], d2)
                 near2[j] = min(near2[j], d2)
-    if m >= 2 and not connected:
         comm2 = comm * comm
         for i in range(m):
             if near2[i] > comm2:
                 total += math.sqrt(near2[i]) - comm
-    if m >= 2 and connected:
-        # Prim's minimum spanning tree: the longest edge must be within range
-        best = scratch[1]
-        used = scratch[2]
+        return total
+    # Prim's minimum spanning tree: the longest edge must be within range
+    best = scratch[1]
+    used = scratch[2]
+    for j in range(m):
+        best[j] = math.sqrt((pos[0, h, 0] - pos[j, h, 0]) ** 2 + (pos[0, h, 1] - pos[j, h, 1]) ** 2)
+        used[j] = 0.0
+    used[0] = 1.0
+    longest = 0.0
+    for _ in range(m - 1):
+        jb = -1
+        dbest = np.inf
         for j in range(m):
-            best[j] = math.sqrt((pos[0, h, 0] - pos[j, h, 0]) ** 2 + (pos[0, h, 1] - pos[j, h, 1]) ** 2)
-            used[j] = 0.0
-        used[0] = 1.0
-        longest = 0.0
-        for _ in range(m - 1):
-            jb = -1
-            dbest = np.inf
-            for j in range(m):
-                if used[j] == 0.0 and best[j] < dbest:
-                    dbest = best[j]
-                    jb = j
-            longest = max(longest, dbest)
-            used[jb] = 1.0
-            for j in range(m):
-                d = math.sqrt((pos[jb, h, 0] - pos[j, h, 0]) ** 2 + (pos[jb, h, 1] - pos[j, h, 1]) ** 2)
-                best[j] = min(best[j], d)
-        total += max(longest - comm, 0.0)
+            if used[j] == 0.0 and best[j] < dbest:
+                dbest = best[j]
+                jb = j
+        longest = max(longest, dbest)
+        used[jb] = 1.0
+        for j in range(m):
+            d = math.sqrt((pos[jb, h, 0] - pos[j, h, 0]) ** 2 + (pos[jb, h, 1] - pos[j, h, 1]) ** 2)
+            best[j] = min(best[j], d)
+    total += max(longest - comm, 0.0)
     return total
 
 
@@ -346,16 +389,26 @@ def _particle_cost(
     kb = w_k[p]
     acc_a, acc_b, acc_c, acc_p, acc_x, acc_y = kb[0], kb[1], kb[2], kb[3], kb[4], kb[5]
     tdx, tdy, tdd, tdc, tq = kb[6], kb[7], kb[8], kb[9], kb[10]
-    # rollout (float64)
+    # rollout (float64), step-major: consecutive motion steps belong to different drones and
+    # are independent, so the CPU overlaps them (drone-major, each step waited for the previous
+    # one's sqrt/asin/division chain); the state lives in the scratch rows until the penalties
+    rvx, rvy, rx, ry = scratch[0], scratch[1], scratch[2], scratch[3]
     for i in range(m):
-        vx, vy = vel0[i, 0], vel0[i, 1]
-        x, y = pos0[i, 0], pos0[i, 1]
-        for h in range(h_count):
+        rvx[i] = vel0[i, 0]
+        rvy[i] = vel0[i, 1]
+        rx[i] = pos0[i, 0]
+        ry[i] = pos0[i, 1]
+    for h in range(h_count):
+        for i in range(m):
             vx, vy = _motion_scalar(
-                vx, vy, u[p, i, h, 0], u[p, i, h, 1], cpar[0], cpar[1], cpar[2], cpar[3]
+                rvx[i], rvy[i], u[p, i, h, 0], u[p, i, h, 1], cpar[0], cpar[1], cpar[2], cpar[3]
             )
-            x += vx * dt
-            y += vy * dt
+            x = rx[i] + vx * dt
+            y = ry[i] + vy * dt
+            rvx[i] = vx
+            rvy[i] = vy
+            rx[i] = x
+            ry[i] = y
             pos[i, h, 0] = x
             pos[i, h, 1] = y
             posf[i, h, 0] = x
@@ -480,6 +533,23 @@ def _cost_kernel_serial(
         )  # fmt: skip
 
 
+def _inner_box(fence: NDArray) -> tuple[float, float, float, float]:
+    """An axis-aligned box inside the geofence polygon (x0, y0, x1, y1), or an empty one.
+
+    Points in it are inside the fence without the polygon test. Only an axis-aligned rectangle
+    fence (the common case) gets its own box; any other fence gets an empty box (x0 > x1).
+    """
+    if len(fence) == 4:
+        xs, ys = np.unique(fence[:, 0]), np.unique(fence[:, 1])
+        edges_axis = all(
+            fence[i, 0] == fence[(i + 1) % 4, 0] or fence[i, 1] == fence[(i + 1) % 4, 1]
+            for i in range(4)
+        )
+        if len(xs) == 2 and len(ys) == 2 and edges_axis:
+            return float(xs[0]), float(ys[0]), float(xs[1]), float(ys[1])
+    return 1.0, 1.0, 0.0, 0.0
+
+
 class CrlbNumbaCost(_CostBase):
     """The fast objective: one parallel numba kernel over particles (see module docstring).
 
@@ -520,7 +590,7 @@ class CrlbNumbaCost(_CostBase):
         self._alt2 = (self.altitude_m**2).astype(self._dtype)
         self._cpar = np.array(
             [c.vmax_mps, c.vmin_mps, c.dvmax_mps, c.dheading_max_rad, c.min_separation_m,
-             c.comm_range_m, c.standoff_m]
+             c.comm_range_m, c.standoff_m, *_inner_box(self._fence)]
         )  # fmt: skip
         alpha = float(model.alpha)
         self._alpha_mode = int(alpha) if alpha in (0.0, 1.0, 2.0, 3.0, 4.0) else -1
@@ -544,7 +614,7 @@ class CrlbNumbaCost(_CostBase):
             p, m, h, _ = shape
             self._work = (shape, self._k, (
                 np.empty((p, m, h, 2)), np.empty((p, m, h, 2), dtype=self._dtype),
-                np.empty((p, 3, m)), np.empty((p, 11, self._k), dtype=self._dtype),
+                np.empty((p, 5, m)), np.empty((p, 11, self._k), dtype=self._dtype),
             ))  # fmt: skip
         return self._work[2]
 
@@ -564,15 +634,41 @@ class CrlbNumbaCost(_CostBase):
         self._prepared = (s.copy(), arrays)
         return arrays
 
+    def bind(self, samples_m: ArrayLike):
+        """``cost(u (P, M, H, 2)) -> (P,)`` for these samples: validated and prepared once.
+
+        The optimiser's inner loop calls this ~100 times a tick; checking and preparing the
+        samples once saves their per-call cost (the samples are copied, so later changes to
+        ``samples_m`` do not leak in).
+        """
+        s = check_samples(samples_m).copy()
+        arrays = self._prepare(s)
+        k = s.shape[1]
+        h = s.shape[0]
+        m = self.pos0_m.shape[0]
+
+        def cost(candidates: ArrayLike) -> NDArray[np.float64]:
+            u = np.ascontiguousarray(candidates, dtype=np.float64)
+            if u.ndim != 4 or u.shape[1] != m or u.shape[2] != h or u.shape[3] != 2:
+                raise PlanningError(f"candidates must have shape (P, {m}, {h}, 2), got {u.shape}")
+            self.evaluations += u.shape[0]
+            return self._run(u, arrays, k)
+
+        return cost
+
     def __call__(self, candidates: ArrayLike, samples_m: ArrayLike) -> NDArray[np.float64]:
         """cost(candidates (P, M, H, 2), samples (H, K, 2)) -> (P,)."""
         u, s = self._check(candidates, samples_m)
-        rr, ex, ey, tmean, decay_w = self._prepare(s)
-        self._k = s.shape[1]
+        return self._run(np.ascontiguousarray(u), self._prepare(s), s.shape[1])
+
+    def _run(self, u: NDArray, arrays: tuple, k: int) -> NDArray[np.float64]:
+        """The kernel on validated, contiguous candidates and prepared sample arrays."""
+        rr, ex, ey, tmean, decay_w = arrays
+        self._k = k
         out = np.empty(u.shape[0])
         kernel = _cost_kernel_parallel if self.parallel else _cost_kernel_serial
         kernel(
-            np.ascontiguousarray(u), self._pos0, self._vel0, self._alt2, rr, ex, ey, tmean,
+            u, self._pos0, self._vel0, self._alt2, rr, ex, ey, tmean,
             self._fixed, self._obstacles, self._fence, self._cpar,
             bool(self.spec.constraints.comm_connected), self._info, self._consts, self._alpha_mode,
             bool(self.spec.unknown_p0), self._single, decay_w, float(self.spec.dt_s),

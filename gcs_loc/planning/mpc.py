@@ -12,8 +12,6 @@ shifted by one step, is the next tick's warm start.
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -86,9 +84,12 @@ class MpcSwarmPlanner(SwarmPlanner):
     dtype : numpy dtype
         Precision of the kernel's information sums with known p0 (unknown p0: always float64).
     parallel : bool or None
-        Spread the particles over numba's threads (``NUMBA_NUM_THREADS``), or stay on the calling
-        thread; ``None`` (default) decides each tick from the load (:meth:`_use_threads`). The
-        result is the same either way.
+        Spread the particles over numba's threads (``NUMBA_NUM_THREADS``, ``True``), or stay on
+        the calling thread (``False``; ``None``, the default, means the same: serial). The result is the same either way. The default is serial
+        because a parallel region waits for its slowest thread: on a machine whose cores are busy
+        with other work a preempted thread stalls every kernel call (measured 5–50× slower per
+        call, ``docs/planner.md``). A caller that owns idle cores (a dedicated ground station, a
+        benchmark) passes ``True``.
     warm_start : bool
         Seed each tick with the previous plan shifted by one step.
     """
@@ -111,7 +112,7 @@ class MpcSwarmPlanner(SwarmPlanner):
         self.fast = fast
         self.warm_start = warm_start
         self.dtype = dtype
-        self.parallel = parallel
+        self.parallel = bool(parallel)
         self._prev_u: NDArray | None = None
         self._prev_alive: NDArray | None = None
 
@@ -126,7 +127,7 @@ class MpcSwarmPlanner(SwarmPlanner):
         cls = CrlbNumbaCost if self.fast else CrlbReferenceCost
         # float32 sums lose digits in the unknown-p0 Schur complement: float64 there
         dtype = np.float64 if self.spec.unknown_p0 else self.dtype
-        kwargs = {"dtype": dtype, "parallel": self._use_threads()} if self.fast else {}
+        kwargs = {"dtype": dtype, "parallel": self.parallel} if self.fast else {}
         return cls(
             self.spec,
             state.pos_m[alive],
@@ -135,18 +136,6 @@ class MpcSwarmPlanner(SwarmPlanner):
             state.pos_m[~alive],
             **kwargs,
         )
-
-    def _use_threads(self) -> bool:
-        """Parallel kernel? ``None`` (auto): only while the machine has an idle core for it.
-
-        A parallel region waits for its slowest thread; on an oversubscribed machine a preempted
-        thread stalls every call (measured: 0.15 ms → 5–15 ms per call), so auto mode runs on the
-        calling thread when the 1-minute load average leaves less than one core free.
-        """
-        if self.parallel is not None:
-            return bool(self.parallel)
-        cores = os.cpu_count() or 1
-        return cores > 1 and os.getloadavg()[0] <= cores - 1.0
 
     def warm_start_for(self, state: SwarmState) -> NDArray | None:
         """The warm start this tick would use for ``state`` (None: cold start)."""
@@ -227,17 +216,16 @@ class MpcSwarmPlanner(SwarmPlanner):
         c = self.spec.constraints
         m_live = int(alive.sum())
         cost = self.make_cost(state)
-        res = self.optimizer.minimize(
-            lambda u: cost(u, s), (m_live, h, 2), rng, x0=self.warm_start_for(state)
-        )
+        res = self.optimizer.minimize(cost.bind(s), (m_live, h, 2), rng, x0=self.warm_start_for(state))
         pos0 = state.pos_m[alive]
         vel0 = state.vel_mps[alive]
         target0 = s[0].mean(axis=0)
 
         # candidates: the best plan, the other personal bests, brake, hold
         cand_u = res.archive_x
-        pos, vel = rollout(cand_u, pos0, vel0, self.spec.dt_s, c)
-        viol = self.step_violations(state, pos[:, :, 0], target0)
+        # the first step of every candidate (the full plan is rolled out for the chosen one)
+        pos1, _ = rollout(cand_u[:, :, :1], pos0, vel0, self.spec.dt_s, c)
+        viol = self.step_violations(state, pos1[:, :, 0], target0)
         brake_u = np.zeros((1, m_live, h, 2))
         brake_u[..., 1] = -1.0
         bpos, bvel = rollout(brake_u, pos0, vel0, self.spec.dt_s, c)
@@ -275,7 +263,8 @@ class MpcSwarmPlanner(SwarmPlanner):
 
         kind, idx = choice
         if kind == "plan":
-            u_live, p_live, v_live = cand_u[idx], pos[idx], vel[idx]
+            pos, vel = rollout(cand_u[idx : idx + 1], pos0, vel0, self.spec.dt_s, c)
+            u_live, p_live, v_live = cand_u[idx], pos[0], vel[0]
             plan_cost = float(res.archive_f[idx])
         elif kind == "brake":
             u_live, p_live, v_live = brake_u[0], bpos[0], bvel[0]

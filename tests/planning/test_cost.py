@@ -71,6 +71,56 @@ def test_fast_matches_reference_with_penalties(connected):
     assert ref_cost.evaluations == 16
 
 
+@pytest.mark.parametrize("connected", [False, True], ids=["comm-any", "comm-connected"])
+@pytest.mark.parametrize("m", [7, 40])
+def test_fast_matches_reference_on_the_early_out_paths(connected, m):
+    """Rectangle fence (inner-box shortcut), obstacles near and far (bounding-box skip), a comm
+    range the swarm sometimes exceeds (bounding-box skip or full check), many close pairs."""
+    c = ConstraintArrays.from_mission(Constraints(
+        vmax_mps=8.0, dvmax_mps=4.0, dheading_max_deg=60.0, vmin_mps=0.0, min_separation_m=60.0,
+        comm_range_m=520.0, comm_mode="connected" if connected else "any",
+        obstacles=[Obstacle(x_m=30, y_m=-20, radius_m=40), Obstacle(x_m=5000, y_m=0, radius_m=50)],
+        geofence=[(-260, -260), (260, -260), (260, 260), (-260, 260)],
+    ))
+    rng = np.random.default_rng(11 + m)
+    pos0, vel0, alt, samples, u = _case(rng, m, 3, 8, 24, spread=190.0)
+    spec = _spec(MODELS["alpha1"], False, c, w=1e4)
+    ref = CrlbReferenceCost(spec, pos0, vel0, alt)(u, samples)
+    obj_only = CrlbReferenceCost(_spec(MODELS["alpha1"], False, c, w=0.0), pos0, vel0, alt)
+    assert np.all(ref > obj_only(u, samples) + 1.0), "the penalties must be active in this case"
+    fast = CrlbNumbaCost(spec, pos0, vel0, alt, dtype=np.float32)(u, samples)
+    np.testing.assert_allclose(fast, ref, rtol=1e-5)
+
+
+def test_fast_matches_reference_from_rest_with_signed_zero_velocity(constraint_arrays):
+    """A drone at rest with velocity (-0, -0) (what braking to a stop produces) has heading 0 in
+    both paths: atan2(-0, -0) = -π once turned the reference's first move the other way."""
+    rng = np.random.default_rng(4)
+    pos0, _, alt, samples, u = _case(rng, 5, 3, 8, 20)
+    vel0 = np.full((5, 2), -0.0)
+    u[:, :, 0, 1] = -1.0  # stay at rest on the first step (velocity comes out as signed zeros)
+    spec = _spec(MODELS["alpha1"], False, constraint_arrays, w=0.0)
+    ref = CrlbReferenceCost(spec, pos0, vel0, alt)(u, samples)
+    fast = CrlbNumbaCost(spec, pos0, vel0, alt, dtype=np.float64)(u, samples)
+    np.testing.assert_allclose(fast, ref, rtol=1e-9)
+
+
+@pytest.mark.parametrize("cls", [CrlbNumbaCost, CrlbReferenceCost], ids=["numba", "reference"])
+def test_bound_cost_equals_call_and_copies_samples(cls, constraint_arrays):
+    rng = np.random.default_rng(8)
+    pos0, vel0, alt, samples, u = _case(rng, 4, 3, 8, 10)
+    cost = cls(_spec(MODELS["alpha1"], False, constraint_arrays), pos0, vel0, alt)
+    want = cost(u, samples)
+    bound = cost.bind(samples)
+    samples += 500.0  # changing the caller's array after binding must not leak in
+    np.testing.assert_array_equal(bound(u), want)
+    assert cost.evaluations == 20
+    with pytest.raises(PlanningError):
+        bound(u[:, :3])
+    with pytest.raises(PlanningError):
+        cost.bind(np.full((3, 8, 2), np.nan))
+
+
 def test_reference_equals_rss_core_a_criterion(constraint_arrays):
     """H=1, K=1, far from every constraint: the cost is a_criterion at the rolled-out point / n."""
     model = MODELS["alpha1"]

@@ -111,6 +111,24 @@ def test_cluster_groups_separates_blobs():
         assert f[best[g]] == f[labels == g].min()
 
 
+@pytest.mark.parametrize("ties", [False, True], ids=["distinct", "ties"])
+def test_cluster_cut_matches_scipy_fcluster(ties):
+    """The union-find cut gives fcluster(maxclust)'s partition (ties in merge heights included)."""
+    from scipy.cluster.hierarchy import fcluster, linkage
+
+    rng = np.random.default_rng(5 + ties)
+    for _ in range(60):
+        n, g = int(rng.integers(2, 70)), int(rng.integers(1, 10))
+        x = rng.normal(size=(n, int(rng.integers(1, 12))))
+        if ties:
+            x = np.round(x)
+        want = fcluster(linkage(x, method="ward"), t=min(g, n), criterion="maxclust")
+        got = cluster_groups(x, g)
+        pairs = set(zip(want.tolist(), got.tolist(), strict=True))
+        assert len(pairs) == len(set(want.tolist())) == len(set(got.tolist()))
+        assert got.min() == 0 and got.max() == len(set(got.tolist())) - 1
+
+
 @pytest.mark.parametrize("mode", ["candidate", "seed"])
 def test_warm_start_modes(mode):
     """candidate: never worse than x0 and costs one evaluation; seed: x0 is evaluated first."""

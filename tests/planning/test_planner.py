@@ -250,3 +250,18 @@ def test_returned_step_always_satisfies_hard_constraints(case):
         _assert_safe(mission, state, res, samples)
         assert res.feasible, (res.fallback, res.violations)
         state = _state(res.next_pos_m, res.next_vel_mps, state.alive)
+
+
+def test_kernel_threads_are_an_explicit_choice_with_the_same_plan():
+    """Serial by default (no load sniffing); the parallel kernel plans exactly the same."""
+    mission = make_mission(particles=12, iterations=5)
+    state = _state([[v.start_x_m, v.start_y_m] for v in mission.vehicles])
+    samples = target_samples(np.random.default_rng(3), 3, 16)
+    default = build_planner(mission)
+    assert default.parallel is False and default.make_cost(state).parallel is False
+    threaded = build_planner(mission, parallel=True)
+    assert threaded.make_cost(state).parallel is True
+    a = default.plan(state, samples, np.random.default_rng(4))
+    b = threaded.plan(state, samples, np.random.default_rng(4))
+    np.testing.assert_array_equal(a.next_pos_m, b.next_pos_m)
+    assert a.cost == b.cost

@@ -28,30 +28,52 @@ from numpy.typing import NDArray
 
 from gcs_loc.errors import PlanningError
 
-__all__ = ["OptimResult", "SwarmOptimizer", "Objective", "fused_update"]
+__all__ = ["OptimResult", "SwarmOptimizer", "Objective", "fused_update", "update_personal_best"]
 
 # objective: (P, *shape) -> (P,)
 Objective = Callable[[NDArray[np.float64]], NDArray[np.float64]]
 
 
-@nb.njit(cache=True, error_model="numpy", nogil=True)
-def fused_update(x, v, w, a0, a1, a2, coefs, r, vmax):
-    """One PSO move in place: ``v ← w v + Σ_j coefs_j r_j (a_j − x)``, then ``x ← x + v``.
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_MIX1 = np.uint64(0xBF58476D1CE4E5B9)
+_MIX2 = np.uint64(0x94D049BB133111EB)
+_S30, _S27, _S31, _S11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(11)
+_TO_UNIT = 1.0 / 9007199254740992.0  # 2**-53
 
-    Up to three attractors ``a0, a1, a2`` (P, D) (broadcast views are fine; a zero coefficient
-    switches one off), ``coefs`` (3,), ``r`` (J, P, D) uniform draws for the J ≤ 3 active ones.
-    Velocities are clipped to ``±vmax``; a coordinate leaving ``[-1, 1]`` is put on the face and
-    its velocity zeroed.
+
+@nb.njit(inline="always", cache=True, nogil=True)
+def _uniform(state):
+    """Next uniform [0, 1) double of the splitmix64 stream in ``state`` (1,) uint64 (in place)."""
+    z = state[0] + _GOLDEN
+    state[0] = z
+    z = (z ^ (z >> _S30)) * _MIX1
+    z = (z ^ (z >> _S27)) * _MIX2
+    z = z ^ (z >> _S31)
+    return np.float64(z >> _S11) * _TO_UNIT
+
+
+@nb.njit(cache=True, error_model="numpy", nogil=True)
+def fused_update(x, v, w, a0, i0, a1, i1, a2, i2, coefs, n_r, vmax, state):
+    """One PSO move in place: ``v ← w v + Σ_j coefs_j r_j (a_j[i_j] − x)``, then ``x ← x + v``.
+
+    Up to three attractors: particle p is pulled towards row ``i_j[p]`` of ``a_j`` (R_j, D)
+    (its own personal best, its group's best, the global best: no (P, D) copies are made);
+    ``coefs`` (3,); the first ``n_r`` ≤ 3 terms are active (a zero coefficient switches one off),
+    each with its own uniform draw per particle and coordinate from the splitmix64 stream
+    ``state`` (1,) uint64 (advanced in place; seeded from the caller's Generator, so runs are
+    reproducible and no global RNG is used; no (J, P, D) array of draws is allocated). Velocities are clipped to ``±vmax``; a coordinate leaving ``[-1, 1]`` is
+    put on the face and its velocity zeroed.
     """
-    n_r = r.shape[0]
+    c0, c1, c2 = coefs[0], coefs[1], coefs[2]
     for p in range(x.shape[0]):
+        r0, r1, r2 = i0[p], i1[p], i2[p]
         for d in range(x.shape[1]):
             xv = x[p, d]
-            vv = w * v[p, d] + coefs[0] * r[0, p, d] * (a0[p, d] - xv)
+            vv = w * v[p, d] + c0 * _uniform(state) * (a0[r0, d] - xv)
             if n_r > 1:
-                vv += coefs[1] * r[1, p, d] * (a1[p, d] - xv)
+                vv += c1 * _uniform(state) * (a1[r1, d] - xv)
             if n_r > 2:
-                vv += coefs[2] * r[2, p, d] * (a2[p, d] - xv)
+                vv += c2 * _uniform(state) * (a2[r2, d] - xv)
             vv = min(max(vv, -vmax), vmax)
             xn = xv + vv
             if xn > 1.0:
@@ -62,6 +84,21 @@ def fused_update(x, v, w, a0, a1, a2, coefs, r, vmax):
                 vv = 0.0
             x[p, d] = xn
             v[p, d] = vv
+
+
+@nb.njit(cache=True, error_model="numpy", nogil=True)
+def update_personal_best(x, f, pbest_x, pbest_f):
+    """Copy the rows of x (P, D) that improved on ``pbest_f`` (P,) in place; return argmin."""
+    for p in range(x.shape[0]):
+        if f[p] < pbest_f[p]:
+            pbest_f[p] = f[p]
+            for d in range(x.shape[1]):
+                pbest_x[p, d] = x[p, d]
+    g = 0
+    for p in range(1, x.shape[0]):
+        if pbest_f[p] < pbest_f[g]:
+            g = p
+    return g
 
 
 @dataclass(frozen=True)
@@ -168,14 +205,40 @@ class SwarmOptimizer(ABC):
         return xn, v
 
     def _step(self, x, v, t, attractors, coefs, rng) -> None:
-        """Move the swarm in place towards ``attractors`` (list of (P, D) or (D,) arrays)."""
-        att = tuple(np.broadcast_to(a, x.shape) for a in attractors)  # views, no copies
+        """Move the swarm in place towards ``attractors``.
+
+        Each attractor is a (P, D) array (row p for particle p), a (D,) array (one point for
+        all), or a pair ``(rows (R, D), index (P,))`` (particle p pulled towards ``rows[index[p]]``).
+        The uniform draws come from a splitmix64 stream inside the fused update, seeded once
+        per :meth:`minimize` from ``rng`` (and reseeded from ``rng`` if used outside it).
+        """
+        p = x.shape[0]
+        if getattr(self, "_idx_p", None) is None or self._idx_p.shape[0] != p:
+            self._idx_p = np.arange(p, dtype=np.intp)
+            self._idx_0 = np.zeros(p, dtype=np.intp)
+        att = []
+        for a in attractors:
+            if isinstance(a, tuple):
+                att.append(a)
+            elif a.ndim == 1:
+                att.append((a.reshape(1, -1), self._idx_0))
+            else:
+                att.append((a, self._idx_p))
         while len(att) < 3:
-            att = att + (att[0],)
+            att.append(att[0])
         c = np.zeros(3)
         c[: len(coefs)] = coefs
-        r = rng.random((len(coefs),) + x.shape, dtype=np.float32)
-        fused_update(x, v, self._inertia(t), att[0], att[1], att[2], c, r, self.vmax)
+        if getattr(self, "_stream", None) is None or self._stream_rng is not rng:
+            self._seed_stream(rng)
+        (a0, i0), (a1, i1), (a2, i2) = att
+        fused_update(
+            x, v, self._inertia(t), a0, i0, a1, i1, a2, i2, c, len(coefs), self.vmax, self._stream
+        )
+
+    def _seed_stream(self, rng: np.random.Generator) -> None:
+        """Seed the update's random stream from ``rng`` (one draw)."""
+        self._stream = np.array([rng.integers(0, 2**63, dtype=np.int64)], dtype=np.uint64)
+        self._stream_rng = rng
 
     def _inertia(self, t: int) -> float:
         w0, w1 = self.inertia
@@ -220,6 +283,7 @@ class SwarmOptimizer(ABC):
             raise PlanningError(f"warm start has {np.asarray(x0).size} values, expected {d}")
         seed_x0 = x0 if self.warm_mode == "seed" else None
         x, v = self._init_swarm(shape, rng, seed_x0)
+        self._seed_stream(rng)
         pbest_x, pbest_f, history, evals = self._run(flat_fun, x, v, rng)
         if x0 is not None and self.warm_mode == "candidate":
             xw = np.clip(np.asarray(x0, dtype=np.float64).reshape(1, d), -1.0, 1.0)

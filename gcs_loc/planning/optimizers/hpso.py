@@ -23,12 +23,13 @@ towards 1 until the next refresh (the clock model of §4.4).
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
-from scipy.cluster.hierarchy import fcluster, linkage
+from scipy.cluster.hierarchy import linkage
 
 from gcs_loc.errors import PlanningError
-from gcs_loc.planning.optimizers.base import Objective, SwarmOptimizer
+from gcs_loc.planning.optimizers.base import Objective, SwarmOptimizer, update_personal_best
 
 __all__ = ["TimePeriodHpsoOptimizer", "cluster_groups"]
 
@@ -38,9 +39,38 @@ def cluster_groups(x: NDArray, groups: int) -> NDArray[np.intp]:
     if groups <= 1 or x.shape[0] < 2:
         return np.zeros(x.shape[0], dtype=np.intp)
     z = linkage(x, method="ward")
-    labels = fcluster(z, t=min(groups, x.shape[0]), criterion="maxclust")
-    _, dense = np.unique(labels, return_inverse=True)
-    return dense.astype(np.intp)
+    return _cut_maxclust(z, x.shape[0], min(groups, x.shape[0]))
+
+
+@nb.njit(cache=True, nogil=True)
+def _cut_maxclust(z, n, groups):
+    """Dense labels of ``fcluster(z, groups, criterion="maxclust")`` for a monotone linkage.
+
+    Applies every merge up to the height of merge ``n − groups`` (ties included, as fcluster's
+    threshold does) with a union–find; labels are numbered by first appearance. scipy's fcluster
+    validates the whole linkage on each call, which cost more than the clustering itself here.
+    """
+    parent = np.arange(2 * n - 1)
+    n_merge = n - groups
+    if n_merge > 0:
+        height = z[n_merge - 1, 2]
+        for k in range(n - 1):
+            if z[k, 2] > height:
+                break
+            parent[int(z[k, 0])] = n + k
+            parent[int(z[k, 1])] = n + k
+    labels = np.empty(n, dtype=np.intp)
+    root_label = np.full(2 * n - 1, -1, dtype=np.intp)
+    count = 0
+    for i in range(n):
+        r = i
+        while parent[r] != r:
+            r = parent[r]
+        if root_label[r] < 0:
+            root_label[r] = count
+            count += 1
+        labels[i] = root_label[r]
+    return labels
 
 
 def group_best(f: NDArray, labels: NDArray, n_groups: int) -> NDArray[np.intp]:
@@ -99,14 +129,12 @@ class TimePeriodHpsoOptimizer(SwarmOptimizer):
             wm = (t % self.t_m) / self.t_m
             wh = (t % self.t_h) / self.t_h
             self._step(
-                x, v, t, [pbest_x, mid[labels], high],
+                x, v, t, [pbest_x, (mid, labels), high],
                 [self.c1, self.social_scale * wm, self.social_scale * wh], rng,
             )
             f = fun(x)
             evals += x.shape[0]
-            better = f < pbest_f
-            pbest_x[better] = x[better]
-            pbest_f[better] = f[better]
+            update_personal_best(x, f, pbest_x, pbest_f)
             tt = t + 1
             if tt % self.t_g == 0:
                 labels = cluster_groups(x, self.groups)

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs_loc.errors import PlanningError
-from gcs_loc.planning.optimizers.base import Objective, SwarmOptimizer
+from gcs_loc.planning.optimizers.base import Objective, SwarmOptimizer, update_personal_best
 from gcs_loc.planning.optimizers.hpso import cluster_groups, group_best
 
 __all__ = ["HolonicPsoOptimizer"]
@@ -55,15 +55,13 @@ class HolonicPsoOptimizer(SwarmOptimizer):
         t_switch = int(round(self.switch * self.iterations))
         for t in range(self.iterations):
             if t < t_switch:
-                guide = pbest_x[group_best(pbest_f, labels, n_groups)][labels]
+                guide = (pbest_x, group_best(pbest_f, labels, n_groups)[labels])
             else:
                 guide = pbest_x[int(np.argmin(pbest_f))]
             self._step(x, v, t, [pbest_x, guide], [self.c1, self.c2], rng)
             f = fun(x)
             evals += x.shape[0]
-            better = f < pbest_f
-            pbest_x[better] = x[better]
-            pbest_f[better] = f[better]
+            update_personal_best(x, f, pbest_x, pbest_f)
             if (t + 1) % self.t_g == 0:
                 labels = cluster_groups(x, self.groups)
                 n_groups = int(labels.max()) + 1

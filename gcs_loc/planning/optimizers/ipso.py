@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs_loc.planning.optimizers.base import Objective, SwarmOptimizer
+from gcs_loc.planning.optimizers.base import Objective, SwarmOptimizer, update_personal_best
 
 __all__ = ["RandomDirectionIpsoOptimizer"]
 
@@ -56,10 +56,7 @@ class RandomDirectionIpsoOptimizer(SwarmOptimizer):
                 x[jump], v[jump] = self._move(x_from, d * speed[:, None])
             f = fun(x)
             evals += x.shape[0]
-            better = f < pbest_f
-            pbest_x[better] = x[better]
-            pbest_f[better] = f[better]
-            g_new = int(np.argmin(pbest_f))
+            g_new = update_personal_best(x, f, pbest_x, pbest_f)
             stall = 0 if pbest_f[g_new] < history[-1] else stall + 1
             g = g_new
             history.append(float(pbest_f[g]))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs_loc.planning.optimizers.base import Objective, SwarmOptimizer
+from gcs_loc.planning.optimizers.base import Objective, SwarmOptimizer, update_personal_best
 
 __all__ = ["GlobalBestPsoOptimizer"]
 
@@ -25,9 +25,6 @@ class GlobalBestPsoOptimizer(SwarmOptimizer):
             self._step(x, v, t, [pbest_x, pbest_x[g]], [self.c1, self.c2], rng)
             f = fun(x)
             evals += x.shape[0]
-            better = f < pbest_f
-            pbest_x[better] = x[better]
-            pbest_f[better] = f[better]
-            g = int(np.argmin(pbest_f))
+            g = update_personal_best(x, f, pbest_x, pbest_f)
             history.append(float(pbest_f[g]))
         return pbest_x, pbest_f, history, evals
