@@ -53,6 +53,9 @@ class FaultConfig:
         north) for ``gps_glitch_duration_s``; the vehicle's true motion is not affected.
     rss_outlier_fraction : float
         Fraction in [0, 1] of RSS samples to which ``rss_outlier_db`` is added.
+    refuse_modes : tuple of int
+        Copter custom modes (e.g. 4, GUIDED) this vehicle refuses to enter: DO_SET_MODE and
+        SET_MODE for them are answered MAV_RESULT_DENIED.
     """
 
     loss_pct: float = 0.0
@@ -64,6 +67,7 @@ class FaultConfig:
     gps_glitch_offset_m: tuple[float, float] = (50.0, 0.0)
     rss_outlier_fraction: float = 0.0
     rss_outlier_db: float = 20.0
+    refuse_modes: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         _finite("loss_pct", self.loss_pct, 0.0, 100.0)
@@ -83,6 +87,7 @@ class FaultConfig:
             _finite("gps_glitch_offset_m", v, -1e5, 1e5)
         _finite("rss_outlier_fraction", self.rss_outlier_fraction, 0.0, 1.0)
         _finite("rss_outlier_db", self.rss_outlier_db, -200.0, 200.0)
+        object.__setattr__(self, "refuse_modes", tuple(int(m) for m in self.refuse_modes))
 
     def silent_at(self, t_s: float) -> bool:
         """True inside the silent window."""

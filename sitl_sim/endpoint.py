@@ -397,7 +397,13 @@ class MavlinkVehicleEndpoint:
         if not m.base_mode & mav2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             self.ack(m, 11, DENIED)
             return
-        self.ack(m, 11, self.ap.set_mode(int(m.custom_mode)))
+        self.ack(m, 11, self._set_mode(int(m.custom_mode)))
+
+    def _set_mode(self, custom_mode: int) -> int:
+        """The autopilot's mode change, unless a fault makes this vehicle refuse the mode."""
+        if custom_mode in self.world.faults[self.i].refuse_modes:
+            return DENIED
+        return self.ap.set_mode(custom_mode)
 
     def _on_command_long(self, m) -> None:
         p = (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7)
@@ -434,7 +440,7 @@ class MavlinkVehicleEndpoint:
         if cmd == mav2.MAV_CMD_DO_SET_MODE:
             if not int(p[0]) & mav2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED or p[1] != int(p[1]):
                 return DENIED
-            return ap.set_mode(int(p[1]))
+            return self._set_mode(int(p[1]))
         if cmd == mav2.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             return ap.rtl()
         if cmd == mav2.MAV_CMD_NAV_LAND:

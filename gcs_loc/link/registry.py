@@ -42,6 +42,9 @@ __all__ = ["VehicleRegistry"]
 # A vehicle clock that steps back by more than this is taken as a reboot (the clock restarts).
 _REBOOT_STEP_MS = 5000
 _NAN = float("nan")
+# GLOBAL_POSITION_INT lat/lon limits, degE7
+_LAT_MAX_E7 = 900_000_000
+_LON_MAX_E7 = 1_800_000_000
 
 
 @dataclass
@@ -179,8 +182,16 @@ class VehicleRegistry:
                     return False
                 alive = self._heartbeat(v, msg, t_unix_s)
             elif mtype == "GLOBAL_POSITION_INT":
+                if not (abs(msg.lat) <= _LAT_MAX_E7 and abs(msg.lon) <= _LON_MAX_E7):
+                    # a frame with a valid CRC but an impossible position (fuzzing found these
+                    # reaching the estimate as points thousands of km away): bad, not state
+                    self.counters["messages_bad"] += 1
+                    return False
                 self._position(v, msg)
             elif mtype == "NAMED_VALUE_FLOAT":
+                if not math.isfinite(msg.value):
+                    self.counters["messages_bad"] += 1
+                    return False
                 self._named_float(v, msg)
             elif mtype == "SYS_STATUS":
                 v.battery_voltage_v = msg.voltage_battery * 1e-3 if msg.voltage_battery != 65535 else _NAN

@@ -25,17 +25,35 @@ from gcs_loc.service.runner import MissionRunner, RunnerSettings, RunResult, mod
 __all__ = ["cmd_fly", "cmd_sim", "cmd_replay", "fly_mission", "sim_mission", "EXIT_ABORTED"]
 
 EXIT_ABORTED = 130
+# Sends of one COMMAND_LONG before it is given up (0.5 s apart). With 30 % loss each way a round
+# trip succeeds with p = 0.49: the link's default of 4 sends loses a pre-flight of 15 commands
+# about half the time; 12 sends (6 s at most) lose one in ~200 missions.
+COMMAND_TRIES = 12
 
 
 def _signing_key(mission: Mission) -> bytes | None:
+    """The mission's 32-byte signing key: 64 hex digits, or the path of a key file holding
+    64 hex digits or the 32 raw bytes."""
     if mission.signing_key is None:
         return None
+    text = mission.signing_key.strip()
+    raw: bytes | None = None
+    if len(text) != 64:
+        path = Path(text).expanduser()
+        try:
+            data = path.read_bytes() if path.is_file() else None
+        except OSError as exc:
+            raise InputError(f"cannot read the signing key file {path}: {exc}") from exc
+        if data is not None:
+            raw = data if len(data) == 32 else None
+            text = data.decode("ascii", errors="replace").strip() if raw is None else ""
     try:
-        key = bytes.fromhex(mission.signing_key.strip())
+        key = raw if raw is not None else bytes.fromhex(text)
     except ValueError:
         key = b""
     if len(key) != 32:
-        raise InputError("signing_key must be 64 hex digits (a 32-byte MAVLink 2 key)")
+        raise InputError("signing_key must be 64 hex digits (a 32-byte MAVLink 2 key) or a file "
+                         "holding them")
     return key
 
 
@@ -69,7 +87,7 @@ def fly_mission(
     outputs = RunOutputs(out_dir, len(mission.vehicles))
     specs = [VehicleSpec(sysid=v.sysid, connection=v.connection) for v in mission.vehicles]
     hub = LinkHub(specs, tlog_path=outputs.tlog_path, signing_key=key,
-                  rss_name=mission.emitter.rss_name)
+                  rss_name=mission.emitter.rss_name, command_tries=COMMAND_TRIES)
     try:
         with hub:
             runner = MissionRunner(
@@ -153,7 +171,7 @@ def sim_mission(
             speedup=float(speedup if speedup is not None else mission.sim.speedup),
             seed=int(seed if seed is not None else mission.sim.seed),
             base_port=0,
-            signing_key=mission.signing_key,
+            signing_key=key.hex() if (key := _signing_key(mission)) is not None else None,
         )
     except SitlError as exc:
         raise InputError(f"the mission cannot be simulated: {exc}") from exc

@@ -229,6 +229,7 @@ class MissionRunner:
         self.cmd_to_m = np.zeros((self.m, 2))
         self.cmd_speed_mps = np.zeros(self.m)
         self.cmd_along_m = np.zeros(self.m)
+        self.cmd_along_t_s = np.zeros(self.m)  # vehicle time of cmd_along_m
         self._last_sent: list[tuple[float, float, float] | None] = [None] * self.m
         self.echo_misses = 0
         self.separation_stops = 0
@@ -289,8 +290,16 @@ class MissionRunner:
         length = np.hypot(d[:, 0], d[:, 1])
         unit = d / np.where(length > 0, length, 1.0)[:, None]
         along = np.sum((here - self.cmd_from_m) * unit, axis=1)
-        along = np.clip(np.where(np.isfinite(along), along, self.cmd_along_m), 0.0, length)
+        along = np.where(np.isfinite(along), along, self.cmd_along_m)
+        # the carrot never moves back and never runs ahead of the segment's pace: a reported
+        # position that jumps (a GPS glitch) must not drag the setpoint tens of metres away and
+        # make the drone sprint after it
+        dt_s = np.maximum(t_s - self.cmd_along_t_s, 0.0)
+        along = np.clip(along, self.cmd_along_m,
+                        self.cmd_along_m + 1.25 * self.cmd_speed_mps * dt_s + 0.5)
+        along = np.clip(along, 0.0, length)
         self.cmd_along_m = along
+        self.cmd_along_t_s = np.full(self.m, float(t_s))
         st = self.settings
         lead_s = (1.0 - st.feedforward_fraction) / st.vehicle_kp_per_s
         tgt = np.minimum(along + self.cmd_speed_mps * lead_s, length)
@@ -320,6 +329,7 @@ class MissionRunner:
         self.cmd_to_m[i] = to_m
         self.cmd_speed_mps[i] = min(dist / self.tick_s, cap) if dist > 0 else 0.0
         self.cmd_along_m[i] = 0.0
+        self.cmd_along_t_s[i] = t_s
         self.has_cmd[i] = True
 
     def _hold(self, i: int, t_s: float) -> None:

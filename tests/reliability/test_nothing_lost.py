@@ -1,0 +1,136 @@
+"""Nothing lost: a ``gcs-loc sim`` killed with SIGKILL mid-mission leaves a readable tlog, a
+track.csv and summary.json that agree with the last finished tick, and a log ``gcs-loc replay``
+can replay; an output folder that cannot be written is reported before anything takes off."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from gcs_loc.cli import main
+from gcs_loc.link.tlog import read_tlog
+
+from .flights import small_mission
+
+ROOT = Path(__file__).resolve().parents[2]
+GCS_LOC = [sys.executable, "-c", "import sys; from gcs_loc.cli import main; sys.exit(main())"]
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_kill_9_mid_mission_loses_nothing_already_finished(tmp_path: Path) -> None:
+    mpath = small_mission(tmp_path, 300.0)
+    out = tmp_path / "run"
+    proc = subprocess.Popen([*GCS_LOC, "sim", str(mpath), "--out", str(out), "--speedup", "30"],
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    said: list[str] = []
+    try:
+        assert proc.stderr is not None
+        for line in proc.stderr:  # blocking reads of the live view's lines, no polling
+            said.append(line)
+            if line.startswith("tick 4/"):
+                break
+        os.kill(proc.pid, signal.SIGKILL)
+        assert proc.wait(30) == -signal.SIGKILL, "".join(said)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+        if proc.stderr is not None:
+            proc.stderr.close()
+    # the tlog reads up to its last complete record: at most the torn last record is bad
+    recs = list(read_tlog(out / "telemetry.tlog"))
+    bad = [i for i, r in enumerate(recs) if r.bad]
+    assert len(recs) > 500 and bad in ([], [len(recs) - 1])
+    # track.csv and summary.json agree with the last finished tick (the kill may fall between
+    # the row and the summary of one tick)
+    rows = _rows(out / "track.csv")
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "running"
+    assert len(rows) >= 4 and s["ticks"] in (len(rows), len(rows) - 1)
+    assert not (out / "summary.json.tmp").exists() or s["ticks"] >= 1
+    # the killed run's log replays
+    rep = tmp_path / "replay"
+    assert main(["replay", str(out / "telemetry.tlog"), "--mission", str(mpath),
+                 "--out", str(rep), "--quiet"]) == 0
+    replayed = _rows(rep / "track.csv")
+    assert len(replayed) >= len(rows) - 1
+    live = {r["t_s"]: r for r in rows}
+    common = [r for r in replayed if r["t_s"] in live]
+    assert len(common) >= len(rows) - 1
+    for r in common:
+        assert r["est_x_m"] == "" or abs(float(r["est_x_m"]) - float(live[r["t_s"]]["est_x_m"])) < 1e-3
+
+
+def _external_swarm_mission(tmp_path: Path, ports: list[int]) -> Path:
+    path = small_mission(tmp_path, 60.0)
+    d = yaml.safe_load(path.read_text())
+    for v, p in zip(d["vehicles"], ports, strict=True):
+        v["connection"] = f"udpout:127.0.0.1:{p}"
+    path.write_text(yaml.safe_dump(d))
+    return path
+
+
+def _unwritable_outs(tmp_path: Path) -> list[tuple[str, Path]]:
+    a_file = tmp_path / "a_file"
+    a_file.write_text("not a folder")
+    outs = [("a file where the folder should be", a_file / "run"),
+            ("the output folder is a file", a_file),
+            ("a read-only file system", Path("/proc/gcs-loc-reliability-test"))]
+    if os.geteuid() != 0:  # root writes into read-only folders anyway
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o500)
+        outs.append(("a read-only folder", ro / "run"))
+    return outs
+
+
+def test_an_unwritable_out_is_reported_before_take_off(tmp_path: Path, capsys) -> None:
+    from sitl_sim import SwarmConfig, VehicleConfig, start_swarm
+
+    cfg = SwarmConfig(vehicles=[VehicleConfig(sysid=i, start_x_m=60.0 * i) for i in range(1, 6)],
+                      speedup=20.0, base_port=0)
+    with start_swarm(cfg) as swarm:
+        mpath = _external_swarm_mission(tmp_path, list(swarm.ports))
+        for what, out in _unwritable_outs(tmp_path):
+            code = main(["fly", str(mpath), "--out", str(out), "--quiet"])
+            err = capsys.readouterr().err.strip()
+            assert code in (1, 2), what
+            assert err and len(err.splitlines()) == 1 and "Traceback" not in err, (what, err)
+            assert str(out) in err or "output" in err, (what, err)
+            # no drone armed, none even spoken to
+            for i in range(5):
+                assert not swarm.vehicle(i).armed
+                assert swarm.counters(i)["rx_packets"] == 0, (what, swarm.counters(i))
+
+
+@pytest.mark.parametrize("cmd", ["sim", "replay"])
+def test_sim_and_replay_refuse_an_unwritable_out_in_one_sentence(tmp_path, capsys, cmd) -> None:
+    mpath = small_mission(tmp_path, 60.0)
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    arg = str(mpath) if cmd == "sim" else str(ROOT / "missing.tlog")
+    if cmd == "replay":
+        log = tmp_path / "x.tlog"
+        from gcs_loc.link.tlog import TlogWriter
+
+        from .frames import good_frames
+        w = TlogWriter(log)
+        for i, f in enumerate(good_frames([1]) * 10):
+            w.write(f, 1.7e9 + i, 0)
+        w.close()
+        arg = str(log)
+    code = main([cmd, arg, "--out", str(a_file / "run"), "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert code in (1, 2) and len(err.splitlines()) == 1 and "Traceback" not in err, err
