@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 export NUMBA_NUM_THREADS ?= 2
 
-.PHONY: demo test lint unit bench clean
+.PHONY: demo test lint unit bench soak clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -31,6 +31,9 @@ test: lint unit
 
 bench: $(VENV)/.stamp-dev
 	$(BIN)/python -m benchmarks
+
+soak: $(VENV)/.stamp-dev
+	$(BIN)/python -m benchmarks.bench_soak --hours 6
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache
