@@ -52,10 +52,11 @@ from gcs_loc.mission import Mission
 from gcs_loc.planning import SwarmState, check_positions
 from gcs_loc.rss import LogDistanceRssModel
 from gcs_loc.service.metrics import SummaryAccumulator
+from gcs_loc.service.pursuit import PursuitCommander
 from gcs_loc.service.runner import RunnerSettings, warm_up
-from gcs_loc.service.safety import SetpointGuard, closing_pairs
+from gcs_loc.service.safety import SetpointGuard
 
-__all__ = ["LockstepSettings", "PursuitCommander", "LockstepWorld", "fly_lockstep", "model_of"]
+__all__ = ["LockstepSettings", "LockstepWorld", "fly_lockstep", "model_of"]
 
 
 def model_of(mission: Mission) -> LogDistanceRssModel:
@@ -83,75 +84,6 @@ class LockstepSettings:
     physics_dt_s: float = 0.1
     max_speed_mps: float = 12.0
     max_accel_mps2: float = 3.0
-
-
-class PursuitCommander:
-    """The service's setpoint logic: each drone flies its commanded segment by pure pursuit.
-
-    A copy of ``MissionRunner._command`` / ``_carrot`` on arrays (the experiments ask the service
-    to factor it out so that both share one implementation): the setpoint leads the drone along
-    its segment by ``(1 - feedforward_fraction) / kp`` seconds of travel, that share of the
-    segment's speed goes as feed-forward, speeds are capped at ``speed_fraction * vmax``, and
-    drones about to come within the separation (+5 m) of another stop where they are
-    (:func:`gcs_loc.service.safety.closing_pairs`).
-
-    Parameters
-    ----------
-    m : int
-        Number of drones.
-    tick_s, vmax_mps, min_separation_m : float
-    settings : RunnerSettings
-    """
-
-    def __init__(self, m: int, tick_s: float, vmax_mps: float, min_separation_m: float,
-                 settings: RunnerSettings) -> None:
-        self.tick_s = float(tick_s)
-        self.vmax_mps = float(vmax_mps)
-        self.min_separation_m = float(min_separation_m)
-        self.st = settings
-        self.has_cmd = np.zeros(m, dtype=bool)
-        self.from_m = np.zeros((m, 2))
-        self.to_m = np.zeros((m, 2))
-        self.speed_mps = np.zeros(m)
-        self.along_m = np.zeros(m)
-        self.stopped = np.zeros(m, dtype=bool)
-        self.separation_stops = 0
-
-    def command(self, i: int, from_m: NDArray, to_m: NDArray) -> None:
-        """Fly drone ``i`` from ``from_m`` to ``to_m`` (2,) at the pace of a tick."""
-        d = np.asarray(to_m, float) - np.asarray(from_m, float)
-        dist = float(np.hypot(*d))
-        cap = self.st.speed_fraction * self.vmax_mps
-        self.from_m[i] = from_m
-        self.to_m[i] = to_m
-        self.speed_mps[i] = min(dist / self.tick_s, cap) if dist > 0 else 0.0
-        self.along_m[i] = 0.0
-        self.has_cmd[i] = True
-
-    def carrot(self, here_m: NDArray) -> tuple[NDArray, NDArray]:
-        """(M, 2) setpoints and (M, 2) feed-forward velocities for drones at ``here_m`` (M, 2)."""
-        d = self.to_m - self.from_m
-        length = np.hypot(d[:, 0], d[:, 1])
-        unit = d / np.where(length > 0, length, 1.0)[:, None]
-        along = np.sum((here_m - self.from_m) * unit, axis=1)
-        along = np.clip(np.where(np.isfinite(along), along, self.along_m), 0.0, length)
-        self.along_m = along
-        st = self.st
-        lead_s = (1.0 - st.feedforward_fraction) / st.vehicle_kp_per_s
-        tgt = np.minimum(along + self.speed_mps * lead_s, length)
-        pos = self.from_m + unit * tgt[:, None]
-        moving = (length - along) > 0.5
-        vel = np.where(moving[:, None], unit * (st.feedforward_fraction * self.speed_mps)[:, None],
-                       0.0)
-        horizon = 2.0 * st.stream_period_s + lead_s + 1.0
-        stop = closing_pairs(here_m, unit * self.speed_mps[:, None], self.min_separation_m + 5.0,
-                             horizon) & np.all(np.isfinite(here_m), axis=1)
-        if np.any(stop):
-            self.separation_stops += int(np.count_nonzero(stop & ~self.stopped))
-            pos = np.where(stop[:, None], here_m, pos)
-            vel = np.where(stop[:, None], 0.0, vel)
-        self.stopped = stop
-        return pos, vel
 
 
 class LockstepWorld:
@@ -294,8 +226,8 @@ def fly_lockstep(
     grace_steps = _steps(settings.runner.close_grace_s, dt)
     here = world.pos_xy()
     for i in range(m):
-        cmd.command(i, here[i], here[i])
-    world.set_targets(*cmd.carrot(here))
+        cmd.command(i, world.t_s, here[i], here[i])
+    world.set_targets(*cmd.carrot(here, world.t_s))
 
     rows: dict[str, list] = {k: [] for k in (
         "t_s", "err_m", "crlb_rmse_m", "mode", "est_x_m", "est_y_m", "true_x_m", "true_y_m",
@@ -352,20 +284,20 @@ def fly_lockstep(
             if out["result"] is not None:
                 result = out["result"]
                 acc.add_plan_ms(out["plan_ms"])
-                prev = np.where(cmd.has_cmd[:, None], cmd.carrot(here)[0], snap_pos)
+                prev = np.where(cmd.has_cmd[:, None], cmd.carrot(here, world.t_s)[0], snap_pos)
                 step, reasons = guard.vet(prev, result.next_pos_m, alive)
                 if reasons:
                     holds += 1
                 for i in range(m):
-                    cmd.command(i, prev[i], step[i])
+                    cmd.command(i, world.t_s, prev[i], step[i])
             else:
                 holds += 1
-                hold = cmd.carrot(here)[0]
+                hold = cmd.carrot(here, world.t_s)[0]
                 for i in range(m):
-                    cmd.command(i, hold[i], hold[i])
-            world.set_targets(*cmd.carrot(here))
+                    cmd.command(i, world.t_s, hold[i], hold[i])
+            world.set_targets(*cmd.carrot(here, world.t_s))
         elif k % stream_every == 0:
-            world.set_targets(*cmd.carrot(world.pos_xy()))
+            world.set_targets(*cmd.carrot(world.pos_xy(), world.t_s))
 
     figs = acc.figures()
     plan_s = np.array(rows["plan_ms"], dtype=np.float64) / 1e3

@@ -39,7 +39,8 @@ from gcs_loc.service.live import NullView
 from gcs_loc.service.metrics import SummaryAccumulator
 from gcs_loc.service.outputs import RunOutputs, TrackRow
 from gcs_loc.service.preflight import PreflightSettings, run_preflight
-from gcs_loc.service.safety import SetpointGuard, closing_pairs, return_all_to_launch
+from gcs_loc.service.pursuit import PursuitCommander
+from gcs_loc.service.safety import SetpointGuard, return_all_to_launch
 
 __all__ = ["MissionRunner", "RunnerSettings", "RunResult", "model_of", "warm_up", "LAG_LIMIT_S"]
 
@@ -223,17 +224,12 @@ class MissionRunner:
         self.window: deque[tuple[NDArray, NDArray]] = deque(maxlen=mission.predictor.window)
         self.alive = np.zeros(self.m, dtype=bool)
         self.lost_ever: set[int] = set()
-        # commanded segments: from cmd_from_m to cmd_to_m at cmd_speed_mps
-        self.has_cmd = np.zeros(self.m, dtype=bool)
-        self.cmd_from_m = np.zeros((self.m, 2))
-        self.cmd_to_m = np.zeros((self.m, 2))
-        self.cmd_speed_mps = np.zeros(self.m)
-        self.cmd_along_m = np.zeros(self.m)
-        self.cmd_along_t_s = np.zeros(self.m)  # vehicle time of cmd_along_m
+        # commanded segments, flown by pure pursuit (shared with the lockstep experiments)
+        self.pursuit = PursuitCommander(self.m, self.tick_s, self.vmax_mps,
+                                        mission.constraints.min_separation_m, self.settings)
+        self.has_cmd = self.pursuit.has_cmd
         self._last_sent: list[tuple[float, float, float] | None] = [None] * self.m
         self.echo_misses = 0
-        self.separation_stops = 0
-        self._stopped = np.zeros(self.m, dtype=bool)
         self.plans_skipped = 0
         self.setpoints_sent = 0
         self.holds = 0
@@ -278,59 +274,14 @@ class MissionRunner:
         return out
 
     def _carrot(self, t_s: float) -> tuple[NDArray, NDArray]:
-        """(M, 2) setpoints and (M, 2) feed-forward velocities at vehicle time ``t_s``.
-
-        Each drone's setpoint is on its commanded segment, a little ahead of where the drone is
-        (pure pursuit); part of the segment's velocity goes as feed-forward (see
-        :class:`RunnerSettings`). A drone that lags (a slow link, a busy vehicle) is never made
-        to sprint after a setpoint that ran away: its speed stays near the step's.
-        """
-        here = self._here_m(t_s)
-        d = self.cmd_to_m - self.cmd_from_m
-        length = np.hypot(d[:, 0], d[:, 1])
-        unit = d / np.where(length > 0, length, 1.0)[:, None]
-        along = np.sum((here - self.cmd_from_m) * unit, axis=1)
-        along = np.where(np.isfinite(along), along, self.cmd_along_m)
-        # the carrot never moves back and never runs ahead of the segment's pace: a reported
-        # position that jumps (a GPS glitch) must not drag the setpoint tens of metres away and
-        # make the drone sprint after it
-        dt_s = np.maximum(t_s - self.cmd_along_t_s, 0.0)
-        along = np.clip(along, self.cmd_along_m,
-                        self.cmd_along_m + 1.25 * self.cmd_speed_mps * dt_s + 0.5)
-        along = np.clip(along, 0.0, length)
-        self.cmd_along_m = along
-        self.cmd_along_t_s = np.full(self.m, float(t_s))
-        st = self.settings
-        lead_s = (1.0 - st.feedforward_fraction) / st.vehicle_kp_per_s
-        tgt = np.minimum(along + self.cmd_speed_mps * lead_s, length)
-        pos = self.cmd_from_m + unit * tgt[:, None]
-        moving = (length - along) > 0.5
-        vel = np.where(moving[:, None],
-                       unit * (st.feedforward_fraction * self.cmd_speed_mps)[:, None], 0.0)
-        # runtime separation guard: drones about to come too close stop where they are
-        horizon = 2.0 * self.settings.stream_period_s + lead_s + 1.0
-        stop = closing_pairs(here, unit * self.cmd_speed_mps[:, None],
-                             self.mission.constraints.min_separation_m + 5.0,
-                             horizon) & np.all(np.isfinite(here), axis=1)
-        if np.any(stop):
-            self.separation_stops += int(np.count_nonzero(stop & ~self._stopped))
-            pos = np.where(stop[:, None], here, pos)
-            vel = np.where(stop[:, None], 0.0, vel)
-        self._stopped = stop
-        return pos, vel
+        """(M, 2) setpoints and (M, 2) feed-forward velocities at vehicle time ``t_s``
+        (:class:`PursuitCommander`, from where the drones are now)."""
+        return self.pursuit.carrot(self._here_m(t_s), t_s)
 
     def _command(self, i: int, t_s: float, from_m: NDArray, to_m: NDArray) -> None:
         """Fly drone ``i`` along the segment ``from_m → to_m`` at the pace of a tick (never
         faster than ``speed_fraction · vmax``)."""
-        d = np.asarray(to_m, float) - np.asarray(from_m, float)
-        dist = float(np.hypot(*d))
-        cap = self.settings.speed_fraction * self.vmax_mps
-        self.cmd_from_m[i] = from_m
-        self.cmd_to_m[i] = to_m
-        self.cmd_speed_mps[i] = min(dist / self.tick_s, cap) if dist > 0 else 0.0
-        self.cmd_along_m[i] = 0.0
-        self.cmd_along_t_s[i] = t_s
-        self.has_cmd[i] = True
+        self.pursuit.command(i, t_s, from_m, to_m)
 
     def _hold(self, i: int, t_s: float) -> None:
         here = self._carrot(t_s)[0][i] if self.has_cmd[i] else self._reported_xy(i)
