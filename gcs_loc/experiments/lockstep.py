@@ -50,19 +50,12 @@ from gcs_loc.estimation import (
 from gcs_loc.geo import LocalFrame
 from gcs_loc.mission import Mission
 from gcs_loc.planning import SwarmState, check_positions
-from gcs_loc.rss import LogDistanceRssModel
 from gcs_loc.service.metrics import SummaryAccumulator
 from gcs_loc.service.pursuit import PursuitCommander
-from gcs_loc.service.runner import RunnerSettings, warm_up
+from gcs_loc.service.runner import RunnerSettings, model_of, warm_up
 from gcs_loc.service.safety import SetpointGuard
 
-__all__ = ["LockstepSettings", "LockstepWorld", "fly_lockstep", "model_of"]
-
-
-def model_of(mission: Mission) -> LogDistanceRssModel:
-    """The mission's path-loss model (p0 is the guess when it is ``unknown``), as the service."""
-    em = mission.emitter
-    return LogDistanceRssModel(em.p0_for_model_dbm, em.gamma, em.alpha, em.sigma0_db)
+__all__ = ["LockstepSettings", "LockstepWorld", "fly_lockstep"]
 
 
 @dataclass(frozen=True)

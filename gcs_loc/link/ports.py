@@ -87,6 +87,17 @@ def _split_host_port(rest: str, connection: str) -> Address:
     return (host or "0.0.0.0", int(port))
 
 
+def _recv_datagram(sock: socket.socket) -> tuple[bytes, Address] | None:
+    """One datagram from a non-blocking UDP socket; None when nothing is ready (soft errors)."""
+    try:
+        data, addr = sock.recvfrom(UDP_MAX_PACKET_LEN)
+    except OSError as exc:
+        if exc.errno in _SOFT_ERRNOS:
+            return None
+        raise
+    return data, addr
+
+
 class UdpInPort(Port):
     """A bound UDP socket that answers every peer it has heard from."""
 
@@ -111,15 +122,10 @@ class UdpInPort(Port):
         return self._sock.fileno()
 
     def read(self) -> tuple[bytes, Address | None] | None:
-        try:
-            data, addr = self._sock.recvfrom(UDP_MAX_PACKET_LEN)
-        except OSError as exc:
-            if exc.errno in _SOFT_ERRNOS:
-                return None
-            raise
-        if addr not in self._peers:
-            self._peers.append(addr)
-        return data, addr
+        got = _recv_datagram(self._sock)
+        if got is not None and got[1] not in self._peers:
+            self._peers.append(got[1])
+        return got
 
     def write(self, buf: bytes, address: Address | None = None) -> None:
         targets = [address] if address is not None else list(self._peers)
@@ -151,13 +157,7 @@ class UdpOutPort(Port):
         return self._sock.fileno()
 
     def read(self) -> tuple[bytes, Address | None] | None:
-        try:
-            data, addr = self._sock.recvfrom(UDP_MAX_PACKET_LEN)
-        except OSError as exc:
-            if exc.errno in _SOFT_ERRNOS:
-                return None
-            raise
-        return data, addr
+        return _recv_datagram(self._sock)
 
     def write(self, buf: bytes, address: Address | None = None) -> None:
         try:

@@ -121,8 +121,9 @@ class TimePeriodHpsoOptimizer(SwarmOptimizer):
         evals = x.shape[0]
         labels = cluster_groups(x, self.groups)
         n_groups = int(labels.max()) + 1
-        mid = pbest_x[group_best(pbest_f, labels, n_groups)].copy()  # (G, D)
-        mid_f = pbest_f[group_best(pbest_f, labels, n_groups)].copy()
+        best = group_best(pbest_f, labels, n_groups)
+        mid = pbest_x[best].copy()  # (G, D)
+        mid_f = pbest_f[best].copy()
         high = mid[int(np.argmin(mid_f))].copy()
         history = [float(pbest_f.min())]
         for t in range(self.iterations):
