@@ -31,6 +31,7 @@ from gcs_loc.link.base import (
     GCS_SYSID,
     MAV_AUTOPILOT_INVALID,
     MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_DO_CHANGE_SPEED,
     MAV_CMD_DO_SET_MODE,
     MAV_CMD_NAV_LAND,
     MAV_CMD_NAV_RETURN_TO_LAUNCH,
@@ -493,6 +494,13 @@ class LinkHub:
     def land(self, sysid: int) -> None:
         """Land here (MAV_CMD_NAV_LAND)."""
         self.command_long(sysid, MAV_CMD_NAV_LAND)
+
+    def set_speed_limit(self, sysid: int, speed_mps: float) -> None:
+        """Cap the autopilot's horizontal speed (MAV_CMD_DO_CHANGE_SPEED: param1 = 1 ground
+        speed, param2 = m/s, param3 = -1 throttle unchanged). ArduCopter applies it to its
+        position controller in GUIDED, so no setpoint, however far (a GPS glitch moves the
+        vehicle's own estimate), is flown faster than this."""
+        self.command_long(sysid, MAV_CMD_DO_CHANGE_SPEED, (1, float(speed_mps), -1))
 
     def set_message_interval(self, sysid: int, message_id: int, rate_hz: float) -> None:
         """Ask for ``message_id`` at ``rate_hz`` (MAV_CMD_SET_MESSAGE_INTERVAL)."""

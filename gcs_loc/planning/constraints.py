@@ -27,6 +27,8 @@ __all__ = [
     "motion_step",
     "rollout",
     "separation_violation",
+    "path_separation_violation",
+    "pair_path_min_distance",
     "comm_violation",
     "obstacle_violation",
     "geofence_violation",
@@ -229,6 +231,62 @@ def separation_violation(pos_m: NDArray, min_sep_m: float, fixed_m: NDArray | No
     return out
 
 
+def pair_path_min_distance(prev_m: NDArray, next_m: NDArray) -> NDArray[np.float64]:
+    """Closest approach of every pair of drones flying straight, in step, from ``prev_m`` to
+    ``next_m`` over the same time.
+
+    With ``r(s) = r0 + s·(r1 − r0)``, ``r0``/``r1`` the pair's offsets at the start and end,
+    the minimum over ``s ∈ [0, 1]`` is at ``s* = clip(−r0·dr / |dr|², 0, 1)``.
+
+    Parameters
+    ----------
+    prev_m, next_m : ndarray, shape (..., M, 2)
+
+    Returns
+    -------
+    ndarray, shape (..., M, M)
+        Symmetric, zero diagonal, metres.
+    """
+    r0 = prev_m[..., :, None, :] - prev_m[..., None, :, :]
+    dr = (next_m[..., :, None, :] - next_m[..., None, :, :]) - r0
+    den = np.sum(dr * dr, axis=-1)
+    s = np.clip(-np.sum(r0 * dr, axis=-1) / np.where(den > 0, den, 1.0), 0.0, 1.0)
+    closest = r0 + s[..., None] * dr
+    return np.sqrt(np.sum(closest * closest, axis=-1))
+
+
+def path_separation_violation(
+    prev_m: NDArray, next_m: NDArray, min_sep_m: float, fixed_m: NDArray | None = None
+) -> NDArray:
+    """Σ over pairs of ``max(0, min_sep − closest approach)`` along one step (continuous time).
+
+    Parameters
+    ----------
+    prev_m, next_m : ndarray, shape (..., M, 2)
+        Positions at the start and the end of the step.
+    fixed_m : ndarray, shape (L, 2), optional
+        Lost drones (they hold): distance from each moving drone's segment to each point.
+
+    Returns
+    -------
+    ndarray, shape (...)
+        Metres; ≥ :func:`separation_violation` at ``next_m`` (the end is on the path).
+    """
+    m = next_m.shape[-2]
+    iu = np.triu_indices(m, 1)
+    d = pair_path_min_distance(prev_m, next_m)[..., iu[0], iu[1]]
+    out = np.sum(np.maximum(min_sep_m - d, 0.0), axis=-1)
+    if fixed_m is not None and len(fixed_m):
+        a = prev_m[..., :, None, :]
+        ab = next_m[..., :, None, :] - a
+        den = np.sum(ab * ab, axis=-1)
+        t = np.clip(np.sum((fixed_m - a) * ab, axis=-1) / np.where(den > 0, den, 1.0), 0.0, 1.0)
+        r = fixed_m - a - t[..., None] * ab
+        dist = np.sqrt(np.sum(r * r, axis=-1))
+        out = out + np.sum(np.maximum(min_sep_m - dist, 0.0), axis=(-1, -2))
+    return out
+
+
 def _mst_max_edge(dist: NDArray) -> NDArray:
     """Longest edge of the minimum spanning tree (Prim), batched: dist (..., M, M) -> (...)."""
     m = dist.shape[-1]
@@ -340,7 +398,7 @@ def standoff_violation(pos_m: NDArray, target_m: NDArray, standoff_m: float) -> 
 
 # -- the service's pre-send check ---------------------------------------------------------------
 def check_positions(prev_pos_m: ArrayLike, next_pos_m: ArrayLike, constraints, alive: ArrayLike) -> list[str]:
-    """Check a step before it is sent: geofence, obstacles (along the segment) and separation.
+    """Check a step before it is sent: geofence, obstacles and separation (along the segments).
 
     Parameters
     ----------
@@ -348,7 +406,8 @@ def check_positions(prev_pos_m: ArrayLike, next_pos_m: ArrayLike, constraints, a
         Positions now and commanded for the end of the tick, local metres.
     constraints : gcs_loc.mission.Constraints or ConstraintArrays
     alive : array_like of bool, shape (M,)
-        Lost drones are checked as fixed obstacles at ``next_pos_m`` (separation only).
+        Lost drones hold at ``prev_pos_m``: the separation is checked along every live
+        drone's straight segment (continuous time, the pair flying in step) against them too.
 
     Returns
     -------
@@ -379,11 +438,13 @@ def check_positions(prev_pos_m: ArrayLike, next_pos_m: ArrayLike, constraints, a
                     f"drone {i}: passes {d:.1f} m from the obstacle at ({o[0]:.0f}, {o[1]:.0f}) m, "
                     f"closer than {o[2]:.1f} m"
                 )
-    d = _pairwise(nxt)
+    # separation along the step (a lost drone holds at its position)
+    d = pair_path_min_distance(prev, np.where(live[:, None], nxt, prev))
     for i in range(len(nxt)):
         for j in range(i + 1, len(nxt)):
             if (live[i] or live[j]) and d[i, j] < c.min_separation_m - TOL_M:
                 out.append(
-                    f"drones {i} and {j}: {d[i, j]:.1f} m apart, closer than {c.min_separation_m:.1f} m"
+                    f"the paths of drones {i} and {j} pass {d[i, j]:.1f} m apart "
+                    f"(minimum {c.min_separation_m:.1f} m)"
                 )
     return out

@@ -14,8 +14,10 @@ with ``p_h`` the drone positions at the end of step h (rolled forward from the c
 - with a single live drone the FIM has rank one and the CRLB is infinite everywhere, so
   ``f = 1 / (n · tr J)`` (the inverse total information) is used instead — documented degenerate
   mode, it drives the drone towards the informative range;
-- ``viol_h`` is the sum, in metres, of the separation, communication, geofence, standoff and
-  obstacle (along the segment from step h−1 to h) violations, weighted by ``W`` (m² per m).
+- ``viol_h`` is the sum, in metres, of the separation and obstacle violations along the step
+  from h−1 to h (continuous time: the drones' closest approach while they fly their straight
+  segments in step, as the service's setpoint guard checks), and the communication, geofence
+  and standoff violations at step h, weighted by ``W`` (m² per m).
 
 Two implementations of the contract ``cost(candidates (P, M, H, 2), samples (H, K, 2)) -> (P,)``:
 :class:`CrlbReferenceCost` (float64, loops, the RSS core's ``a_criterion``: obviously correct)
@@ -39,8 +41,8 @@ from gcs_loc.planning.constraints import (
     comm_violation,
     geofence_violation,
     obstacle_violation,
+    path_separation_violation,
     rollout,
-    separation_violation,
     standoff_violation,
 )
 from gcs_loc.rss import LogDistanceRssModel
@@ -156,7 +158,8 @@ class CrlbReferenceCost(_CostBase):
                     f = 1.0 / (sp.n_per_tick * np.trace(j, axis1=-2, axis2=-1))
                 f = np.minimum(np.nan_to_num(f, nan=CAP_M2, posinf=CAP_M2), CAP_M2)
                 viol = (
-                    separation_violation(pos[p, :, h], c.min_separation_m, self.fixed_m)
+                    path_separation_violation(prev, pos[p, :, h], c.min_separation_m,
+                                              self.fixed_m)
                     + comm_violation(pos[p, :, h], c.comm_range_m, c.comm_connected)
                     + np.sum(geofence_violation(pos[p, :, h], c.fence_m))
                     + standoff_violation(pos[p, :, h], s[h].mean(axis=0), c.standoff_m)
@@ -308,23 +311,40 @@ def _violations(pos, h, pos0, fixed, obstacles, fence, tmean, cpar, connected, s
         if standoff > 0.0:
             d = math.sqrt((xi - tmean[h, 0]) ** 2 + (yi - tmean[h, 1]) ** 2)
             total += max(standoff - d, 0.0)
-        for j in range(fixed.shape[0]):
-            d = math.sqrt((xi - fixed[j, 0]) ** 2 + (yi - fixed[j, 1]) ** 2)
+        for j in range(fixed.shape[0]):  # a lost drone holds: distance to its point
+            d = _seg_dist(px, py, xi, yi, fixed[j, 0], fixed[j, 1])
             total += max(minsep - d, 0.0)
     if m < 2:
         return total
-    # separation: pairs once each; square roots only for a drone with a pair too close
+    # separation along the step (continuous time): each pair moves in step along straight
+    # segments from the previous positions; its closest approach r0 + s·dr, s in [0, 1], must
+    # keep the minimum separation — as the service's setpoint guard checks. Branch-free over
+    # contiguous copies; square roots only for a pair too close.
+    pxs = scratch[5]
+    pys = scratch[6]
+    for i in range(m):
+        if h == 0:
+            pxs[i] = pos0[i, 0]
+            pys[i] = pos0[i, 1]
+        else:
+            pxs[i] = pos[i, h - 1, 0]
+            pys[i] = pos[i, h - 1, 1]
     minsep2 = minsep * minsep
     for i in range(m - 1):
-        xi, yi = xs[i], ys[i]
-        close = 0.0
-        for j in range(i + 1, m):  # branch-free over contiguous copies: vectorises
-            close += max(minsep2 - ((xi - xs[j]) ** 2 + (yi - ys[j]) ** 2), 0.0)
-        if close > 0.0:
-            for j in range(i + 1, m):
-                d2 = (xi - xs[j]) ** 2 + (yi - ys[j]) ** 2
-                if d2 < minsep2:
-                    total += minsep - math.sqrt(d2)
+        xi, yi, qx, qy = xs[i], ys[i], pxs[i], pys[i]
+        for j in range(i + 1, m):
+            r0x = qx - pxs[j]
+            r0y = qy - pys[j]
+            drx = (xi - xs[j]) - r0x
+            dry = (yi - ys[j]) - r0y
+            den = drx * drx + dry * dry
+            t = -(r0x * drx + r0y * dry) / max(den, 1e-12)
+            t = min(max(t, 0.0), 1.0)
+            cx = r0x + t * drx
+            cy = r0y + t * dry
+            d2 = cx * cx + cy * cy
+            if d2 < minsep2:
+                total += minsep - math.sqrt(d2)
     if (xmax - xmin) ** 2 + (ymax - ymin) ** 2 <= comm * comm:
         return total  # every pair within range: both communication modes hold
     if not connected:
@@ -614,7 +634,7 @@ class CrlbNumbaCost(_CostBase):
             p, m, h, _ = shape
             self._work = (shape, self._k, (
                 np.empty((p, m, h, 2)), np.empty((p, m, h, 2), dtype=self._dtype),
-                np.empty((p, 5, m)), np.empty((p, 11, self._k), dtype=self._dtype),
+                np.empty((p, 7, m)), np.empty((p, 11, self._k), dtype=self._dtype),
             ))  # fmt: skip
         return self._work[2]
 

@@ -25,8 +25,8 @@ from gcs_loc.planning.constraints import (
     geofence_violation,
     motion_violations,
     obstacle_violation,
+    path_separation_violation,
     rollout,
-    separation_violation,
     standoff_violation,
 )
 from gcs_loc.planning.cost import CostSpec, CrlbNumbaCost, CrlbReferenceCost, check_samples
@@ -163,7 +163,8 @@ class MpcSwarmPlanner(SwarmPlanner):
         alive = state.alive
         pos0 = state.pos_m[alive]
         return (
-            separation_violation(pos1, c.min_separation_m, state.pos_m[~alive])
+            path_separation_violation(np.broadcast_to(pos0, pos1.shape), pos1,
+                                      c.min_separation_m, state.pos_m[~alive])
             + comm_violation(pos1, c.comm_range_m, c.comm_connected)
             + np.sum(geofence_violation(pos1, c.fence_m), axis=-1)
             + np.sum(obstacle_violation(pos0[None], pos1, c.obstacles_m), axis=-1)

@@ -26,6 +26,8 @@ __all__ = ["Fix", "locate"]
 
 GRID_N = 61
 N_STARTS = 6
+#: samples are grouped for the start grid in cells of this fraction of its spacing
+GROUP_CELL_OF_GRID = 0.25
 
 
 @dataclass(frozen=True)
@@ -63,16 +65,50 @@ class Fix:
         return float(np.sqrt(tr)) if np.isfinite(tr) else float("inf")
 
 
-def _profile_p0(model: LogDistanceRssModel, rss: NDArray, d: NDArray) -> NDArray:
-    """Closed-form ML p0 given ranges d (..., N): weighted mean of r + 10γ log10 d."""
-    w = 1.0 / model.var_db2(d)
-    return np.sum(w * (rss + 10.0 * model.gamma * np.log10(d)), axis=-1) / np.sum(w, axis=-1)
-
-
 def _nll(model: LogDistanceRssModel, rss: NDArray, d: NDArray, p0: NDArray | float) -> NDArray:
     mu = np.asarray(p0)[..., None] - 10.0 * model.gamma * np.log10(d)
     var = model.var_db2(d)
     return 0.5 * np.sum((rss - mu) ** 2 / var + np.log(var), axis=-1)
+
+
+def _grid_nll(
+    model: LogDistanceRssModel, rss: NDArray, uav: NDArray, grid: NDArray, unknown_p0: bool,
+    cell_m: float,
+) -> tuple[NDArray, NDArray]:
+    """NLL (G,) and (profiled) p0 (G,) on the start grid, from samples grouped by position.
+
+    Samples whose drone positions fall in one cell of ``cell_m`` (a fraction of the grid
+    spacing) share the distance of the group's mean position, and the sums over a group reduce
+    exactly to its count ``n``, mean ``r̄`` and scatter ``S = Σ (r − r̄)²``:
+
+        Σ_group (r − μ)² / v + ln v  =  (S + n (r̄ − μ)²) / v + n ln v,
+        p0_profile = Σ_g n_g w_g (r̄_g + κ' log10 d_g) / Σ_g n_g w_g,   w = 1 / v(d).
+
+    So the grid costs O(G × groups) instead of O(G × N): a drone hovering for a 120 s tick at
+    1 Hz is one group, not 120 (10 drones: 1,200 samples → ~10–100 groups). Only the grid uses
+    the grouping; the refinement runs on every sample.
+    """
+    q = np.floor(uav / max(cell_m, 1e-6)).astype(np.int64)
+    _, inv, n = np.unique(q, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.reshape(-1)
+    g = n.size
+    nf = n.astype(np.float64)
+    pos = np.zeros((g, uav.shape[1]))
+    np.add.at(pos, inv, uav)
+    pos /= nf[:, None]
+    rbar = np.bincount(inv, weights=rss, minlength=g) / nf
+    scatter = np.bincount(inv, weights=(rss - rbar[inv]) ** 2, minlength=g)
+    d, _ = slant_geometry(pos[None], grid)  # (G, groups)
+    var = model.var_db2(d)
+    loss = 10.0 * model.gamma * np.log10(d)
+    if unknown_p0:
+        w = nf / var
+        p0 = np.sum(w * (rbar + loss), axis=-1) / np.sum(w, axis=-1)
+    else:
+        p0 = np.full(len(grid), model.p0_dbm)
+    mu = p0[:, None] - loss
+    nll = 0.5 * np.sum((scatter + nf * (rbar - mu) ** 2) / var + nf * np.log(var), axis=-1)
+    return nll, p0
 
 
 def locate(
@@ -143,9 +179,8 @@ def locate(
     grid = centre + np.stack([gx.ravel(), gy.ravel()], axis=-1)  # (G, 2)
     if rng is not None:
         grid = grid + rng.uniform(-0.5, 0.5, grid.shape) * (axis[1] - axis[0])
-    d_grid, _ = slant_geometry(uav[None], grid)  # (G, N)
-    p0_grid = _profile_p0(model, rss, d_grid) if unknown_p0 else np.full(len(grid), model.p0_dbm)
-    nll_grid = _nll(model, rss, d_grid, p0_grid)
+    nll_grid, p0_grid = _grid_nll(model, rss, uav, grid, unknown_p0,
+                                  cell_m=(axis[1] - axis[0]) * GROUP_CELL_OF_GRID)
     # starts: the best grid-local minima (each no worse than its 8 neighbours), so that a narrow
     # valley next to a broad one still gets its own start
     field_ = nll_grid.reshape(GRID_N, GRID_N)

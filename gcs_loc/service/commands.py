@@ -141,6 +141,7 @@ def sim_mission(
     view: Any = None,
     settings: RunnerSettings = RunnerSettings(),
     faults: dict[int, Any] | None = None,
+    start_swarm: Callable[[Any], Any] | None = None,
 ) -> RunResult:
     """Start the built-in SITL swarm on free loopback ports and fly ``mission`` against it.
 
@@ -148,8 +149,20 @@ def sim_mission(
     ----------
     faults : dict, optional
         ``sysid -> sitl_sim.FaultConfig`` injected into those vehicles (tests, experiments).
+    start_swarm : callable, optional
+        ``start_swarm(SwarmConfig)`` → context manager yielding an object with ``ports`` and
+        ``emitter_truth(t_s)``. Default :func:`sitl_sim.start_swarm_process` (the swarm in its
+        own process); a test that needs the swarm's internals passes
+        :func:`sitl_sim.start_swarm` (same process).
     """
-    from sitl_sim import RfConfig, Scenario, SitlError, SwarmConfig, VehicleConfig, start_swarm
+    from sitl_sim import (
+        RfConfig,
+        Scenario,
+        SitlError,
+        SwarmConfig,
+        VehicleConfig,
+        start_swarm_process,
+    )
 
     em = mission.emitter
     stages = build_stages(mission)  # before the swarm's clock starts running
@@ -175,7 +188,9 @@ def sim_mission(
         )
     except SitlError as exc:
         raise InputError(f"the mission cannot be simulated: {exc}") from exc
-    with start_swarm(cfg) as swarm:
+    # the swarm in its own process, as a real SITL: sharing this one's GIL, at high speedups it
+    # and the station starve each other (docs/sitl.md, "In a child process")
+    with (start_swarm or start_swarm_process)(cfg) as swarm:
         vehicles = [
             v.model_copy(update={"connection": f"udpout:127.0.0.1:{port}"})
             for v, port in zip(mission.vehicles, swarm.ports, strict=True)

@@ -1,4 +1,5 @@
-"""Pre-flight: every drone heard and positioned, GUIDED, armed, at altitude, at its start.
+"""Pre-flight: every drone heard and positioned, GUIDED, speed-capped at the mission's vmax,
+armed, at altitude, at its start.
 
 Each step is confirmed twice, by ``COMMAND_ACK`` (inside the hub) and by telemetry (mode in the
 heartbeat, armed flag, altitude reached, start position reached). All waits are on vehicle time.
@@ -12,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from gcs_loc.errors import VehicleTimeout
+from gcs_loc.errors import CommandRejected, VehicleTimeout
 from gcs_loc.geo import LocalFrame
 from gcs_loc.mission import Mission
 from gcs_loc.service.clock import VehicleClock
@@ -115,6 +116,16 @@ def run_preflight(
     for v in vehicles:
         hub.set_mode(v.sysid, COPTER_GUIDED)
     say("all drones in GUIDED")
+    vmax = float(mission.constraints.vmax_mps)
+    refused = []
+    for v in vehicles:
+        try:
+            hub.set_speed_limit(v.sysid, vmax)
+        except CommandRejected:
+            refused.append(v.id)
+    if refused:  # the setpoints are paced at vmax anyway; the autopilot's cap is a second guard
+        say(f"{', '.join(refused)} refused the speed limit of {vmax:g} m/s "
+            "(MAV_CMD_DO_CHANGE_SPEED): relying on the setpoints' pacing alone")
     climbing = []
     for v in vehicles:
         st = hub.state(v.sysid)

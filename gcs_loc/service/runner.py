@@ -235,6 +235,7 @@ class MissionRunner:
         self.holds = 0
         self.ticks_done = 0
         self.t_mission_start_s = math.nan
+        self._t_catch = math.nan  # start of the oldest tick not yet cut (NaN: no RSS yet)
         self.last_track: Any = None
         self.status = "running"
         self.error: str | None = None
@@ -478,20 +479,48 @@ class MissionRunner:
         fut = self._executor.submit(self._job, batch, state, hold, plan)
         return _Pending(t_end, batch, state, fut)
 
+    def _catch_up(self, upto_s: float | None) -> None:
+        """Estimate (no rows) the ticks since the first RSS arrived, so that the track starts
+        from the same data a replay of the log starts from.
+
+        During the pre-flight (``upto_s`` None) a tick is cut once it is closed by the same rule
+        as a mission tick (every live drone's clock past its end + grace, or LAG_LIMIT_S more):
+        the worker, idle then, keeps up with them as they end, instead of facing a backlog of
+        every pre-flight tick at the mission's start (at 300x with 10 drones the pre-flight
+        spans hours of vehicle time, and that backlog made the first mission ticks start more
+        than a tick late, unplanned). At the mission's start (``upto_s``) the rest up to it.
+        """
+        tick = self.tick_s
+        if math.isnan(self._t_catch):
+            first = self.ingest.earliest_rss_time_s()
+            if not math.isfinite(first):
+                return
+            self._t_catch = math.floor(first / tick) * tick
+        while True:
+            if upto_s is not None:
+                if self._t_catch >= upto_s:
+                    return
+            else:
+                t_close = self._t_catch + tick + self.settings.close_grace_s
+                now = self.clock.now_s()
+                if now < t_close or (self._lagging(t_close) and now < t_close + LAG_LIMIT_S):
+                    return
+            batch = self._cut(self._t_catch, self._t_catch + tick, False)
+            self._executor.submit(self._estimate_only, batch)
+            self._t_catch += tick
+
+    def _pump_preflight(self) -> None:
+        self._pump()
+        self._catch_up(None)
+
     def _mission_loop(self) -> None:
         tick = self.tick_s
         t_now = self.clock.now_s()
         self.t_mission_start_s = t_now
         for i in range(self.m):
             self._hold(i, t_now)
-        first_data = min(self.ingest.earliest_rss_time_s(), t_now)
         t_start = math.floor(t_now / tick) * tick
-        # catch up on the ticks since the link opened (no rows): the track then starts from the
-        # same data a replay of the log starts from
-        t_catch = math.floor(first_data / tick) * tick if math.isfinite(first_data) else t_start
-        while t_catch < t_start:
-            self._executor.submit(self._estimate_only, self._cut(t_catch, t_catch + tick, False))
-            t_catch += tick
+        self._catch_up(t_start)
         pending: _Pending | None = None
         n = self.mission.ticks
         for k in range(n):
@@ -556,8 +585,8 @@ class MissionRunner:
         if not self.warmed:
             self._executor.submit(self._warm_up)
         try:
-            run_preflight(self.hub, self.mission, self.clock, self._pump, self.view.say,
-                          self.settings.preflight)
+            run_preflight(self.hub, self.mission, self.clock, self._pump_preflight,
+                          self.view.say, self.settings.preflight)
             self._pump()
             self._mission_loop()
             status = "completed"

@@ -10,51 +10,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from gcs_loc.errors import GcsLocError
 from gcs_loc.mission import Constraints
+from gcs_loc.planning.constraints import pair_path_min_distance
 
-__all__ = ["SetpointGuard", "return_all_to_launch", "path_conflicts", "closing_pairs"]
-
-
-def _pair_min_distance(prev: NDArray, nxt: NDArray) -> NDArray[np.float64]:
-    """(M, M) smallest distance between drones i and j moving in step along straight lines
-    from ``prev`` to ``nxt`` (both (M, 2)) over the same time."""
-    r0 = prev[:, None, :] - prev[None, :, :]
-    r1 = nxt[:, None, :] - nxt[None, :, :]
-    dr = r1 - r0
-    den = np.sum(dr * dr, axis=-1)
-    s = np.clip(-np.sum(r0 * dr, axis=-1) / np.where(den > 0, den, 1.0), 0.0, 1.0)
-    closest = r0 + s[..., None] * dr
-    return np.linalg.norm(closest, axis=-1)
-
-
-def path_conflicts(
-    prev_m: ArrayLike, next_m: ArrayLike, alive: ArrayLike, min_separation_m: float
-) -> list[str]:
-    """Pairs of drones whose straight, simultaneous paths of one step pass closer than the
-    minimum separation (lost drones hold: their path is a point).
-
-    Parameters
-    ----------
-    prev_m, next_m : array_like, shape (M, 2)
-    alive : array_like of bool, shape (M,)
-    min_separation_m : float
-
-    Returns
-    -------
-    list of str
-        One sentence per conflicting pair.
-    """
-    prev = np.asarray(prev_m, dtype=np.float64)
-    nxt = np.where(np.asarray(alive, bool)[:, None], np.asarray(next_m, dtype=np.float64), prev)
-    if prev.shape[0] < 2 or min_separation_m <= 0:
-        return []
-    d = _pair_min_distance(prev, nxt)
-    iu = np.triu_indices(prev.shape[0], 1)
-    bad = np.flatnonzero(d[iu] < min_separation_m)
-    return [
-        f"the paths of drones {iu[0][k] + 1} and {iu[1][k] + 1} pass {d[iu][k]:.0f} m apart "
-        f"(minimum {min_separation_m:.0f} m)"
-        for k in bad
-    ]
+__all__ = ["SetpointGuard", "return_all_to_launch", "closing_pairs"]
 
 
 def closing_pairs(
@@ -66,7 +24,7 @@ def closing_pairs(
     v = np.asarray(vel_mps, dtype=np.float64)
     known = np.all(np.isfinite(p), axis=1)
     p = np.where(known[:, None], p, 0.0)
-    d_min = _pair_min_distance(p, p + v * horizon_s)
+    d_min = pair_path_min_distance(p, p + v * horizon_s)
     rel_v = v[:, None] - v[None, :]
     closing = np.sum((p[:, None] - p[None, :]) * rel_v, axis=-1) < 0
     pair = (d_min < min_separation_m) & closing & known[:, None] & known[None, :]
@@ -114,7 +72,6 @@ class SetpointGuard:
             self.refused += 1
             return prev.copy(), ["the plan's next positions are not finite"]
         reasons = list(self._check(prev, nxt, self.constraints, alive_b))
-        reasons += path_conflicts(prev, nxt, alive_b, self.constraints.min_separation_m)
         if reasons:
             self.refused += 1
             return prev.copy(), reasons

@@ -19,6 +19,8 @@ from gcs_loc.planning.constraints import (
     motion_step,
     motion_violations,
     obstacle_violation,
+    pair_path_min_distance,
+    path_separation_violation,
     rollout,
     separation_violation,
 )
@@ -101,6 +103,31 @@ def test_separation_counts_fixed_drones():
     pos = np.array([[0.0, 0.0], [100.0, 0.0]])
     assert separation_violation(pos, 30.0) == 0.0
     assert separation_violation(pos, 30.0, np.array([[10.0, 0.0]])) == pytest.approx(20.0)
+
+
+def test_path_separation_matches_dense_time_sampling():
+    """Closed-form closest approach vs the pair's distance sampled at 5,001 instants."""
+    rng = np.random.default_rng(7)
+    prev = rng.uniform(-100.0, 100.0, (60, 4, 2))
+    nxt = prev + rng.uniform(-150.0, 150.0, (60, 4, 2))
+    nxt[:5] = prev[:5]  # no motion: the distance is constant
+    d = pair_path_min_distance(prev, nxt)
+    s = np.linspace(0.0, 1.0, 5001)[:, None, None, None]
+    path = prev + s * (nxt - prev)  # (S, B, M, 2)
+    dense = np.linalg.norm(path[..., :, None, :] - path[..., None, :, :], axis=-1).min(0)
+    assert np.allclose(d, dense, atol=0.1)  # sampling resolution: ≤ 420 m / 5,000 steps
+    assert np.all(d <= np.linalg.norm(nxt[:, :, None] - nxt[:, None], axis=-1) + 1e-9)
+    # the violation: sum over pairs, never below the end-point measure, fixed drones included
+    fixed = np.array([[0.0, 0.0]])
+    v = path_separation_violation(prev, nxt, 60.0, fixed)
+    iu = np.triu_indices(4, 1)
+    a, ab = prev[:, :, None, :], (nxt - prev)[:, :, None, :]
+    t = np.clip(np.sum((fixed - a) * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-300), 0, 1)
+    dfix = np.linalg.norm(fixed - a - t[..., None] * ab, axis=-1)
+    want = (np.maximum(60.0 - dense[:, iu[0], iu[1]], 0).sum(-1)
+            + np.maximum(60.0 - dfix, 0).sum((-1, -2)))
+    assert np.allclose(v, want, atol=0.6)
+    assert np.all(v >= separation_violation(nxt, 60.0, fixed) - 1e-9)
 
 
 def test_check_positions_reports_each_violation():

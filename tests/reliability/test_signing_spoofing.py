@@ -84,7 +84,7 @@ class KeylessAttacker:
 
 
 def test_signed_mission_is_flown_while_a_keyless_attacker_floods_the_vehicles(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+        tmp_path: Path) -> None:
     import sitl_sim
 
     key_file = tmp_path / "mission.key"
@@ -100,9 +100,9 @@ def test_signed_mission_is_flown_while_a_keyless_attacker_floods_the_vehicles(
             yield swarm
             seen["counters"] = [swarm.counters(i) for i in range(len(swarm.ports))]
 
-    monkeypatch.setattr(sitl_sim, "start_swarm", start_with_attacker)
     out = tmp_path / "run"
-    result = sim_mission(mission, out, speedup=30.0, view=NullView())
+    result = sim_mission(mission, out, speedup=30.0, view=NullView(),
+                         start_swarm=start_with_attacker)
     s = result.summary
     assert result.status == "completed", s.get("error")
     assert s["ticks"] == mission.ticks and s["vehicles_lost"] == 0

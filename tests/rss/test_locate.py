@@ -98,3 +98,31 @@ def test_randomised_start_is_reproducible():
     a = locate(rss, UAV, MODEL, rng=np.random.default_rng(9))
     b = locate(rss, UAV, MODEL, rng=np.random.default_rng(9))
     np.testing.assert_array_equal(a.pos_m, b.pos_m)
+
+
+@pytest.mark.parametrize("unknown_p0", [False, True], ids=["known-p0", "unknown-p0"])
+def test_grouped_start_grid_is_the_per_sample_likelihood(unknown_p0):
+    """The start grid groups samples by position; with co-located samples that is exact."""
+    from gcs_loc.rss.locate import _grid_nll, _nll
+    from gcs_loc.rss.model import slant_geometry
+
+    rng = np.random.default_rng(11)
+    model = LogDistanceRssModel()
+    hover = np.column_stack([rng.uniform(-500, 500, (6, 2)), np.full(6, 100.0)])
+    uav = np.repeat(hover, 40, axis=0)  # six hovering drones, 40 samples each
+    rss = rng.normal(-60.0, 3.0, len(uav))
+    grid = rng.uniform(-2000.0, 2000.0, (64, 2))
+    nll, p0 = _grid_nll(model, rss, uav, grid, unknown_p0, cell_m=1.0)
+    d, _ = slant_geometry(uav[None], grid)
+    if unknown_p0:  # closed-form profile over every sample: Σ w (r + 10γ log10 d) / Σ w
+        w = 1.0 / model.var_db2(d)
+        want_p0 = np.sum(w * (rss + 10.0 * model.gamma * np.log10(d)), -1) / np.sum(w, -1)
+    else:
+        want_p0 = np.full(len(grid), model.p0_dbm)
+    np.testing.assert_allclose(p0, want_p0, rtol=1e-12)
+    np.testing.assert_allclose(nll, _nll(model, rss, d, want_p0), rtol=1e-12)
+    # moving drones (cells of 1 m: nothing merges) give the same numbers too
+    moving = uav + rng.uniform(-50.0, 50.0, uav.shape) * [1, 1, 0]
+    nll2, _ = _grid_nll(model, rss, moving, grid, False, cell_m=1e-3)
+    d2, _ = slant_geometry(moving[None], grid)
+    np.testing.assert_allclose(nll2, _nll(model, rss, d2, model.p0_dbm), rtol=1e-12)

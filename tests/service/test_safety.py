@@ -15,17 +15,21 @@ from gcs_loc.geo import LocalFrame
 from gcs_loc.mission import Constraints
 from gcs_loc.planning import check_positions
 from gcs_loc.rss import LogDistanceRssModel
-from gcs_loc.service.safety import SetpointGuard, closing_pairs, path_conflicts
+from gcs_loc.service.safety import SetpointGuard, closing_pairs
 
 
 def test_crossing_paths_are_refused_even_when_the_end_points_are_far_apart() -> None:
+    guard = SetpointGuard(Constraints(min_separation_m=30.0), check_positions)
     prev = np.array([[0.0, 0.0], [100.0, 0.0]])
     nxt = np.array([[100.0, 10.0], [0.0, 10.0]])  # they swap places: they meet half way
-    assert path_conflicts(prev, nxt, np.ones(2, bool), 30.0)
-    assert not path_conflicts(prev, prev + [[0.0, 50.0]], np.ones(2, bool), 30.0)
-    # a lost drone holds: its path is a point
-    assert not path_conflicts(prev, np.array([[0.0, 40.0], [-50.0, 0.0]]),
-                              np.array([True, False]), 30.0)
+    held, why = guard.vet(prev, nxt, np.ones(2, bool))
+    assert np.allclose(held, prev) and any("paths of drones 0 and 1 pass 0.0 m" in w for w in why)
+    assert not guard.vet(prev, prev + [[0.0, 50.0]], np.ones(2, bool))[1]
+    # a lost drone holds: its path is a point (here 100 m from the live drone's segment) ...
+    assert not guard.vet(prev, np.array([[0.0, 40.0], [-50.0, 0.0]]), np.array([True, False]))[1]
+    # ... and a live drone's segment passing it is refused although both end points are clear
+    _, why = guard.vet(prev, np.array([[200.0, 10.0], [100.0, 0.0]]), np.array([True, False]))
+    assert any("pass 5.0 m" in w for w in why)  # (100, 5) is on the segment
 
 
 def test_guard_passes_a_safe_step_and_turns_an_unsafe_one_into_a_hold() -> None:
