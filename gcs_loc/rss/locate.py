@@ -22,12 +22,16 @@ from numpy.typing import ArrayLike, NDArray
 from gcs_loc.errors import EstimationError
 from gcs_loc.rss.model import D_MIN_M, LogDistanceRssModel, slant_geometry
 
-__all__ = ["Fix", "locate"]
+__all__ = ["Fix", "locate", "capped_nll"]
 
 GRID_N = 61
 N_STARTS = 6
 #: samples are grouped for the start grid in cells of this fraction of its spacing
 GROUP_CELL_OF_GRID = 0.25
+#: robust fits (``outlier_sigma``): refits after setting outliers aside, at most
+MAX_TRIM_ROUNDS = 3
+#: ... and never more than this share of the samples set aside
+MAX_REJECT_FRACTION = 0.25
 
 
 @dataclass(frozen=True)
@@ -118,8 +122,9 @@ def locate(
     unknown_p0: bool = False,
     rng: np.random.Generator | None = None,
     search_radius_m: float | None = None,
+    outlier_sigma: float | None = None,
 ) -> Fix:
-    """Maximum-likelihood emitter position from RSS samples.
+    """Maximum-likelihood emitter position from RSS samples, optionally robust to outliers.
 
     Parameters
     ----------
@@ -136,6 +141,11 @@ def locate(
     search_radius_m : float, optional
         Half-width of the start grid around the drones' centroid. Default: from the ranges the
         RSS implies (known p0) or 5× the drones' spread, at least 3 km (unknown p0).
+    outlier_sigma : float, optional
+        Robust fit (:func:`_trimmed_refits`): samples whose standardised residual exceeds this
+        are set aside and each start refitted; the fix minimises the capped objective
+        (:func:`capped_nll`), which is then ``Fix.nll``, and ``Fix.extra["rejected"]`` counts
+        the samples set aside. None: the plain Gaussian ML fit.
 
     Returns
     -------
@@ -203,16 +213,21 @@ def locate(
     if not np.any(finite):  # every refinement failed: keep the best grid point
         theta, cost = thetas, nll_grid[starts]
         finite = np.ones(len(starts), bool)
+    rejected = np.zeros(len(theta), dtype=np.int64)
+    if outlier_sigma is not None:
+        theta, cost, rejected = _trimmed_refits(model, rss, uav, theta, unknown_p0,
+                                                float(outlier_sigma))
+        finite = np.isfinite(cost) & np.all(np.isfinite(theta), axis=1)
     k = int(np.argmin(np.where(finite, cost, np.inf)))
-    best = (float(cost[k]), theta[k])
 
-    theta = best[1]
+    theta = theta[k]
     pos = np.asarray(theta[:2], dtype=np.float64)
     p0 = float(theta[2]) if unknown_p0 else model.p0_dbm
     fit_model = LogDistanceRssModel(p0, model.gamma, model.alpha, model.sigma0_db)
     cov = fit_model.crlb(uav, pos, unknown_p0=unknown_p0)
     d_fit, _ = slant_geometry(uav, pos)
-    nll = float(_nll(model, rss, d_fit, p0))
+    nll = (float(cost[k]) if outlier_sigma is not None
+           else float(_nll(model, rss, d_fit, p0)))
     return Fix(
         pos_m=pos,
         cov_m2=cov,
@@ -220,13 +235,59 @@ def locate(
         nll=nll,
         n_samples=int(rss.size),
         p0_estimated=unknown_p0,
+        extra={"rejected": int(rejected[k])} if outlier_sigma is not None else {},
     )
 
 
-def _residuals_and_jacobian(
-    model: LogDistanceRssModel, rss: NDArray, uav: NDArray, theta: NDArray, unknown_p0: bool
+def capped_nll(
+    model: LogDistanceRssModel, rss: NDArray, uav: NDArray, theta: NDArray, unknown_p0: bool,
+    outlier_sigma: float,
 ) -> tuple[NDArray, NDArray]:
-    """Residuals (S, 2N) = [e_i, sqrt(α ln d_i)] and their Jacobian (S, 2N, n) for S parameter sets."""
+    """The robust objective of S parameter sets (S, 2|3) on every sample, and the standardised
+    residuals: ``½ Σ_i min(e_i², k²) + ln v_i``, ``e_i = (r_i − μ(d_i)) / σ(d_i)``, k =
+    ``outlier_sigma``. Returns (objective (S,), e (S, N))."""
+    d, _ = slant_geometry(uav[None], theta[:, :2])
+    p0 = theta[:, 2:3] if unknown_p0 else model.p0_dbm
+    var = model.var_db2(d)
+    e = (rss - (p0 - 10.0 * model.gamma * np.log10(d))) / np.sqrt(var)
+    return 0.5 * np.sum(np.minimum(e * e, outlier_sigma**2) + np.log(var), axis=-1), e
+
+
+def _trimmed_refits(
+    model: LogDistanceRssModel, rss: NDArray, uav: NDArray, theta: NDArray, unknown_p0: bool,
+    outlier_sigma: float,
+) -> tuple[NDArray, NDArray, NDArray]:
+    """From each refined start: set aside the samples with ``|e| > outlier_sigma`` and refit,
+    until the set no longer changes (at most :data:`MAX_TRIM_ROUNDS`), never setting aside more
+    than :data:`MAX_REJECT_FRACTION`. Returns (θ (S, n), capped objective (S,), rejected (S,)).
+
+    A hard-redescending M-estimator (0/1 weights, iteratively trimmed ML). Every start is
+    trimmed and the starts are compared on the *capped* objective over every sample
+    (:func:`capped_nll`): with outliers the Gaussian likelihood can prefer a far, flat mode (a
+    huge distance makes σ(d) swallow the outliers) that the capped one rejects.
+    """
+    n = rss.size
+    floor_n = int(np.ceil((1.0 - MAX_REJECT_FRACTION) * n))
+    keep = np.ones((len(theta), n))
+    for _ in range(MAX_TRIM_ROUNDS):
+        _, e = capped_nll(model, rss, uav, theta, unknown_p0, outlier_sigma)
+        new = (np.isfinite(e) & (np.abs(e) <= outlier_sigma)).astype(np.float64)
+        too_many = new.sum(axis=1) < floor_n
+        new[too_many] = keep[too_many]  # the data disagree with the model: keep that set
+        if np.array_equal(new, keep):
+            break
+        keep = new
+        theta, _ = _levenberg_marquardt(model, rss, uav, theta, unknown_p0, keep=keep)
+    cost, _ = capped_nll(model, rss, uav, theta, unknown_p0, outlier_sigma)
+    return theta, cost, (n - keep.sum(axis=1)).astype(np.int64)
+
+
+def _residuals_and_jacobian(
+    model: LogDistanceRssModel, rss: NDArray, uav: NDArray, theta: NDArray, unknown_p0: bool,
+    keep: NDArray | None = None,
+) -> tuple[NDArray, NDArray]:
+    """Residuals (S, 2N) = [e_i, sqrt(α ln d_i)] and their Jacobian (S, 2N, n) for S parameter
+    sets; ``keep`` (S, N) of 0/1 drops samples per set (their rows become zero)."""
     d, g = slant_geometry(uav[None], theta[:, :2])  # (S, N), (S, N, 2)
     p0 = theta[:, 2:3] if unknown_p0 else model.p0_dbm
     sig = np.sqrt(model.var_db2(d))
@@ -241,7 +302,12 @@ def _residuals_and_jacobian(
     jac[:, n:, :2] = ds_dd[..., None] * g
     if unknown_p0:
         jac[:, :n, 2] = -1.0 / sig
-    return np.concatenate([e, s], axis=1), jac
+    r = np.concatenate([e, s], axis=1)
+    if keep is not None:
+        k2 = np.concatenate([keep, keep], axis=1)
+        r = r * k2
+        jac = jac * k2[..., None]
+    return r, jac
 
 
 def _levenberg_marquardt(
@@ -251,10 +317,13 @@ def _levenberg_marquardt(
     theta0: NDArray,
     unknown_p0: bool,
     max_iter: int = 100,
+    keep: NDArray | None = None,
 ) -> tuple[NDArray, NDArray]:
-    """Minimise ½‖r(θ)‖² from every row of ``theta0`` (S, n) at once; returns (θ (S, n), cost (S,))."""
+    """Minimise ½‖r(θ)‖² from every row of ``theta0`` (S, n) at once; returns (θ (S, n), cost (S,)).
+
+    ``keep`` (S, N) of 0/1: the samples each row fits (None: all)."""
     theta = theta0.astype(np.float64).copy()
-    r, jac = _residuals_and_jacobian(model, rss, uav, theta, unknown_p0)
+    r, jac = _residuals_and_jacobian(model, rss, uav, theta, unknown_p0, keep)
     cost = 0.5 * np.sum(r * r, axis=1)
     lam = np.full(len(theta), 1e-3)
     eye = np.eye(theta.shape[1])
@@ -270,7 +339,7 @@ def _levenberg_marquardt(
             step = -grad / np.maximum(diag, 1e-12)
         step = np.where(active[:, None] & np.all(np.isfinite(step), axis=1, keepdims=True), step, 0.0)
         trial = theta + step
-        r_new, jac_new = _residuals_and_jacobian(model, rss, uav, trial, unknown_p0)
+        r_new, jac_new = _residuals_and_jacobian(model, rss, uav, trial, unknown_p0, keep)
         cost_new = 0.5 * np.sum(r_new * r_new, axis=1)
         better = np.isfinite(cost_new) & (cost_new < cost) & active
         theta = np.where(better[:, None], trial, theta)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from gcs_loc.estimation import (
@@ -91,3 +93,41 @@ def test_pipeline_keeps_the_track_on_its_mode_of_the_ring() -> None:
         est = pipe.estimate(_ring_batch(rng, model, target))
         errs.append(float(np.hypot(*(est.track.pos_m - target))))
     assert max(errs) < 500.0
+
+
+def test_rss_outliers_are_set_aside_by_the_robust_fit() -> None:
+    """10 % of samples +20 dB: the plain Gaussian fit is pulled far off, the trimmed fit is not,
+    and on clean data the two agree (it sets aside ~nothing)."""
+    model = LogDistanceRssModel(30.0, 2.5, 1.0, 0.13)
+    target = np.array([420.0, -260.0])
+    plain = MaximumLikelihoodLocaliser(model, outlier_sigma=None)
+    robust = MaximumLikelihoodLocaliser(model)
+    rng = np.random.default_rng(21)
+    err_plain, err_robust, rejected_clean, bounds = [], [], [], []
+    for _ in range(20):
+        ang = rng.uniform(0, 2 * np.pi, 6)
+        r = rng.uniform(200.0, 600.0, 6)
+        hover = np.c_[target + np.c_[r * np.cos(ang), r * np.sin(ang)], np.full(6, 100.0)]
+        uav = np.repeat(hover, 40, axis=0)
+        rss = model.simulate(uav, target, rng)
+        batch = TickBatch(0.0, 40.0, np.repeat(np.arange(1, 7), 40), np.tile(np.arange(40.0), 6),
+                          rss, uav)
+        clean = robust.localise(batch)
+        rejected_clean.append(clean.extra["rejected"])
+        # clean data: a rare > 4 sigma sample may be set aside; the fix moves by far less
+        # than its own uncertainty
+        gap = np.hypot(*(clean.pos_m - plain.localise(batch).pos_m))
+        assert gap < 0.3 * np.sqrt(np.trace(clean.cov_m2))
+        hit = rng.random(rss.size) < 0.1
+        bad = dataclasses.replace(batch, rss_dbm=rss + np.where(hit, 20.0, 0.0))
+        err_plain.append(float(np.hypot(*(plain.localise(bad).pos_m - target))))
+        fix = robust.localise(bad)
+        err_robust.append(float(np.hypot(*(fix.pos_m - target))))
+        assert fix.extra["rejected"] >= 0.8 * hit.sum()
+        bounds.append(float(np.sqrt(np.trace(fix.cov_m2))))
+    assert np.mean(rejected_clean) < 0.5
+    # the hazard is real: the Gaussian fit jumps to a far, flat mode in some of these ticks
+    assert sum(e > 1000.0 for e in err_plain) >= 2
+    # the robust fit never does, and stays near the bound of the clean geometry
+    assert max(err_robust) < 100.0
+    assert np.median(err_robust) < 1.5 * np.median(bounds)
