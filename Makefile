@@ -25,7 +25,7 @@ lint: $(VENV)/.stamp-dev
 	$(BIN)/ruff check .
 
 unit: $(VENV)/.stamp-dev
-	$(BIN)/pytest -q -m "not soak"
+	$(BIN)/pytest -q
 
 test: lint unit
 
@@ -33,7 +33,6 @@ bench: $(VENV)/.stamp-dev
 	$(BIN)/python -m benchmarks
 
 soak: $(VENV)/.stamp-dev
-	$(BIN)/pytest -q -m soak tests/reliability
 	$(BIN)/python -m benchmarks.bench_soak --hours 6
 
 clean:

@@ -1,7 +1,6 @@
 """Fuzzing the ingest path: mutated and random MAVLink frames into the parser/registry seam
-(100,000 in-process), into a live LinkHub over real UDP loopback (10,000 datagrams from a raw
-socket playing the vehicles; 100,000 under ``make soak``), and corrupted or truncated tlogs into
-the tlog reader.
+(100,000 in-process), into a live LinkHub over real UDP loopback (100,000 datagrams from a raw
+socket playing the vehicles, ~20 s), and corrupted or truncated tlogs into the tlog reader.
 
 Checked: nothing raises, nothing hangs (every wait has a timeout), every frame is accounted for
 (``messages_rx + messages_bad`` equals what a reference parse of the same bytes gives), and no
@@ -85,12 +84,9 @@ def test_100k_mutated_frames_through_the_parser_and_registry() -> None:
     _assert_nothing_garbage_reaches_the_estimate(reg)
 
 
-@pytest.mark.parametrize("n_frames", [
-    10_000, pytest.param(100_000, marks=pytest.mark.soak),  # 100k: ~90 s, `make soak`
-], ids=["10k", "100k"])
-def test_fuzzed_datagrams_to_a_live_hub_over_udp(tmp_path: Path, n_frames: int) -> None:
+def test_100k_fuzzed_datagrams_to_a_live_hub_over_udp(tmp_path: Path) -> None:
     rng = np.random.default_rng(7)
-    frames = mutate(rng, _corpus(rng), n_frames)
+    frames = mutate(rng, _corpus(rng), 100_000)
     good, bad, impossible = _reference_counts(frames)
     vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     vehicle.bind(("127.0.0.1", 0))
