@@ -2,10 +2,14 @@
 the service process for memory growth, tick overruns and growing queues.
 
 Default: 30 min of sim time at speedup 300 with a 120 s tick (0.4 s of wall time per tick);
-``--hours 6`` for the full soak (72 s of wall time per simulated hour at 300x, plus start-up). Per tick it records the
-process's resident memory (``VmRSS`` from /proc/self/status), the wall time between ticks against
-the tick's wall budget (``tick_s / speedup``), whether the tick got a plan, the hub registry's
-RSS / position queue lengths, ``samples_dropped`` and the thread count.
+``--hours 6`` for the full soak (12 s of wall time per simulated hour at 300x, plus start-up). Per
+tick it records the process's resident memory (``VmRSS`` from /proc/self/status), the wall time
+between ticks against the tick's wall budget (``tick_s / speedup``: this also counts the swarm's
+own slowness, since the swarm runs beside the service on the same cores), how late the tick's row
+is on the vehicles' clock (``vehicle_lag_s``: more than a tick = the service did not keep up,
+"late"), whether the tick got a plan, the hub registry's RSS / position queue lengths,
+``samples_dropped`` and the thread count. The swarm runs in its own process (as ``gcs-loc sim``
+does), so the memory figures are the service's alone.
 
 Run: ``.venv/bin/python benchmarks/bench_soak.py [--hours H] [--speedup X] [--drones M]``.
 Writes benchmarks/results/soak.json.
@@ -70,6 +74,7 @@ class SoakView:
         self.hubs = hubs
         self.budget_s = budget_s
         self._last = time.perf_counter()
+        self._clock: Any = None
 
     def say(self, text: str) -> None:
         self.messages.append(text)
@@ -77,8 +82,16 @@ class SoakView:
     def tick(self, info: dict[str, Any]) -> None:
         now = time.perf_counter()
         reg = self.hubs[0].registry if self.hubs else None
+        if self._clock is None and self.hubs:
+            from gcs_loc.service.clock import HubVehicleClock
+
+            self._clock = HubVehicleClock(self.hubs[0], [d[0] for d in info["drones"]])
+        # how late the tick's row (estimate + plan applied) is on the vehicles' clock: more
+        # than a tick means the service did not keep up (the next tick had ended)
+        lag = self._clock.now_s() - info["t_s"] if self._clock is not None else float("nan")
         self.samples.append({
             "tick": info["tick"], "t_s": info["t_s"], "wall_dt_s": now - self._last,
+            "vehicle_lag_s": lag,
             "planned": float(np.isfinite(info["plan_ms"])) if info["plan_ms"] is not None else 0.0,
             "plan_ms": float(info["plan_ms"]) if info["plan_ms"] is not None else float("nan"),
             "rss_mb": vm_rss_mb(), "threads": threading.active_count(),
@@ -131,6 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     dts = np.array([x["wall_dt_s"] for x in smp[1:]]) if len(smp) > 1 else np.zeros(0)
     mem = np.array([x["rss_mb"] for x in smp])
     q = np.array([x["rss_queue"] + x["pos_queue"] for x in smp])
+    lag = np.array([x["vehicle_lag_s"] for x in smp if np.isfinite(x["vehicle_lag_s"])])
     n = len(smp)
     third = max(n // 3, 1)
     out = {
@@ -140,6 +154,12 @@ def main(argv: list[str] | None = None) -> int:
         "tick_wall_median_s": float(np.median(dts)) if dts.size else None,
         "tick_wall_max_s": float(dts.max()) if dts.size else None,
         "tick_overruns": int(np.count_nonzero(dts > 1.5 * budget)),
+        "vehicle_lag_median_s": float(np.median(lag)) if lag.size else None,
+        "vehicle_lag_max_s": float(lag.max()) if lag.size else None,
+        "ticks_late": int(np.count_nonzero(lag > mission.planner.tick_s)),
+        # achieved vehicle seconds per wall second between ticks (the swarm's real speedup)
+        "sim_speed_ratio": (dts.size * mission.planner.tick_s / float(np.sum(dts))
+                            if dts.size else None),
         "rss_mb_before": rss0, "rss_mb_first_tick": float(mem[0]) if n else None,
         "rss_mb_end": rss1,
         "rss_mb_growth_last_two_thirds": float(mem[-1] - mem[third - 1]) if n else None,
@@ -156,7 +176,8 @@ def main(argv: list[str] | None = None) -> int:
     }
     print("| soak | value |\n|---|---|")
     for k in ("status", "ticks", "ticks_planned", "wall_s", "tick_budget_s", "tick_wall_median_s",
-              "tick_wall_max_s", "tick_overruns", "rss_mb_before", "rss_mb_first_tick",
+              "tick_wall_max_s", "tick_overruns", "vehicle_lag_median_s", "vehicle_lag_max_s",
+              "ticks_late", "sim_speed_ratio", "rss_mb_before", "rss_mb_first_tick",
               "rss_mb_end", "rss_mb_growth_last_two_thirds", "queue_max", "queue_end",
               "samples_dropped", "threads_first", "threads_end", "vehicles_lost",
               "messages_rx", "messages_bad", "min_separation_m", "max_speed_mps"):
