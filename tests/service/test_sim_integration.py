@@ -75,9 +75,18 @@ def test_sim_quick_mission_completes_safely_and_replay_reproduces_it(tmp_path) -
     assert (out / "report.png").stat().st_size > 10_000
     # the tlog holds what was said and heard, with timestamps in order of the run
     kinds = {}
+    speed_caps, speed_acks = set(), set()
     for rec in read_tlog(out / "telemetry.tlog"):
         if rec.msg is not None:
             kinds[rec.msg.get_type()] = kinds.get(rec.msg.get_type(), 0) + 1
+            if rec.msg.get_type() == "COMMAND_LONG" and rec.msg.command == 178:  # DO_CHANGE_SPEED
+                assert rec.msg.param2 == pytest.approx(c.vmax_mps)
+                speed_caps.add(rec.msg.target_system)
+            elif rec.msg.get_type() == "COMMAND_ACK" and rec.msg.command == 178:
+                assert rec.msg.result == 0
+                speed_acks.add(rec.msg.get_srcSystem())
+    # the pre-flight capped every autopilot at the mission's vmax, and each accepted
+    assert speed_caps == speed_acks == {v.sysid for v in mission.vehicles}
     assert kinds["SET_POSITION_TARGET_GLOBAL_INT"] > 100
     assert kinds["NAMED_VALUE_FLOAT"] > 100 and kinds["COMMAND_ACK"] >= 20
 
