@@ -10,8 +10,12 @@ Prints markdown tables and writes ``benchmarks/results/prediction.json``:
 2. RMSE of the point prediction per horizon step, CNN+RNN vs single RNN vs IMM vs CV;
 3. calibration: fraction of true positions inside the 90 % ellipse of the K samples;
 4. latency of ``predict_samples`` at K = 64 (median of repeats) with the ratio against CV;
-5. if the 12-fix weights (``weights/w12.pt``, ``gcs-loc train --size long``) exist: the 6-fix
-   networks (on the last 6 fixes) against the 12-fix networks on the same 12-fix windows.
+5. the same on 12-fix windows (``realistic_w12``, ``mission_w12``: the sets' definitions with
+   ``window=12``, from their own seeds): the shipped weights use their 12-fix member there; the
+   row "CNN+RNN, 6-fix member" gives the same windows' last 6 fixes to the 6-fix member, i.e.
+   what the shipped weights of version 1 did; where the 12-fix member holds a CNN ensemble, the
+   row "first of the N CNNs only" is the same member with its first CNN alone (its GRUs and
+   spread factor unchanged), i.e. the paired comparison of the ensemble with one CNN;
 6. with ``--ablation`` (≈ 1 min more): does the mode CNN gain from being told the fix noise? Two
    CNNs of the shipped shape trained alike (100 000 windows, 4 epochs, 30 % mission noise), one
    with two extra input channels (log of the fix noise per axis over the window's step unit, and
@@ -21,12 +25,16 @@ Prints markdown tables and writes ``benchmarks/results/prediction.json``:
    files (the tracked positions the service feeds the predictor).
 
 Run: ``.venv/bin/python -m benchmarks prediction`` (defaults: 3600 windows per set, seed 2026), or
-``.venv/bin/python -m benchmarks.bench_prediction --windows N --weights FILE``.
+``.venv/bin/python -m benchmarks.bench_prediction --windows N --weights FILE``. Seeds: the W = 6
+sets draw from ``default_rng(seed)`` (realistic, then paper) and ``default_rng(seed + 1)``
+(mission), as in earlier runs; the 12-fix sets from ``default_rng(seed)`` (realistic) and
+``default_rng(seed + 1)`` (mission) with ``window=12``.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 from dataclasses import replace
 from pathlib import Path
 
@@ -41,6 +49,7 @@ from gcs_loc.prediction.evaluation import ellipse_coverage, evaluate_predictor, 
 from gcs_loc.prediction.imm import ImmPredictor
 from gcs_loc.prediction.networks import normalise_windows, window_features
 from gcs_loc.prediction.nn import NnPredictor
+from gcs_loc.prediction.store import WindowBundles
 
 
 def _paper_set(n: int, rng: np.random.Generator, horizon: int) -> TrajectoryBatch:
@@ -69,6 +78,33 @@ def _by_noise(data: TrajectoryBatch, scores: dict, edges: list[float]) -> list[d
     imm = float(np.mean(scores["IMM"].decisions[sw] == data.mode[sw]))
     print(f"| (mode switch in window/horizon) | {sw.sum()} | {100 * cnn:.1f} % | {100 * imm:.1f} % |")
     rows.append({"switched": True, "windows": int(sw.sum()), "cnn": cnn, "imm": imm})
+    return rows
+
+
+def _by_switch(data: TrajectoryBatch, scores: dict) -> list[dict]:
+    """Mode accuracy of CNN and IMM by how many of the window's last intervals follow a switch.
+
+    The label is the mode of the last interval, so a switch one tick ago leaves one interval of
+    evidence for it: these windows are ambiguous by construction, whatever the classifier.
+    """
+    n_new = data.new_mode_steps
+    rows = []
+    print("\n#### mode accuracy by intervals since a switch inside the window\n")
+    print("| window intervals under the new mode | windows | CNN | IMM | CNN errors |")
+    print("|---|---|---|---|---|")
+    w1 = data.fixes_m.shape[1] - 1
+    for lo, hi in ((0, 0), (1, 1), (2, 2), (3, 3), (4, 5), (6, w1)):
+        sel = (n_new >= lo) & (n_new <= hi)
+        if not sel.any():
+            continue
+        ok = scores["CNN+RNN (nn)"].decisions[sel] == data.mode[sel]
+        imm = float(np.mean(scores["IMM"].decisions[sel] == data.mode[sel]))
+        rows.append({"lo": lo, "hi": hi, "windows": int(sel.sum()), "cnn": float(ok.mean()),
+                     "imm": imm, "cnn_errors": int((~ok).sum())})
+        label = "0 (no switch in the window)" if hi == 0 else (
+            f"{lo}" if lo == hi else f"{lo}–{hi}")
+        print(f"| {label} | {sel.sum()} | {100 * ok.mean():.1f} % | {100 * imm:.1f} % | "
+              f"{(~ok).sum()} |")
     return rows
 
 
@@ -156,32 +192,6 @@ def _ca_detectability(data: TrajectoryBatch, scores: dict) -> list[dict]:
     return rows
 
 
-def _long_window(short: NnPredictor, long: NnPredictor, args, rng) -> dict:
-    """6-fix vs 12-fix networks on the same windows of ``long``'s length (realistic, mission)."""
-    w = long.net_window
-    out: dict = {"window": w}
-    print(f"\n### 6-fix vs {w}-fix networks on the same {w}-fix windows "
-          f"({args.windows} per set)\n")
-    print("| set | network | mode acc. | RMSE m at h=1 / h=" + f"{args.horizon} | coverage |")
-    print("|---|---|---|---|---|")
-    for noise in ("default", "mission"):
-        data = generate_windows(args.windows, rng, window=w, horizon=args.horizon, noise=noise)
-        name = "realistic" if noise == "default" else noise
-        out[name] = {}
-        for label, pred in ((f"CNN+RNN W={short.net_window}", short), (f"CNN+RNN W={w}", long),
-                            (f"CV Kalman W={w}", CvKalmanPredictor())):
-            s = evaluate_predictor(label, pred, data, args.horizon, args.k, rng)
-            out[name][label] = {"mode_accuracy": s.mode_accuracy, "rmse_m": s.rmse_m.tolist(),
-                                "coverage90": s.coverage90.tolist()}
-            acc = "—" if s.mode_accuracy is None else f"{100 * s.mode_accuracy:.1f} %"
-            print(f"| {name} | {label} | {acc} | "
-                  f"{s.rmse_m[0]:.1f} / {s.rmse_m[-1]:.1f} | {s.coverage90.mean():.3f} |")
-    fixes = generate_windows(1, np.random.default_rng(0), window=w).fixes_m[0]
-    out["latency_ms"] = _latency_ms(long, fixes, None, args.k, args.repeats)
-    print(f"\n{w}-fix CNN+RNN predict_samples latency: {out['latency_ms']:.3f} ms (K = {args.k})")
-    return out
-
-
 class _NoiseAwareCnn(torch.nn.Module):
     """The shipped CNN's shape with ``extra`` more input channels per fix (ablation only)."""
 
@@ -216,7 +226,7 @@ def _ablation(args) -> dict:
     from gcs_loc.prediction.training import SIZES, _draw
 
     rng = np.random.default_rng(args.seed + 2)
-    size = replace(SIZES["long"], net=SIZES["default"].net)  # W = 6, 30 % mission noise
+    size = replace(SIZES["default"][0], mission_frac=0.3)  # W = 6, 30 % mission noise
     train = _draw(100_000, rng, size)
     sets = {"realistic": generate_windows(args.windows, rng, horizon=1),
             "mission": generate_windows(args.windows, rng, horizon=1, noise="mission")}
@@ -334,6 +344,33 @@ def _latency_ms(pred, fixes, cov, k: int, repeats: int) -> float:
     return 1e3 * float(np.median(times))
 
 
+def _score_set(set_name: str, data: TrajectoryBatch, methods: dict, args, rng) -> tuple:
+    """Evaluate every method on one set; print its table; return (json rows, scores)."""
+    scores = {
+        name: evaluate_predictor(name, p, data, args.horizon, args.k, rng)
+        for name, p in methods.items()
+    }
+    rows = {
+        name: {
+            "mode_accuracy": s.mode_accuracy,
+            "confusion": None if s.confusion is None else s.confusion.tolist(),
+            "rmse_m": s.rmse_m.tolist(),
+            "coverage90": s.coverage90.tolist(),
+        }
+        for name, s in scores.items()
+    }
+    w = data.fixes_m.shape[1]
+    hs = " | ".join(f"h={h + 1}" for h in range(args.horizon))
+    print(f"\n### {set_name} ({len(data)} held-out windows of {w} fixes)\n")
+    print("| method | mode acc. | RMSE m: " + hs + " | 90 % ellipse coverage (mean) |")
+    print("|---|---|" + "---|" * args.horizon + "---|")
+    for name, s in scores.items():
+        acc = "—" if s.mode_accuracy is None else f"{100 * s.mode_accuracy:.1f} %"
+        rm = " | ".join(f"{v:.1f}" for v in s.rmse_m)
+        print(f"| {name} | {acc} | {rm} | {s.coverage90.mean():.3f} |")
+    return rows, scores
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--windows", type=int, default=3600)
@@ -346,8 +383,6 @@ def main(argv: list[str] | None = None) -> int:
                     help="track.csv files of service runs to cut real windows from")
     ap.add_argument("--ablation", action="store_true",
                     help="also train the noise-channel ablation CNNs (about a minute)")
-    ap.add_argument("--long-weights", type=Path, default=None,
-                    help="12-fix weights to compare (default: w12.pt beside --weights)")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
 
@@ -370,43 +405,55 @@ def main(argv: list[str] | None = None) -> int:
     bands = {"realistic": [0.0, 0.05, 0.1, 0.2, 0.4, np.inf],
              "mission": [MISSION_RATIO_RANGE[0], 1.0, 2.0, MISSION_RATIO_RANGE[1]]}
     result: dict = {"windows": args.windows, "k": args.k, "horizon": args.horizon,
-                    "seed": args.seed, "weights": str(weights), "sets": {}}
+                    "seed": args.seed, "weights": str(weights),
+                    "weights_windows": list(nn.windows), "sets": {}}
     for set_name, data in sets.items():
-        scores = {
-            name: evaluate_predictor(name, p, data, args.horizon, args.k, rng)
-            for name, p in methods.items()
-        }
-        result["sets"][set_name] = {
-            name: {
-                "mode_accuracy": s.mode_accuracy,
-                "confusion": None if s.confusion is None else s.confusion.tolist(),
-                "rmse_m": s.rmse_m.tolist(),
-                "coverage90": s.coverage90.tolist(),
-            }
-            for name, s in scores.items()
-        }
-        hs = " | ".join(f"h={h + 1}" for h in range(args.horizon))
-        print(f"\n### {set_name} ({args.windows} held-out windows, seed {args.seed})\n")
-        print("| method | mode acc. | RMSE m: " + hs + " | 90 % ellipse coverage (mean) |")
-        print("|---|---|" + "---|" * args.horizon + "---|")
-        for name, s in scores.items():
-            acc = "—" if s.mode_accuracy is None else f"{100 * s.mode_accuracy:.1f} %"
-            rm = " | ".join(f"{v:.1f}" for v in s.rmse_m)
-            print(f"| {name} | {acc} | {rm} | {s.coverage90.mean():.3f} |")
+        result["sets"][set_name], scores = _score_set(set_name, data, methods, args, rng)
         if set_name in bands:
             key = "accuracy_by_noise" + ("" if set_name == "realistic" else f"_{set_name}")
             result[key] = _by_noise(data, scores, bands[set_name])
         if set_name == "realistic":
             result["ca_by_snr"] = _ca_detectability(data, scores)
-    long_path = (args.long_weights or weights.with_name("w12.pt"))
-    if long_path.is_file():
-        result["long_window"] = _long_window(nn, NnPredictor.from_file(long_path), args, rng)
-    fixes = sets["realistic"].fixes_m[0]
-    cov = sets["realistic"].cov_m2[0]
-    lat = {name: _latency_ms(p, fixes, cov, args.k, args.repeats) for name, p in methods.items()}
-    base = lat["CV Kalman"]
+            result["accuracy_by_switch"] = _by_switch(data, scores)
+    long_w = max(nn.windows)
+    if long_w > nn.net_window:
+        short = NnPredictor(WindowBundles([nn.member_for(nn.net_window)]))
+        methods_long = {"CNN+RNN (nn)": nn,
+                        f"CNN+RNN, {short.net_window}-fix member": short, **{
+                            k: v for k, v in methods.items() if k != "CNN+RNN (nn)"}}
+        long_member = nn.member_for(long_w)
+        if len(long_member.cnns) > 1:  # the ensemble's first CNN alone, same GRUs and spread
+            first = copy.copy(long_member)
+            first.cnn = long_member.cnns[0]
+            methods_long = {
+                "CNN+RNN (nn)": nn,
+                f"CNN+RNN, first of the {len(long_member.cnns)} CNNs only": NnPredictor(
+                    WindowBundles([nn.member_for(nn.net_window), first])),
+                **{k: v for k, v in methods_long.items() if k != "CNN+RNN (nn)"}}
+        long_sets = {
+            f"realistic_w{long_w}": generate_windows(
+                args.windows, np.random.default_rng(args.seed), window=long_w,
+                horizon=args.horizon),
+            f"mission_w{long_w}": generate_windows(
+                args.windows, np.random.default_rng(args.seed + 1), window=long_w,
+                horizon=args.horizon, noise="mission"),
+        }
+        for set_name, data in long_sets.items():
+            result["sets"][set_name], scores = _score_set(set_name, data, methods_long, args,
+                                                          rng)
+            edges = bands["mission" if set_name.startswith("mission") else "realistic"]
+            result["accuracy_by_noise_" + set_name] = _by_noise(data, scores, edges)
+            if set_name.startswith("realistic"):
+                result["accuracy_by_switch_" + set_name] = _by_switch(data, scores)
+    lat = {}
+    for w in sorted({nn.net_window, long_w}):
+        data = sets["realistic"] if w == nn.net_window else long_sets[f"realistic_w{long_w}"]
+        fixes, cov = data.fixes_m[0], data.cov_m2[0]
+        for name, p in methods.items():
+            lat[f"{name}, W={w}"] = _latency_ms(p, fixes, cov, args.k, args.repeats)
+    base = lat[f"CV Kalman, W={nn.net_window}"]
     print(f"\n### predict_samples latency, K = {args.k}, H = 5 (median of {args.repeats})\n")
-    print("| method | ms per call | × CV |")
+    print("| method | ms per call | × CV (W = 6) |")
     print("|---|---|---|")
     for name, v in lat.items():
         print(f"| {name} | {v:.3f} | {v / base:.2f} |")

@@ -35,7 +35,9 @@ planner:
   seed: 1
 predictor:
   method: nn
-  window: 6
+  # fixes kept for the predictor: the shipped networks use the last 6 until 12 are there,
+  # then the 12-fix network (mode accuracy 88.9 % -> 96.9 % on realistic fixes, docs/prediction.md)
+  window: 12
 constraints:
   vmax_mps: 3.3333
   vmin_mps: 0.0

@@ -108,6 +108,8 @@ class SwarmProcess:
         self._got = threading.Condition()
         self.ports: list[int] = []
         self.stats: dict[str, int] = {}
+        #: why the child ended, from its last report: "stopped" (told to) or "parent gone"
+        self.end_reason: str | None = None
         self._stopped = False
 
     @property
@@ -208,6 +210,7 @@ class SwarmProcess:
         kind, payload = report
         if kind == "error":
             raise SitlRuntimeError(f"the swarm loop failed: {payload}")
+        self.end_reason = str(payload[0])
         self.stats = {str(k): int(v) for k, v in dict(payload[1]).items()}
 
     def _kill(self) -> None:

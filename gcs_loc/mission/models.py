@@ -115,7 +115,12 @@ class Planner(_Strict):
 
 
 class Predictor(_Strict):
-    """Target-motion predictor: the paper's CNN+RNN (``nn``) or a baseline."""
+    """Target-motion predictor: the paper's CNN+RNN (``nn``) or a baseline.
+
+    ``window``: the fixes kept and given to the predictor (default 6, the paper's "current and
+    previous five"). The shipped ``nn`` weights hold a 6-fix and a 12-fix network and use the
+    longest that fits: ``window: 12`` gives the 12-fix one once 12 fixes exist.
+    """
 
     method: Literal["nn", "imm", "cv"] = "nn"
     weights: Annotated[str, Field(min_length=1, max_length=4096)] | None = None

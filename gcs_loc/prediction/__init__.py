@@ -9,7 +9,8 @@ Public API (contract)::
     modes = classify_modes(fixes_m, dt_s)                  # (B, W, 2) -> (B,) with shipped weights
 
 Methods: ``nn`` — a 1-D CNN picks the motion mode, a per-mode GRU predicts the horizon with its own
-Gaussian uncertainty (:mod:`gcs_loc.prediction.nn`); ``imm`` — a compact CV/CA/CT IMM-EKF
+Gaussian uncertainty (:mod:`gcs_loc.prediction.nn`; the shipped weights hold networks for 6 and for
+12 fixes, and the longest that fits the fixes given is used); ``imm`` — a compact CV/CA/CT IMM-EKF
 (:mod:`gcs_loc.prediction.imm`); ``cv`` — a constant-velocity Kalman filter
 (:mod:`gcs_loc.prediction.cv`).
 """
@@ -51,7 +52,8 @@ def build_predictor(cfg: Predictor | None = None) -> MotionPredictor:
     ----------
     cfg : gcs_loc.mission.Predictor, optional
         ``method`` (``nn`` | ``imm`` | ``cv``), ``weights`` (path, or ``None`` for the shipped
-        weights; ``nn`` only) and ``window`` (fixes used, default 6). ``None``: the defaults.
+        weights; ``nn`` only) and ``window`` (fixes kept, default 6; the shipped weights use their
+        12-fix networks once 12 fixes are there). ``None``: the defaults.
 
     Returns
     -------
@@ -90,7 +92,9 @@ def classify_modes(
     Parameters
     ----------
     fixes_m : array_like, shape (B, W, 2)
-        Windows of fixes, oldest first, metres; ``W`` = the weights' window (default 6).
+        Windows of fixes, oldest first, metres; ``W`` >= the weights' shortest window (6 for the
+        shipped weights). The longest network whose window fits is used, on the last fixes:
+        with the shipped weights the 6-fix CNN for ``W`` = 6..11, the 12-fix CNN for ``W >= 12``.
     dt_s : float or array_like, shape (B,)
         Tick, s.
     weights : path, optional

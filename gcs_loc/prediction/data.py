@@ -82,6 +82,10 @@ class TrajectoryBatch:
         Current mode (index into :data:`MODES`).
     switched : ndarray of bool, shape (B,)
         Whether the mode changes somewhere in the window or horizon.
+    new_mode_steps : ndarray of int, shape (B,), optional
+        Intervals of the window (of its W - 1) governed by the second mode: 0 without a switch in
+        the window, 1 when only the last interval is (the switch happened one tick ago). None
+        where unknown (windows not from :func:`generate_windows`).
     """
 
     fixes_m: NDArray[np.float64]
@@ -91,6 +95,7 @@ class TrajectoryBatch:
     dt_s: NDArray[np.float64]
     mode: NDArray[np.int64]
     switched: NDArray[np.bool_]
+    new_mode_steps: NDArray[np.int64] | None = None
 
     def __len__(self) -> int:
         return int(self.fixes_m.shape[0])
@@ -129,7 +134,8 @@ def _mode_params(
 def _simulate_truth(
     b: int, n_ticks: int, window: int, switch_prob: float, rng: np.random.Generator
 ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-    """True positions (B, n_ticks, 2), dt (B,), current mode (B,), switched (B,)."""
+    """True positions (B, n_ticks, 2), dt (B,), current mode (B,), switched (B,), and the
+    window's intervals under the second mode (B,)."""
     dt = rng.uniform(*DT_RANGE_S, size=b)
     v = rng.uniform(*SPEED_RANGE_MPS, size=b)
     psi = rng.uniform(0.0, 2.0 * np.pi, size=b)
@@ -160,7 +166,8 @@ def _simulate_truth(
         v = v_new
     last = window - 2  # the interval ending at the last fix
     mode = np.where(last >= tau, m2, m1)
-    return pos, dt, mode, switched
+    new_steps = np.clip(window - 1 - tau, 0, window - 1)
+    return pos, dt, mode, switched, new_steps
 
 
 def _crlb_cov(b: int, rng: np.random.Generator, model: LogDistanceRssModel) -> NDArray:
@@ -217,7 +224,7 @@ def generate_windows(
         raise ValueError("need n >= 1, window >= 2, horizon >= 1")
     # the same motion statistics whatever the horizon asked for: always simulate >= MIN_FUTURE
     n_ticks = window + max(horizon, MIN_FUTURE)
-    pos, dt, mode, switched = _simulate_truth(n, n_ticks, window, switch_prob, rng)
+    pos, dt, mode, switched, new_steps = _simulate_truth(n, n_ticks, window, switch_prob, rng)
     truth = pos[:, :window]
     future = pos[:, window: window + horizon]
     if noise == "none":
@@ -246,4 +253,5 @@ def generate_windows(
         chi = rng.chisquare(3.0, size=(n, window)) / 3.0
         z = np.where((kind == 2)[:, None, None], z / np.sqrt(chi)[..., None], z)
         fixes = truth + np.einsum("bwij,bwj->bwi", chol, z)
-    return TrajectoryBatch(fixes, cov, truth, future, dt, mode.astype(np.int64), switched)
+    return TrajectoryBatch(fixes, cov, truth, future, dt, mode.astype(np.int64), switched,
+                           new_steps.astype(np.int64))

@@ -18,6 +18,7 @@ from torch import nn
 __all__ = [
     "NetConfig",
     "ModeCnn",
+    "ModeCnnEnsemble",
     "HorizonRnn",
     "StackedHorizonRnn",
     "decode_horizon",
@@ -49,6 +50,9 @@ class NetConfig:
         GRU hidden size.
     layers : int
         GRU layers.
+    cnn_members : int
+        Independently trained mode CNNs (:class:`ModeCnnEnsemble` if more than 1), whose class
+        probabilities are averaged. Files without this key hold one CNN.
     """
 
     window: int = 6
@@ -56,6 +60,11 @@ class NetConfig:
     cnn_channels: int = 32
     hidden: int = 64
     layers: int = 1
+    cnn_members: int = 1
+
+    def __post_init__(self) -> None:
+        if self.cnn_members < 1:
+            raise ValueError(f"cnn_members must be >= 1, got {self.cnn_members}")
 
     def to_dict(self) -> dict[str, int]:
         return {k: int(v) for k, v in asdict(self).items()}
@@ -119,6 +128,29 @@ class ModeCnn(nn.Module):
 
     def forward(self, feats: torch.Tensor) -> torch.Tensor:
         return self.head(self.conv(feats.transpose(1, 2)))
+
+
+class ModeCnnEnsemble(nn.Module):
+    """Several :class:`ModeCnn` of one shape → the log of their mean class probabilities.
+
+    The output (B, 3) is used as logits (``softmax`` of it is the mean of the members'
+    softmax outputs), so callers treat the ensemble exactly like a single :class:`ModeCnn`.
+
+    Parameters
+    ----------
+    nets : list of ModeCnn
+        At least two.
+    """
+
+    def __init__(self, nets: list[ModeCnn]):
+        super().__init__()
+        if len(nets) < 2:
+            raise ValueError("an ensemble needs at least two CNNs")
+        self.nets = nn.ModuleList(nets)
+
+    def forward(self, feats: torch.Tensor) -> torch.Tensor:
+        logp = torch.stack([torch.log_softmax(net(feats), -1) for net in self.nets])
+        return torch.logsumexp(logp, 0) - float(np.log(len(self.nets)))  # stable log-mean-exp
 
 
 class HorizonRnn(nn.Module):

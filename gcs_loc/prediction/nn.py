@@ -7,9 +7,11 @@ future given noisy fixes). The predictive distribution is the mixture over modes
 probabilities; ``K`` samples are drawn from it in one vectorised step (:func:`.base.sample_mixture`).
 One forward pass serves any ``K``.
 
-Fewer fixes than the network's window (early in a mission) fall back to the CV Kalman filter; more
-fixes use the last ``window`` of them. Horizons beyond the trained one are extended at the last
-predicted velocity with a linearly growing spread.
+A weights file may hold networks for several window lengths (the shipped default: 6 and 12 fixes,
+:class:`gcs_loc.prediction.store.WindowBundles`): a window of ``W`` fixes is given to the longest
+member whose window is at most ``W``, on its last fixes. Fewer fixes than the shortest member's
+window (early in a mission) fall back to the CV Kalman filter. Horizons beyond the trained one are
+extended at the last predicted velocity with a linearly growing spread.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from gcs_loc.errors import WeightsError
 from gcs_loc.prediction.base import MODES, MotionPredictor, PredictiveMixture, batch_dt
 from gcs_loc.prediction.cv import CvKalmanPredictor
 from gcs_loc.prediction.networks import StackedHorizonRnn, normalise_windows, window_features
-from gcs_loc.prediction.store import NetBundle, load_weights
+from gcs_loc.prediction.store import NetBundle, WindowBundles, load_weights
 
 __all__ = ["NnPredictor", "single_thread"]
 
@@ -51,19 +53,30 @@ class NnPredictor(MotionPredictor):
 
     Parameters
     ----------
-    bundle : NetBundle
-        Trained networks (:func:`gcs_loc.prediction.store.load_weights`).
+    bundle : WindowBundles or NetBundle
+        Trained networks (:func:`gcs_loc.prediction.store.load_weights`); one or more window
+        lengths.
     window : int, optional
-        The mission's window; must be >= the networks' window.
+        The mission's window; must be >= the shortest member's window.
     single : bool
         Use the mode-blind single GRU instead of CNN + per-mode GRUs (paper Fig. 11 comparison).
+
+    Attributes
+    ----------
+    net_window : int
+        The fewest fixes the networks use (the shortest member's window); fewer fall back to CV.
+    windows : tuple of int
+        The members' windows, shortest first.
     """
 
     method = "nn"
 
-    def __init__(self, bundle: NetBundle, window: int | None = None, single: bool = False):
-        self.bundle = bundle.eval()
-        self.net_window = bundle.cfg.window
+    def __init__(
+        self, bundle: WindowBundles | NetBundle, window: int | None = None, single: bool = False
+    ):
+        self.bundle = WindowBundles.of(bundle).eval()
+        self.windows = self.bundle.windows
+        self.net_window = self.bundle.min_window
         if window is not None and int(window) < self.net_window:
             raise WeightsError(
                 f"the weights need a window of at least {self.net_window} fixes, "
@@ -71,23 +84,34 @@ class NnPredictor(MotionPredictor):
             )
         self.single = bool(single)
         self.fallback = CvKalmanPredictor()
-        self.stacked = StackedHorizonRnn(bundle.rnns)  # the three mode GRUs in one call
+        # per member, the three mode GRUs in one call
+        self.stacked = {m.cfg.window: StackedHorizonRnn(m.rnns) for m in self.bundle.members}
 
     @classmethod
     def from_file(cls, path: Path, window: int | None = None, single: bool = False) -> NnPredictor:
         """Load weights from ``path`` (:class:`gcs_loc.errors.WeightsError` if unusable)."""
         return cls(load_weights(Path(path)), window=window, single=single)
 
+    def member_for(self, n_fixes: int) -> NetBundle | None:
+        """The networks used for windows of ``n_fixes`` fixes (None: too few, CV fallback)."""
+        return self.bundle.for_fixes(n_fixes)
+
     # -- network evaluation ------------------------------------------------------------------
     def mode_probs(self, fixes_m: NDArray[np.float64]) -> NDArray[np.float64]:
-        """CNN mode probabilities (B, 3) over :data:`MODES` for windows (B, W_net, 2)."""
-        u, _, _, _ = normalise_windows(fixes_m[:, -self.net_window:])
+        """CNN mode probabilities (B, 3) over :data:`MODES` for windows (B, W, 2).
+
+        ``W`` >= :attr:`net_window`; the longest member that fits is used, on the last fixes.
+        """
+        member = self.member_for(fixes_m.shape[1])
+        if member is None:
+            raise ValueError(f"need windows of >= {self.net_window} fixes, got {fixes_m.shape[1]}")
+        u, _, _, _ = normalise_windows(fixes_m[:, -member.cfg.window:])
         with single_thread(), torch.inference_mode():
-            logits = self.bundle.cnn(window_features(u))
+            logits = member.cnn(window_features(u))
             return torch.softmax(logits, -1).double().numpy()
 
     def classify(self, fixes_m: NDArray[np.float64], dt_s: float | NDArray) -> NDArray[np.str_]:
-        """Mode names (B,) for windows (B, W, 2), W >= the networks' window."""
+        """Mode names (B,) for windows (B, W, 2), W >= :attr:`net_window` (longest member used)."""
         x = np.asarray(fixes_m, dtype=np.float64)
         if x.ndim != 3 or x.shape[1] < self.net_window:
             raise ValueError(f"need windows of >= {self.net_window} fixes, got shape {x.shape}")
@@ -104,22 +128,23 @@ class NnPredictor(MotionPredictor):
         x = np.asarray(fixes_m, dtype=np.float64)
         b = x.shape[0]
         batch_dt(dt_s, b)
-        if x.shape[1] < self.net_window:
+        member = self.member_for(x.shape[1])
+        if member is None:
             return self.fallback.predict_batch(x, dt_s, horizon, cov_m2)
-        x = x[:, -self.net_window:]
+        x = x[:, -member.cfg.window:]
         u, origin, rot, scale = normalise_windows(x)
         feats = window_features(u)
         with single_thread(), torch.inference_mode():
             if self.single:
-                mean_t, chol_t = self.bundle.single(feats)
+                mean_t, chol_t = member.single(feats)
                 mean_t, chol_t = mean_t[:, None], chol_t[:, None]
                 w = np.ones((b, 1))
             else:
-                w = torch.softmax(self.bundle.cnn(feats), -1).double().numpy()
-                mean_t, chol_t = self.stacked(feats)
+                w = torch.softmax(member.cnn(feats), -1).double().numpy()
+                mean_t, chol_t = self.stacked[member.cfg.window](feats)
             mean_u = mean_t.double().numpy()  # (B, J, Hn, 2)
             chol_u = chol_t.double().numpy()  # (B, J, Hn, 2, 2)
-        chol_u = chol_u * self.bundle.spread["single" if self.single else "nn"]
+        chol_u = chol_u * member.spread["single" if self.single else "nn"]
         mean_u, chol_u = _extend(mean_u, chol_u, int(horizon))
         s = scale[:, None, None, None]
         mean = origin[:, None, None] + s * np.einsum("bij,bkhj->bkhi", rot, mean_u)

@@ -2,9 +2,13 @@
 
 Seeded end to end: data from ``numpy.random.default_rng(seed)``, network initialisation under
 ``torch.random.fork_rng`` seeded with ``seed`` (the caller's global torch state is untouched),
-batches shuffled by the numpy generator. Sizes (``--size``): ``default`` is what the package ships
-as ``weights/default.pt``, ``long`` a 12-fix window (``weights/w12.pt``, for missions with
-``predictor.window >= 12``), ``tiny`` a seconds-long run for tests.
+batches shuffled by the numpy generator. A size (``--size``) is a tuple of member recipes, one
+per window length, all written to one weights file (:class:`.store.WindowBundles`): ``default``
+is what the package ships as ``weights/default.pt`` (a 6-fix and a 12-fix member), ``long`` the
+same windows with 30 % of the training windows in mission noise, ``tiny`` a seconds-long run for
+tests. The first member draws its data from ``default_rng(seed)`` (so the 6-fix member of
+``default`` is the network of the version 1 ``default.pt``), member ``i > 0`` from
+``default_rng([seed, window])``.
 """
 
 from __future__ import annotations
@@ -12,7 +16,7 @@ from __future__ import annotations
 import argparse
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -28,16 +32,37 @@ from gcs_loc.prediction.networks import (
     normalise_windows,
     window_features,
 )
-from gcs_loc.prediction.store import NetBundle, check_writable, save_weights
+from gcs_loc.prediction.store import NetBundle, WindowBundles, check_writable, save_weights
 
-__all__ = ["TrainSize", "SIZES", "train_bundle", "cmd_train", "DEFAULT_OUT"]
+__all__ = ["TrainSize", "SIZES", "train_bundle", "train_members", "cmd_train", "DEFAULT_OUT"]
 
 DEFAULT_OUT = Path("gcs-loc-weights.pt")
 
 
 @dataclass(frozen=True)
 class TrainSize:
-    """Budget of one training run."""
+    """Recipe of one member (one window length) of a training run.
+
+    Attributes
+    ----------
+    net : NetConfig
+        Network sizes and window.
+    n_train, n_val : int
+        Training and validation windows.
+    epochs : int
+        Epochs of every network (``cnn_epochs`` for the CNN if given).
+    batch : int
+        Batch size.
+    lr : float
+        Adam learning rate (cosine decay to 0).
+    mission_frac : float
+        Share of training and validation windows with the ``mission`` fix noise.
+    cnn_n_train : int, optional
+        Training windows of the CNN if more than ``n_train`` (the first ``n_train`` of them are
+        the GRUs' windows): the CNN is cheap to train and the mode accuracy grows with data.
+    cnn_epochs : int, optional
+        Epochs of the CNN (default ``epochs``).
+    """
 
     net: NetConfig
     n_train: int
@@ -45,7 +70,9 @@ class TrainSize:
     epochs: int
     batch: int
     lr: float
-    mission_frac: float = 0.0  # share of training windows with the ``mission`` fix noise
+    mission_frac: float = 0.0
+    cnn_n_train: int | None = None
+    cnn_epochs: int | None = None
 
 
 def _draw(n: int, rng: np.random.Generator, size: TrainSize) -> TrajectoryBatch:
@@ -57,13 +84,20 @@ def _draw(n: int, rng: np.random.Generator, size: TrainSize) -> TrajectoryBatch:
         return a
     b = generate_windows(n_m, rng, window=cfg.window, horizon=cfg.horizon, noise="mission")
     return TrajectoryBatch(*(np.concatenate([getattr(a, f), getattr(b, f)]) for f in (
-        "fixes_m", "cov_m2", "truth_m", "future_m", "dt_s", "mode", "switched")))
+        "fixes_m", "cov_m2", "truth_m", "future_m", "dt_s", "mode", "switched",
+        "new_mode_steps")))
 
 
-SIZES: dict[str, TrainSize] = {
-    "tiny": TrainSize(NetConfig(cnn_channels=8, hidden=16), 3000, 600, 2, 256, 3e-3),
-    "default": TrainSize(NetConfig(), 300_000, 6000, 10, 256, 3e-3),
-    "long": TrainSize(NetConfig(window=12), 200_000, 6000, 8, 256, 3e-3, mission_frac=0.3),
+_TINY = TrainSize(NetConfig(cnn_channels=8, hidden=16), 3000, 600, 2, 256, 3e-3)
+_W6 = TrainSize(NetConfig(), 300_000, 6000, 10, 256, 3e-3)
+_W12 = TrainSize(NetConfig(window=12), 200_000, 6000, 8, 256, 3e-3, mission_frac=0.3,
+                 cnn_n_train=600_000, cnn_epochs=10)
+
+#: members (one per window length) of each ``--size``; ``default`` is the shipped file.
+SIZES: dict[str, tuple[TrainSize, ...]] = {
+    "tiny": (_TINY, replace(_TINY, net=replace(_TINY.net, window=12, cnn_members=2))),
+    "default": (_W6, _W12),
+    "long": (replace(_W6, mission_frac=0.3), replace(_W12, mission_frac=0.3)),
 }
 
 
@@ -83,12 +117,22 @@ def _batches(n: int, batch: int, rng: np.random.Generator) -> list[NDArray[np.in
     return [perm[i: i + batch] for i in range(0, n, batch)]
 
 
+def _steps(size: TrainSize) -> int:
+    """Optimiser steps of one member (progress total; the per-mode subsets are approximated)."""
+    nb = (size.n_train + size.batch - 1) // size.batch
+    cnn_n = max(size.n_train, size.cnn_n_train or 0)
+    cnn_ep = size.cnn_epochs or size.epochs
+    cnn_steps = size.net.cnn_members * cnn_ep * ((cnn_n + size.batch - 1) // size.batch)
+    return cnn_steps + size.epochs * (2 * nb + 3)
+
+
 def train_bundle(
     size: TrainSize,
     seed: int,
     progress: Callable[[int, int, str], None] | None = None,
+    stream: int | None = None,
 ) -> NetBundle:
-    """Train all networks.
+    """Train the networks of one member (one window length).
 
     Parameters
     ----------
@@ -96,6 +140,9 @@ def train_bundle(
     seed : int
     progress : callable(done, total, description), optional
         Called after every optimiser step.
+    stream : int, optional
+        Data stream: ``None`` draws from ``default_rng(seed)``, else ``default_rng([seed,
+        stream])`` (independent data for the members of one run).
 
     Returns
     -------
@@ -103,30 +150,35 @@ def train_bundle(
         With ``meta``: seed, sizes, validation accuracy and NLLs, seconds taken.
     """
     t0 = time.perf_counter()
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(seed if stream is None else [seed, stream])
     cfg = size.net
     train = _draw(size.n_train, rng, size)
     val = _draw(size.n_val, rng, size)
     xf, yf, lab = _tensors(train)
     vxf, vyf, vlab = _tensors(val)
+    cnn_x, cnn_lab = xf, lab
+    if size.cnn_n_train is not None and size.cnn_n_train > size.n_train:
+        extra_x, _, extra_lab = _tensors(_draw(size.cnn_n_train - size.n_train, rng, size))
+        cnn_x, cnn_lab = torch.cat([xf, extra_x]), torch.cat([lab, extra_lab])
+    cnn_epochs = size.cnn_epochs or size.epochs
     with torch.random.fork_rng():
         torch.manual_seed(seed)
         bundle = NetBundle(cfg)
 
     n = size.n_train
-    steps_per_epoch = 3 * ((n + size.batch - 1) // size.batch) + 3
-    total = size.epochs * steps_per_epoch
+    total = _steps(size)
     done = 0
 
-    def fit(module: torch.nn.Module, idx_all: NDArray[np.int64], loss_fn, name: str) -> None:
+    def fit(module: torch.nn.Module, idx_all: NDArray[np.int64], loss_fn, name: str,
+            epochs: int, gen: np.random.Generator = rng) -> None:
         nonlocal done
         opt = torch.optim.Adam(module.parameters(), lr=size.lr)
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(
-            opt, T_max=size.epochs * max(1, (idx_all.size + size.batch - 1) // size.batch)
+            opt, T_max=epochs * max(1, (idx_all.size + size.batch - 1) // size.batch)
         )
         module.train()
-        for ep in range(size.epochs):
-            for b in _batches(idx_all.size, size.batch, rng):
+        for ep in range(epochs):
+            for b in _batches(idx_all.size, size.batch, gen):
                 idx = torch.from_numpy(idx_all[b])
                 loss = loss_fn(module, idx)
                 opt.zero_grad()
@@ -136,26 +188,32 @@ def train_bundle(
                 sched.step()
                 done += 1
                 if progress is not None:
-                    progress(done, total, f"{name} epoch {ep + 1}/{size.epochs}")
+                    progress(min(done, total), total, f"{name} epoch {ep + 1}/{epochs}")
         module.eval()
 
     def ce(module, idx):
-        return torch.nn.functional.cross_entropy(module(xf[idx]), lab[idx])
+        return torch.nn.functional.cross_entropy(module(cnn_x[idx]), cnn_lab[idx])
 
     def nll(module, idx):
         mean, chol = module(xf[idx])
         return gaussian_nll(mean, chol, yf[idx])
 
     all_idx = np.arange(n)
-    fit(bundle.cnn, all_idx, ce, "mode CNN")
+    cnns = bundle.cnns
+    fit(cnns[0], np.arange(cnn_x.shape[0]), ce, "mode CNN", cnn_epochs)
+    # more CNNs of an ensemble: own batch order, the main stream (hence the GRUs) untouched
+    for i, cnn in enumerate(cnns[1:], start=1):
+        fit(cnn, np.arange(cnn_x.shape[0]), ce, f"mode CNN {i + 1}/{len(cnns)}", cnn_epochs,
+            np.random.default_rng([seed, cfg.window, i]))
     for j, rnn in enumerate(bundle.rnns):
-        fit(rnn, np.flatnonzero(train.mode == j), nll, f"{MODES[j]} GRU")
-    fit(bundle.single, all_idx, nll, "single GRU")
+        fit(rnn, np.flatnonzero(train.mode == j), nll, f"{MODES[j]} GRU", size.epochs)
+    fit(bundle.single, all_idx, nll, "single GRU", size.epochs)
     if progress is not None:
         progress(total, total, "done")
 
     with torch.inference_mode():
         acc = float((bundle.cnn(vxf).argmax(-1) == vlab).float().mean())
+        acc_each = [float((c(vxf).argmax(-1) == vlab).float().mean()) for c in cnns]
         per_mode = {}
         for j, rnn in enumerate(bundle.rnns):
             sel = vlab == j
@@ -170,10 +228,15 @@ def train_bundle(
     bundle.meta = {
         "created_by": "gcs-loc train",
         "seed": int(seed),
+        "stream": None if stream is None else int(stream),
+        "window": int(cfg.window),
         "n_train": int(size.n_train),
         "epochs": int(size.epochs),
+        "cnn_n_train": int(cnn_x.shape[0]),
+        "cnn_epochs": int(cnn_epochs),
         "mission_frac": float(size.mission_frac),
         "val_mode_accuracy": acc,
+        "val_mode_accuracy_per_cnn": acc_each,
         "val_nll_per_mode": per_mode,
         "val_nll_single": single_nll,
         "spread": dict(bundle.spread),
@@ -181,6 +244,46 @@ def train_bundle(
         "torch": str(torch.__version__),
     }
     return bundle
+
+
+def train_members(
+    sizes: tuple[TrainSize, ...],
+    seed: int,
+    progress: Callable[[int, int, str], None] | None = None,
+    name: str = "",
+) -> WindowBundles:
+    """Train every member of a size (:data:`SIZES`) into one :class:`WindowBundles`.
+
+    The first member's data come from ``default_rng(seed)``, member ``i > 0``'s from
+    ``default_rng([seed, window])``; the networks are initialised from ``seed``.
+
+    Returns
+    -------
+    WindowBundles
+        With file-level ``meta``: seed, size name, windows, seconds taken.
+    """
+    t0 = time.perf_counter()
+    grand = sum(_steps(s) for s in sizes)
+    members = []
+    offset = 0
+    for i, size in enumerate(sizes):
+        w = size.net.window
+
+        def tick(done: int, total: int, desc: str, _off=offset, _w=w) -> None:
+            if progress is not None:
+                progress(_off + done, grand, f"W={_w} {desc}")
+
+        members.append(train_bundle(size, seed, tick, stream=None if i == 0 else w))
+        offset += _steps(size)
+    meta = {
+        "created_by": "gcs-loc train",
+        "seed": int(seed),
+        "size": name,
+        "windows": [int(s.net.window) for s in sizes],
+        "train_seconds": float(time.perf_counter() - t0),
+        "torch": str(torch.__version__),
+    }
+    return WindowBundles(members, meta)
 
 
 def fit_spread(
@@ -217,7 +320,8 @@ def fit_spread(
 
 def cmd_train(args: argparse.Namespace) -> int:
     """``gcs-loc train [--out FILE] [--seed N] [--size tiny|default|long] [--quiet]``."""
-    size = SIZES[getattr(args, "size", "default") or "default"]
+    size_name = getattr(args, "size", "default") or "default"
+    sizes = SIZES[size_name]
     seed = int(getattr(args, "seed", 0) or 0)
     out = Path(args.out) if getattr(args, "out", None) is not None else DEFAULT_OUT
     quiet = bool(getattr(args, "quiet", False))
@@ -227,7 +331,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
     try:
         if quiet:
-            bundle = train_bundle(size, seed)
+            bundle = train_members(sizes, seed, name=size_name)
         else:
             from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -240,14 +344,14 @@ def cmd_train(args: argparse.Namespace) -> int:
                 def tick(done: int, total: int, desc: str) -> None:
                     bar.update(task, completed=done, total=total, description=desc)
 
-                bundle = train_bundle(size, seed, tick)
+                bundle = train_members(sizes, seed, tick, name=size_name)
         save_weights(bundle, out)
     finally:
         torch.set_num_threads(threads)
     if not quiet:
         meta: dict[str, Any] = bundle.meta
-        print(
-            f"wrote {out}: validation mode accuracy {meta['val_mode_accuracy']:.4f}, "
-            f"{meta['train_seconds']:.0f} s"
+        accs = ", ".join(
+            f"W={m.cfg.window} {m.meta['val_mode_accuracy']:.4f}" for m in bundle.members
         )
+        print(f"wrote {out}: validation mode accuracy {accs}, {meta['train_seconds']:.0f} s")
     return 0

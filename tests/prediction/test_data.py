@@ -96,3 +96,18 @@ def test_bad_arguments():
         generate_windows(10, np.random.default_rng(0), noise="pink")
     with pytest.raises(ValueError):
         generate_windows(10, np.random.default_rng(0), window=1)
+
+
+@pytest.mark.parametrize("w", [6, 12])
+def test_intervals_since_a_switch(w):
+    d = generate_windows(3000, np.random.default_rng(7), window=w, noise="none", switch_prob=0.5)
+    n_new = d.new_mode_steps
+    assert n_new.shape == (3000,) and n_new.min() == 0 and n_new.max() == w - 2
+    assert np.all(n_new[~d.switched] == 0)
+    # a switch one tick ago: the last step is governed by the new mode, the one before is not
+    one = np.flatnonzero(n_new == 1)
+    assert one.size > 0.5 * 0.5 * 3000 / (w + 9) and d.switched[one].all()
+    # the same draws as without the record: a switch is inside the window for about
+    # (w - 2) of the (w + 8) possible intervals
+    inside = np.mean(n_new[d.switched] > 0)
+    assert abs(inside - (w - 2) / (w + 8)) < 0.05, inside

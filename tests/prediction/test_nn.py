@@ -38,6 +38,18 @@ def test_realistic_noise_accuracy_beats_the_imm_threshold(nn):
     assert acc >= 0.80, acc
 
 
+def test_classify_modes_uses_12_fixes_when_given_12(nn):
+    from gcs_loc.prediction.store import WindowBundles
+
+    d = generate_windows(900, np.random.default_rng(78), window=12, horizon=5)
+    modes = classify_modes(d.fixes_m, d.dt_s)
+    long_only = NnPredictor(WindowBundles([nn.member_for(12)]))
+    np.testing.assert_array_equal(modes, long_only.classify(d.fixes_m, d.dt_s))
+    assert np.mean(modes == d.mode_names()) >= 0.95
+    with pytest.raises(ValueError):
+        classify_modes(d.fixes_m[:, -5:], d.dt_s)
+
+
 def test_nn_beats_cv_and_is_calibrated(nn):
     d = generate_windows(600, np.random.default_rng(79), horizon=5)
     from gcs_loc.prediction.cv import CvKalmanPredictor
@@ -48,9 +60,10 @@ def test_nn_beats_cv_and_is_calibrated(nn):
     assert 0.82 <= s_nn.coverage90.mean() <= 0.96, s_nn.coverage90
 
 
-def test_predictions_rotate_translate_and_scale_with_the_window(nn):
+@pytest.mark.parametrize("w", [6, 12])
+def test_predictions_rotate_translate_and_scale_with_the_window(nn, w):
     rng = np.random.default_rng(5)
-    d = generate_windows(1, rng)
+    d = generate_windows(1, rng, window=w)
     fixes = d.fixes_m[0]
     base = nn.predict_batch(fixes[None], 60.0, 4)
     th = 1.1
@@ -63,20 +76,32 @@ def test_predictions_rotate_translate_and_scale_with_the_window(nn):
     )
 
 
-def test_longer_windows_use_the_last_fixes_and_long_horizons_extend(nn):
-    d = generate_windows(1, np.random.default_rng(6), window=9)
+@pytest.mark.parametrize(("w", "used"), [(6, 6), (9, 6), (11, 6), (12, 12), (15, 12)])
+def test_longer_windows_use_the_longest_member_on_the_last_fixes(nn, w, used):
+    assert nn.windows == (6, 12) and nn.net_window == 6
+    assert nn.member_for(w).cfg.window == used and nn.member_for(5) is None
+    d = generate_windows(1, np.random.default_rng(6), window=w)
     fixes = d.fixes_m[0]
     a = nn.predict_batch(fixes[None], 45.0, 14)
-    b = nn.predict_batch(fixes[None, -6:], 45.0, 14)
+    b = nn.predict_batch(fixes[None, -used:], 45.0, 14)
     np.testing.assert_allclose(a.mean_m, b.mean_m)
+    np.testing.assert_allclose(a.weights, b.weights)
     assert a.mean_m.shape[2] == 14 and np.all(np.isfinite(a.chol_m))
     sd = np.linalg.norm(a.chol_m[0, 0], axis=(-1, -2))
     assert np.all(np.diff(sd[9:]) > 0)
 
 
-def test_single_rnn_has_one_component(nn):
+def test_the_members_differ(nn):
+    d = generate_windows(1, np.random.default_rng(6), window=12)
+    a = nn.predict_batch(d.fixes_m, 45.0, 5)
+    b = nn.predict_batch(d.fixes_m[:, -11:], 45.0, 5)  # 6-fix member on the last 6
+    assert not np.allclose(a.mean_m, b.mean_m)
+
+
+@pytest.mark.parametrize("w", [6, 12])
+def test_single_rnn_has_one_component(nn, w):
     single = NnPredictor(nn.bundle, single=True)
-    d = generate_windows(4, np.random.default_rng(8))
+    d = generate_windows(4, np.random.default_rng(8), window=w)
     mix = single.predict_batch(d.fixes_m, d.dt_s, 5)
     assert mix.weights.shape == (4, 1) and mix.mean_m.shape == (4, 1, 5, 2)
 
@@ -89,16 +114,18 @@ def test_inference_leaves_the_callers_thread_setting(nn):
     assert torch.get_num_threads() == before
 
 
-def test_stacked_grus_equal_separate_calls(nn):
+@pytest.mark.parametrize("w", [6, 12])
+def test_stacked_grus_equal_separate_calls(nn, w):
     import torch
 
     from gcs_loc.prediction.networks import StackedHorizonRnn, normalise_windows, window_features
 
-    d = generate_windows(64, np.random.default_rng(9))
+    d = generate_windows(64, np.random.default_rng(9), window=w)
     feats = window_features(normalise_windows(d.fixes_m)[0])
+    member = nn.member_for(w)
     with torch.inference_mode():
-        mean, chol = StackedHorizonRnn(nn.bundle.rnns)(feats)
-        for j, rnn in enumerate(nn.bundle.rnns):
+        mean, chol = StackedHorizonRnn(member.rnns)(feats)
+        for j, rnn in enumerate(member.rnns):
             m, c = rnn(feats)
             torch.testing.assert_close(mean[:, j], m, rtol=1e-5, atol=1e-5)
             torch.testing.assert_close(chol[:, j], c, rtol=1e-5, atol=1e-5)
@@ -113,3 +140,31 @@ def test_loading_a_predictor_leaves_the_global_torch_rng(nn):
     NnPredictor(nn.bundle)
     NnPredictor.from_file(default_weights_path())
     assert torch.equal(torch.rand(2), expect)
+
+
+def test_cnn_ensemble_averages_its_members_probabilities():
+    import torch
+
+    from gcs_loc.prediction.networks import (
+        ModeCnn,
+        ModeCnnEnsemble,
+        NetConfig,
+        normalise_windows,
+        window_features,
+    )
+
+    cfg = NetConfig(window=12, cnn_members=3)
+    with torch.random.fork_rng():
+        torch.manual_seed(0)
+        nets = [ModeCnn(cfg) for _ in range(3)]
+    ens = ModeCnnEnsemble(nets).eval()
+    d = generate_windows(50, np.random.default_rng(10), window=12)
+    feats = window_features(normalise_windows(d.fixes_m)[0])
+    with torch.inference_mode():
+        got = torch.softmax(ens(feats), -1)
+        want = torch.stack([torch.softmax(n(feats), -1) for n in nets]).mean(0)
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError):
+        ModeCnnEnsemble(nets[:1])
+    with pytest.raises(ValueError):
+        NetConfig(cnn_members=0)

@@ -23,24 +23,46 @@ def tiny(tmp_path_factory):
 
 
 def test_tiny_run_writes_loadable_weights(tiny):
-    bundle = load_weights(tiny[0])
-    assert bundle.meta["seed"] == 3 and bundle.meta["created_by"] == "gcs-loc train"
-    assert 0.0 <= bundle.meta["val_mode_accuracy"] <= 1.0
-    pred = build_predictor(Predictor(method="nn", weights=str(tiny[0])))
-    s = pred.predict_samples(np.cumsum(np.ones((6, 2)), 0) * 40, 60.0, 4, 16,
-                             np.random.default_rng(0))
-    assert s.shape == (4, 16, 2) and np.all(np.isfinite(s))
-    modes = classify_modes(np.zeros((3, 6, 2)) + np.arange(6)[None, :, None], 30.0,
-                           weights=tiny[0])
-    assert modes.shape == (3,) and set(modes) <= {"cv", "ca", "ct"}
+    bundles = load_weights(tiny[0])
+    assert bundles.meta["seed"] == 3 and bundles.meta["created_by"] == "gcs-loc train"
+    assert bundles.windows == (6, 12) and bundles.meta["size"] == "tiny"
+    for member in bundles.members:
+        assert 0.0 <= member.meta["val_mode_accuracy"] <= 1.0
+    pred = build_predictor(Predictor(method="nn", weights=str(tiny[0]), window=12))
+    for w in (6, 12):
+        s = pred.predict_samples(np.cumsum(np.ones((w, 2)), 0) * 40, 60.0, 4, 16,
+                                 np.random.default_rng(0))
+        assert s.shape == (4, 16, 2) and np.all(np.isfinite(s))
+        modes = classify_modes(np.zeros((3, w, 2)) + np.arange(w)[None, :, None], 30.0,
+                               weights=tiny[0])
+        assert modes.shape == (3,) and set(modes) <= {"cv", "ca", "ct"}
 
 
 def test_training_is_deterministic_under_its_seed(tiny):
-    a, b, c = (torch.load(p, weights_only=True)["state"] for p in tiny)
-    for key in a:
-        for name, tensor in a[key].items():
-            assert torch.equal(tensor, b[key][name]), (key, name)
-    assert any(not torch.equal(a["cnn"][n], c["cnn"][n]) for n in a["cnn"])
+    blobs = [torch.load(p, weights_only=True)["members"] for p in tiny]
+    for i in (0, 1):
+        a, b, c = (m[i]["state"] for m in blobs)
+        for key in a:
+            for name, tensor in a[key].items():
+                assert torch.equal(tensor, b[key][name]), (i, key, name)
+        assert any(not torch.equal(a["cnn"][n], c["cnn"][n]) for n in a["cnn"])
+        assert blobs[0][i]["spread"] == blobs[1][i]["spread"]
+
+
+def test_first_member_is_a_single_window_run_from_the_seed(tiny):
+    """Member 0 draws from default_rng(seed): the same networks as training that window alone."""
+    from gcs_loc.prediction.nn import single_thread
+    from gcs_loc.prediction.training import SIZES, train_bundle
+
+    first, second = SIZES["tiny"]
+    assert (first.net.window, second.net.window) == (6, 12)
+    with single_thread():  # as `gcs-loc train` runs (other thread counts round differently)
+        alone = train_bundle(first, 3)
+    member = load_weights(tiny[0]).members[0]
+    for key, module in alone.modules().items():
+        for name, tensor in module.state_dict().items():
+            assert torch.equal(tensor, member.modules()[key].state_dict()[name]), (key, name)
+    assert member.spread == alone.spread
 
 
 def test_global_torch_rng_is_untouched(tmp_path):
@@ -52,17 +74,18 @@ def test_global_torch_rng_is_untouched(tmp_path):
 
 
 def test_long_size_mixes_in_mission_noise():
-    from dataclasses import replace
-
     from gcs_loc.prediction.evaluation import noise_to_step
     from gcs_loc.prediction.training import SIZES, _draw
 
-    size = replace(SIZES["long"], n_train=2000)
-    assert size.net.window == 12
-    d = _draw(1000, np.random.default_rng(0), size)
-    assert d.fixes_m.shape == (1000, 12, 2)
-    ratio = noise_to_step(d)
-    assert abs(np.mean(ratio > 0.45) - size.mission_frac) < 0.05  # the default mix is below
+    assert [s.net.window for s in SIZES["long"]] == [s.net.window for s in SIZES["default"]]
+    for size in SIZES["long"]:
+        assert size.mission_frac == 0.3
+        d = _draw(1000, np.random.default_rng(0), size)
+        assert d.fixes_m.shape == (1000, size.net.window, 2)
+        ratio = noise_to_step(d)
+        assert abs(np.mean(ratio > 0.45) - size.mission_frac) < 0.05  # the default mix is below
+    # shipped: the 6-fix member without (it is the version 1 network), the 12-fix one with
+    assert [s.mission_frac for s in SIZES["default"]] == [0.0, 0.3]
 
 
 def test_unwritable_output_is_an_error(tmp_path, capsys):
@@ -71,3 +94,30 @@ def test_unwritable_output_is_an_error(tmp_path, capsys):
     rc = main(["train", "--size", "tiny", "--out", str(blocker / "w.pt"), "--quiet"])
     assert rc != 0
     assert "error" in capsys.readouterr().err
+
+
+def test_cnn_ensemble_leaves_the_first_cnn_and_the_grus_as_without_it():
+    """More CNNs in a member (cnn_members > 1) add networks; the others train exactly as before."""
+    from dataclasses import replace
+
+    from gcs_loc.prediction.networks import ModeCnnEnsemble
+    from gcs_loc.prediction.nn import single_thread
+    from gcs_loc.prediction.training import SIZES, train_bundle
+
+    tiny12 = SIZES["tiny"][1]
+    assert tiny12.net.cnn_members == 2
+    with single_thread():
+        two = train_bundle(tiny12, 5, stream=12)
+        one = train_bundle(replace(tiny12, net=replace(tiny12.net, cnn_members=1)), 5, stream=12)
+    assert isinstance(two.cnn, ModeCnnEnsemble) and len(two.cnns) == 2 and len(one.cnns) == 1
+    pairs = [(two.cnns[0], one.cnn), (two.single, one.single),
+             *zip(two.rnns, one.rnns, strict=True)]
+    for a, b in pairs:
+        for (n1, t1), (n2, t2) in zip(a.state_dict().items(), b.state_dict().items(),
+                                      strict=True):
+            assert n1 == n2 and torch.equal(t1, t2), n1
+    second = two.cnns[1].state_dict()
+    assert any(not torch.equal(t, second[n]) for n, t in one.cnn.state_dict().items())
+    acc = two.meta["val_mode_accuracy_per_cnn"]
+    assert len(acc) == 2 and all(0.0 <= a <= 1.0 for a in acc)
+    assert one.meta["val_mode_accuracy_per_cnn"] == [one.meta["val_mode_accuracy"]]

@@ -47,7 +47,7 @@ def test_child_swarm_flies_over_udp_and_reports_its_stats_at_stop() -> None:
         os.kill(swarm.pid, signal.SIGINT)
         with MavTestClient(swarm.ports[0]) as c:
             assert c.wait("HEARTBEAT", timeout_s=5.0) is not None
-    assert not swarm.running
+    assert not swarm.running and swarm.end_reason == "stopped"
     assert swarm.stats["steps"] > 0 and swarm.stats["rss_epochs"] > 0
 
 
@@ -58,7 +58,7 @@ def test_child_exits_by_itself_when_its_parent_is_gone() -> None:
     proc.stdin.close()  # what the OS does to the pipe when the parent is killed (-9)
     assert proc.wait(10.0) == 0
     swarm.stop()  # collects the child's last report
-    assert swarm.stats["steps"] > 0
+    assert swarm.end_reason == "parent gone" and "steps" in swarm.stats
 
 
 def test_a_taken_port_fails_the_start_with_the_reason() -> None:
