@@ -244,6 +244,21 @@ def _seg_dist(ax, ay, bx, by, qx, qy):
 
 
 @nb.njit(inline="always", **_JIT)
+def _path_d2(xi, yi, qx, qy, xj, yj, px, py):
+    """Squared closest approach of drones i (q → (xi, yi)) and j (p → (xj, yj)) flying their
+    straight segments in step: r(t) = r0 + t·dr, t = clip(−r0·dr / |dr|², 0, 1)."""
+    r0x = qx - px
+    r0y = qy - py
+    drx = (xi - xj) - r0x
+    dry = (yi - yj) - r0y
+    a = r0x * drx + r0y * dry
+    b = drx * drx + dry * dry
+    t = min(max(-a / (b + 1e-12), 0.0), 1.0)
+    # |r0 + t·dr|² = |r0|² + t (2 r0·dr + t |dr|²)
+    return r0x * r0x + r0y * r0y + t * (2.0 * a + t * b)
+
+
+@nb.njit(inline="always", **_JIT)
 def _fence_violation(x, y, fence):
     nv = fence.shape[0]
     if nv == 0:
@@ -284,6 +299,8 @@ def _violations(pos, h, pos0, fixed, obstacles, fence, tmean, cpar, connected, s
     ymax = -np.inf
     xs = scratch[3]
     ys = scratch[4]
+    pxs = scratch[5]  # start of the step
+    pys = scratch[6]
     for i in range(m):
         xi, yi = pos[i, h, 0], pos[i, h, 1]
         xs[i] = xi
@@ -296,6 +313,8 @@ def _violations(pos, h, pos0, fixed, obstacles, fence, tmean, cpar, connected, s
             px, py = pos0[i, 0], pos0[i, 1]
         else:
             px, py = pos[i, h - 1, 0], pos[i, h - 1, 1]
+        pxs[i] = px
+        pys[i] = py
         sx0 = min(px, xi)
         sx1 = max(px, xi)
         sy0 = min(py, yi)
@@ -318,33 +337,19 @@ def _violations(pos, h, pos0, fixed, obstacles, fence, tmean, cpar, connected, s
         return total
     # separation along the step (continuous time): each pair moves in step along straight
     # segments from the previous positions; its closest approach r0 + s·dr, s in [0, 1], must
-    # keep the minimum separation — as the service's setpoint guard checks. Branch-free over
-    # contiguous copies; square roots only for a pair too close.
-    pxs = scratch[5]
-    pys = scratch[6]
-    for i in range(m):
-        if h == 0:
-            pxs[i] = pos0[i, 0]
-            pys[i] = pos0[i, 1]
-        else:
-            pxs[i] = pos[i, h - 1, 0]
-            pys[i] = pos[i, h - 1, 1]
+    # keep the minimum separation — as the service's setpoint guard checks. A branch-free pass
+    # per drone first; square roots only for a drone with a pair too close.
     minsep2 = minsep * minsep
     for i in range(m - 1):
         xi, yi, qx, qy = xs[i], ys[i], pxs[i], pys[i]
-        for j in range(i + 1, m):
-            r0x = qx - pxs[j]
-            r0y = qy - pys[j]
-            drx = (xi - xs[j]) - r0x
-            dry = (yi - ys[j]) - r0y
-            den = drx * drx + dry * dry
-            t = -(r0x * drx + r0y * dry) / max(den, 1e-12)
-            t = min(max(t, 0.0), 1.0)
-            cx = r0x + t * drx
-            cy = r0y + t * dry
-            d2 = cx * cx + cy * cy
-            if d2 < minsep2:
-                total += minsep - math.sqrt(d2)
+        close = 0.0
+        for j in range(i + 1, m):  # branch-free over contiguous copies: vectorises
+            close += max(minsep2 - _path_d2(xi, yi, qx, qy, xs[j], ys[j], pxs[j], pys[j]), 0.0)
+        if close > 0.0:  # rare: some pair of drone i is too close somewhere along the step
+            for j in range(i + 1, m):
+                d2 = _path_d2(xi, yi, qx, qy, xs[j], ys[j], pxs[j], pys[j])
+                if d2 < minsep2:
+                    total += minsep - math.sqrt(max(d2, 0.0))  # d2 may round below 0
     if (xmax - xmin) ** 2 + (ymax - ymin) ** 2 <= comm * comm:
         return total  # every pair within range: both communication modes hold
     if not connected:

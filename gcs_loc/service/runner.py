@@ -132,12 +132,15 @@ def warm_up(mission: Mission, predictor: Any, planner: Any, swarm_state: Callabl
     rng = np.random.default_rng(0)
     start = np.array([[v.start_x_m, v.start_y_m] for v in mission.vehicles], float)
     target = start.mean(axis=0) + np.array([1000.0, 500.0])
-    fixes = target + np.arange(3)[:, None] * np.array([10.0, 0.0])
+    # a full window, so that the predictor's own path runs (with fewer fixes the nn predictor
+    # falls back to the CV filter and torch's first call would land on the first real tick)
+    n_fix = max(3, int(mission.predictor.window))
+    fixes = target + np.arange(n_fix)[:, None] * np.array([10.0, 0.0])
     p = mission.planner
     tick = float(p.tick_s)
     try:
         samples = predictor.predict_samples(fixes, tick, p.horizon, p.samples, rng,
-                                            cov_m2=np.tile(np.eye(2) * 1e4, (3, 1, 1)))
+                                            cov_m2=np.tile(np.eye(2) * 1e4, (n_fix, 1, 1)))
         state = swarm_state(pos_m=start, vel_mps=np.zeros_like(start),
                             alive=np.ones(len(start), bool),
                             altitude_m=np.array([v.altitude_m for v in mission.vehicles]))
