@@ -134,3 +134,34 @@ def test_sim_and_replay_refuse_an_unwritable_out_in_one_sentence(tmp_path, capsy
     code = main([cmd, arg, "--out", str(a_file / "run"), "--quiet"])
     err = capsys.readouterr().err.strip()
     assert code in (1, 2) and len(err.splitlines()) == 1 and "Traceback" not in err, err
+
+
+def test_ctrl_c_at_a_terminal_returns_every_drone_and_exits_130(tmp_path: Path) -> None:
+    """Ctrl-C reaches the terminal's whole process group: gcs-loc *and* the swarm process it
+    started. The swarm must survive it (it ignores SIGINT) so that gcs-loc can command and
+    confirm RTL for every drone; the summary says ``aborted``; the exit code is 130."""
+    mpath = small_mission(tmp_path, 600.0)
+    out = tmp_path / "run"
+    proc = subprocess.Popen([*GCS_LOC, "sim", str(mpath), "--out", str(out), "--speedup", "30"],
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)  # its own group, as a terminal
+    said: list[str] = []
+    try:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            said.append(line)
+            if line.startswith("tick 2/"):
+                break
+        os.killpg(proc.pid, signal.SIGINT)  # what the terminal does on Ctrl-C
+        said.extend(proc.stderr)
+        assert proc.wait(60) == 130, "".join(said)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+        if proc.stderr is not None:
+            proc.stderr.close()
+    text = "".join(said)
+    n = len(yaml.safe_load(mpath.read_text())["vehicles"])
+    assert all(f"vehicle {i}: RTL confirmed" in text for i in range(1, n + 1)), text
+    assert json.loads((out / "summary.json").read_text())["status"] == "aborted"
