@@ -153,7 +153,9 @@ def main(argv: list[str] | None = None) -> int:
         "tick_budget_s": budget,
         "tick_wall_median_s": float(np.median(dts)) if dts.size else None,
         "tick_wall_max_s": float(dts.max()) if dts.size else None,
-        "tick_overruns": int(np.count_nonzero(dts > 1.5 * budget)),
+        # wall jitter: gaps between successive rows longer than 1.5 budgets (the swarm's and the
+        # service's scheduling on shared cores); the service's own overruns are "ticks_late"
+        "wall_gaps_over_1p5_budget": int(np.count_nonzero(dts > 1.5 * budget)),
         "vehicle_lag_median_s": float(np.median(lag)) if lag.size else None,
         "vehicle_lag_max_s": float(lag.max()) if lag.size else None,
         "ticks_late": int(np.count_nonzero(lag > mission.planner.tick_s)),
@@ -176,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     print("| soak | value |\n|---|---|")
     for k in ("status", "ticks", "ticks_planned", "wall_s", "tick_budget_s", "tick_wall_median_s",
-              "tick_wall_max_s", "tick_overruns", "vehicle_lag_median_s", "vehicle_lag_max_s",
+              "tick_wall_max_s", "wall_gaps_over_1p5_budget", "vehicle_lag_median_s", "vehicle_lag_max_s",
               "ticks_late", "sim_speed_ratio", "rss_mb_before", "rss_mb_first_tick",
               "rss_mb_end", "rss_mb_growth_last_two_thirds", "queue_max", "queue_end",
               "samples_dropped", "threads_first", "threads_end", "vehicles_lost",

@@ -329,8 +329,9 @@ def _levenberg_marquardt(
     eye = np.eye(theta.shape[1])
     active = np.ones(len(theta), bool)
     for _ in range(max_iter):
-        a = np.einsum("skn,skm->snm", jac, jac)
-        grad = np.einsum("skn,sk->sn", jac, r)
+        jt = jac.transpose(0, 2, 1)
+        a = jt @ jac  # (S, n, n) normal matrix, batched BLAS (einsum here was a third of a fix)
+        grad = (jt @ r[..., None])[..., 0]
         diag = np.einsum("snn->sn", a)
         damped = a + lam[:, None, None] * (diag[:, :, None] * eye + 1e-12 * eye)
         try:

@@ -113,8 +113,11 @@ def run_preflight(
     hub.wait_ready(settings.ready_timeout_s)
     say(f"{len(vehicles)} drones heard, each with a position")
     pump()
+    # pump() after every command: each waits for its ack (at 300x ten drones' commands span
+    # many ticks of vehicle time), and the runner estimates the ticks as they close
     for v in vehicles:
         hub.set_mode(v.sysid, COPTER_GUIDED)
+        pump()
     say("all drones in GUIDED")
     vmax = float(mission.constraints.vmax_mps)
     refused = []
@@ -123,6 +126,7 @@ def run_preflight(
             hub.set_speed_limit(v.sysid, vmax)
         except CommandRejected:
             refused.append(v.id)
+        pump()
     if refused:  # the setpoints are paced at vmax anyway; the autopilot's cap is a second guard
         say(f"{', '.join(refused)} refused the speed limit of {vmax:g} m/s "
             "(MAV_CMD_DO_CHANGE_SPEED): relying on the setpoints' pacing alone")
@@ -135,6 +139,7 @@ def run_preflight(
         hub.arm(v.sysid)
         hub.takeoff(v.sysid, float(v.altitude_m))
         climbing.append(v)
+        pump()
     if climbing:
         say(f"taking off: {', '.join(v.id for v in climbing)}")
 
