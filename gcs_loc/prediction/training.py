@@ -8,7 +8,10 @@ is what the package ships as ``weights/default.pt`` (a 6-fix and a 12-fix member
 same windows with 30 % of the training windows in mission noise, ``tiny`` a seconds-long run for
 tests. The first member draws its data from ``default_rng(seed)`` (so the 6-fix member of
 ``default`` is the network of the version 1 ``default.pt``), member ``i > 0`` from
-``default_rng([seed, window])``.
+``default_rng([seed, window])``. A member whose ``NetConfig.cnn_members`` is above 1 trains an
+ensemble of mode CNNs (:class:`.networks.ModeCnnEnsemble`): the first as a one-CNN member would,
+CNN ``i > 0`` on the same windows, initialised after the GRUs and with batches shuffled by
+``default_rng([seed, window, i])``, so the first CNN and the GRUs are unchanged by the others.
 """
 
 from __future__ import annotations
@@ -61,7 +64,7 @@ class TrainSize:
         Training windows of the CNN if more than ``n_train`` (the first ``n_train`` of them are
         the GRUs' windows): the CNN is cheap to train and the mode accuracy grows with data.
     cnn_epochs : int, optional
-        Epochs of the CNN (default ``epochs``).
+        Epochs of the CNN (default ``epochs``); of each CNN where ``net.cnn_members`` > 1.
     """
 
     net: NetConfig
