@@ -31,12 +31,11 @@ import signal
 import subprocess
 import sys
 import threading
-from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import Any, BinaryIO
 
 from sitl_sim.config import SwarmConfig
 from sitl_sim.errors import SitlRuntimeError
+from sitl_sim.swarm import StopsOnExit
 
 __all__ = ["SwarmProcess", "start_swarm_process"]
 
@@ -87,7 +86,7 @@ def child_main() -> int:  # pragma: no cover - runs in the child (``python -m si
     return 0
 
 
-class SwarmProcess:
+class SwarmProcess(StopsOnExit):
     """A swarm running in a child process (see :func:`start_swarm_process`).
 
     Parameters
@@ -231,9 +230,8 @@ class SwarmProcess:
                         pass
 
 
-@contextmanager
-def start_swarm_process(cfg: SwarmConfig, start_timeout_s: float = 60.0) -> Iterator[SwarmProcess]:
-    """Run the swarm of ``cfg`` in a child process; stop it on exit.
+def start_swarm_process(cfg: SwarmConfig, start_timeout_s: float = 60.0) -> SwarmProcess:
+    """Run the swarm of ``cfg`` in a child process; use it in ``with`` to stop it on exit.
 
     Parameters
     ----------
@@ -241,17 +239,9 @@ def start_swarm_process(cfg: SwarmConfig, start_timeout_s: float = 60.0) -> Iter
     start_timeout_s : float
         Wall seconds to wait for the child to bind its ports.
 
-    Yields
-    ------
+    Returns
+    -------
     SwarmProcess
+        Started; a context manager that stops it.
     """
-    swarm = SwarmProcess(cfg, start_timeout_s).start()
-    try:
-        yield swarm
-    except BaseException:
-        try:
-            swarm.stop()
-        except SitlRuntimeError:
-            pass
-        raise
-    swarm.stop()
+    return SwarmProcess(cfg, start_timeout_s).start()

@@ -11,17 +11,36 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
+from typing import Self
 
 from sitl_sim.config import SwarmConfig
 from sitl_sim.errors import SitlRuntimeError
 from sitl_sim.runner import RealtimeSwarmRunner, VehicleSnapshot
 
-__all__ = ["Swarm", "start_swarm"]
+__all__ = ["Swarm", "start_swarm", "StopsOnExit"]
 
 
-class Swarm:
+class StopsOnExit:
+    """``with obj:`` stops ``obj`` on exit; on an error in the block, a failure to stop
+    (:class:`SitlRuntimeError`) does not mask that error."""
+
+    def stop(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.stop()
+        else:
+            try:
+                self.stop()
+            except SitlRuntimeError:
+                pass
+
+
+class Swarm(StopsOnExit):
     """A running swarm (see :func:`start_swarm`)."""
 
     def __init__(self, cfg: SwarmConfig):
@@ -95,38 +114,17 @@ class Swarm:
         if err is not None:
             raise SitlRuntimeError(f"the swarm loop failed: {err!r}") from err
 
-    def __enter__(self) -> Swarm:
-        return self
 
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.stop()
-        else:
-            try:
-                self.stop()
-            except SitlRuntimeError:
-                pass
-
-
-@contextmanager
-def start_swarm(cfg: SwarmConfig) -> Iterator[Swarm]:
-    """Start a swarm on its own thread; stop it on exit.
+def start_swarm(cfg: SwarmConfig) -> Swarm:
+    """Start a swarm on its own thread; use it in ``with`` to stop it on exit.
 
     Parameters
     ----------
     cfg : SwarmConfig
 
-    Yields
-    ------
+    Returns
+    -------
     Swarm
+        Started; a context manager that stops it.
     """
-    swarm = Swarm(cfg).start()
-    try:
-        yield swarm
-    except BaseException:
-        try:
-            swarm.stop()
-        except SitlRuntimeError:
-            pass
-        raise
-    swarm.stop()
+    return Swarm(cfg).start()
