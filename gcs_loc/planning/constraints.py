@@ -26,7 +26,6 @@ __all__ = [
     "TOL_M",
     "motion_step",
     "rollout",
-    "separation_violation",
     "path_separation_violation",
     "pair_path_min_distance",
     "comm_violation",
@@ -209,28 +208,6 @@ def _pairwise(pos: NDArray) -> NDArray:
     return np.sqrt(np.sum(d * d, axis=-1))
 
 
-def separation_violation(pos_m: NDArray, min_sep_m: float, fixed_m: NDArray | None = None) -> NDArray:
-    """Σ over pairs of ``max(0, min_sep − distance)``.
-
-    Parameters
-    ----------
-    pos_m : ndarray, shape (..., M, 2)
-    fixed_m : ndarray, shape (L, 2), optional
-        Positions of drones that do not move (lost), kept as obstacles.
-
-    Returns
-    -------
-    ndarray, shape (...)
-    """
-    m = pos_m.shape[-2]
-    iu = np.triu_indices(m, 1)
-    out = np.sum(np.maximum(min_sep_m - _pairwise(pos_m)[..., iu[0], iu[1]], 0.0), axis=-1)
-    if fixed_m is not None and len(fixed_m):
-        d = pos_m[..., :, None, :] - fixed_m
-        out = out + np.sum(np.maximum(min_sep_m - np.sqrt(np.sum(d * d, -1)), 0.0), axis=(-1, -2))
-    return out
-
-
 def pair_path_min_distance(prev_m: NDArray, next_m: NDArray) -> NDArray[np.float64]:
     """Closest approach of every pair of drones flying straight, in step, from ``prev_m`` to
     ``next_m`` over the same time.
@@ -270,7 +247,7 @@ def path_separation_violation(
     Returns
     -------
     ndarray, shape (...)
-        Metres; ≥ :func:`separation_violation` at ``next_m`` (the end is on the path).
+        Metres; at least the same sum of the distances at ``next_m`` (the end is on the path).
     """
     m = next_m.shape[-2]
     iu = np.triu_indices(m, 1)

@@ -22,7 +22,6 @@ from gcs_loc.planning.constraints import (
     pair_path_min_distance,
     path_separation_violation,
     rollout,
-    separation_violation,
 )
 
 finite = st.floats(-1.0, 1.0, allow_nan=False)
@@ -100,9 +99,9 @@ def test_obstacle_violation_along_segment():
 
 
 def test_separation_counts_fixed_drones():
-    pos = np.array([[0.0, 0.0], [100.0, 0.0]])
-    assert separation_violation(pos, 30.0) == 0.0
-    assert separation_violation(pos, 30.0, np.array([[10.0, 0.0]])) == pytest.approx(20.0)
+    pos = np.array([[0.0, 0.0], [100.0, 0.0]])  # hovering: the path is a point
+    assert path_separation_violation(pos, pos, 30.0) == 0.0
+    assert path_separation_violation(pos, pos, 30.0, np.array([[10.0, 0.0]])) == pytest.approx(20.0)
 
 
 def test_path_separation_matches_dense_time_sampling():
@@ -127,7 +126,11 @@ def test_path_separation_matches_dense_time_sampling():
     want = (np.maximum(60.0 - dense[:, iu[0], iu[1]], 0).sum(-1)
             + np.maximum(60.0 - dfix, 0).sum((-1, -2)))
     assert np.allclose(v, want, atol=0.6)
-    assert np.all(v >= separation_violation(nxt, 60.0, fixed) - 1e-9)
+    # never below the same measure at the end points alone (the end is on the path)
+    d_end = np.linalg.norm(nxt[:, :, None] - nxt[:, None], axis=-1)[:, iu[0], iu[1]]
+    d_fix = np.linalg.norm(nxt[:, :, None] - fixed, axis=-1)
+    at_end = np.maximum(60.0 - d_end, 0).sum(-1) + np.maximum(60.0 - d_fix, 0).sum((-1, -2))
+    assert np.all(v >= at_end - 1e-9)
 
 
 def test_check_positions_reports_each_violation():
