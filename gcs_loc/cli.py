@@ -83,7 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train the motion-mode CNN and per-mode RNNs")
     t.add_argument("--out", type=Path, default=None, help="weights file to write")
     t.add_argument("--seed", type=_non_negative_int, default=0)
-    t.add_argument("--size", choices=("tiny", "default", "long"), default="default")
+    t.add_argument("--size", choices=("tiny", "default", "long", "ensemble2"), default="default")
     t.add_argument("--quiet", action="store_true")
 
     e = sub.add_parser("experiment", help="Monte Carlo comparisons (paper Figs. 10-14)")

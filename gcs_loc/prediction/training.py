@@ -101,6 +101,9 @@ SIZES: dict[str, tuple[TrainSize, ...]] = {
     "tiny": (_TINY, replace(_TINY, net=replace(_TINY.net, window=12, cnn_members=2))),
     "default": (_W6, _W12),
     "long": (replace(_W6, mission_frac=0.3), replace(_W12, mission_frac=0.3)),
+    # the default with two mode CNNs in the 12-fix member: the ensemble tried for issue 5 and
+    # not shipped (docs/prediction.md, "CNN ensembles"; benchmarks/bench_cnn_ensemble.py)
+    "ensemble2": (_W6, replace(_W12, net=replace(_W12.net, cnn_members=2))),
 }
 
 
@@ -322,7 +325,7 @@ def fit_spread(
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    """``gcs-loc train [--out FILE] [--seed N] [--size tiny|default|long] [--quiet]``."""
+    """``gcs-loc train [--out FILE] [--seed N] [--size tiny|default|long|ensemble2] [--quiet]``."""
     size_name = getattr(args, "size", "default") or "default"
     sizes = SIZES[size_name]
     seed = int(getattr(args, "seed", 0) or 0)
