@@ -1,4 +1,5 @@
-"""Validation of the 12-fix mode CNN(s) of a weights file: each CNN alone and their ensemble.
+"""Validation of the 12-fix mode CNN(s) of a weights file: each CNN alone, their ensemble, and
+the covariance-reading CNN given the fixes' covariances.
 
 ``python -m benchmarks.bench_cnn_ensemble [--weights FILE]`` (default: the shipped
 ``default.pt``, whose 12-fix member has one CNN). Validation sets only, never the evaluation
@@ -6,7 +7,9 @@ seeds 2026/2027 of ``bench_prediction``: V1 = 3,600 realistic 12-fix windows fro
 ``default_rng(999)``, V2 = 20,000 from ``default_rng(1999)``. Rows: every CNN of the 12-fix
 member alone, then (with two or more) the mean of their probabilities (what
 ``ModeCnnEnsemble`` computes), with the windows won / lost against the first CNN and a
-one-sided McNemar (exact binomial) p. This reproduces the "CNN ensembles" table of
+one-sided McNemar (exact binomial) p; where the member has a covariance-reading CNN
+(``NetConfig.cnn_cov``, the shipped file since 2026-12-15), its row "covariance CNN" scores it
+given the windows' ``cov_m2``, against CNN 0 given none. This reproduces the "CNN ensembles" table of
 ``docs/prediction.md`` for its shipped CNN and candidate A:
 
     gcs-loc train --size ensemble2 --out /tmp/ens2.pt      # ~520 s: A = CNN 0 + CNN 1
@@ -37,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from gcs_loc.prediction import default_weights_path
     from gcs_loc.prediction.data import generate_windows
-    from gcs_loc.prediction.networks import normalise_windows, window_features
+    from gcs_loc.prediction.networks import cov_features, normalise_windows, window_features
     from gcs_loc.prediction.store import load_weights
 
     ap = argparse.ArgumentParser(prog="bench_cnn_ensemble")
@@ -49,20 +52,27 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{args.weights} has no 12-fix member", file=sys.stderr)
         return 2
     cnns = member.cnns
+    n_out = len(cnns) + (member.cov_cnn is not None)  # log-prob arrays per set
     torch.set_num_threads(1)
     logp: dict[str, list[np.ndarray]] = {}
     labels: dict[str, np.ndarray] = {}
     for name, n, seed in SETS:
         d = generate_windows(n, np.random.default_rng(seed), window=12, horizon=5)
-        feats = window_features(normalise_windows(d.fixes_m)[0])
+        u, _, rot, scale = normalise_windows(d.fixes_m)
+        feats = window_features(u)
         with torch.inference_mode():
             logp[name] = [torch.log_softmax(c.eval()(feats), -1).double().numpy() for c in cnns]
+            if member.cov_cnn is not None:
+                x = torch.cat([feats, cov_features(d.cov_m2, rot, scale)], -1)
+                logp[name].append(torch.log_softmax(member.cov_cnn(x), -1).double().numpy())
         labels[name] = d.mode
-    logp["V1+V2"] = [np.concatenate([logp[s[0]][i] for s in SETS]) for i in range(len(cnns))]
+    logp["V1+V2"] = [np.concatenate([logp[s[0]][i] for s in SETS]) for i in range(n_out)]
     labels["V1+V2"] = np.concatenate([labels[s[0]] for s in SETS])
     rows = [(f"CNN {i} alone", [i]) for i in range(len(cnns))]
     if len(cnns) > 1:
         rows.append((f"mean of CNNs 0..{len(cnns) - 1} (probabilities)", list(range(len(cnns)))))
+    if member.cov_cnn is not None:
+        rows.append(("covariance CNN (given the fixes' covariances)", [len(cnns)]))
     out: dict[str, dict] = {}
     print(f"12-fix CNNs of {args.weights}\n")
     print("| CNNs | " + " | ".join(f"{k} accuracy" for k in logp) + " | won / lost vs CNN 0 "

@@ -15,7 +15,9 @@ Prints markdown tables and writes ``benchmarks/results/prediction.json``:
    row "CNN+RNN, 6-fix member" gives the same windows' last 6 fixes to the 6-fix member, i.e.
    what the shipped weights of version 1 did; where the 12-fix member holds a CNN ensemble, the
    row "first of the N CNNs only" is the same member with its first CNN alone (its GRUs and
-   spread factor unchanged), i.e. the paired comparison of the ensemble with one CNN;
+   spread factor unchanged), i.e. the paired comparison of the ensemble with one CNN; where it
+   has a covariance-reading mode CNN (the shipped one does), the row "no covariance given" is
+   the same predictor called without the fixes' covariances (its covariance-blind CNN decides);
 6. with ``--ablation`` (≈ 1 min more): does the mode CNN gain from being told the fix noise? Two
    CNNs of the shipped shape trained alike (100 000 windows, 4 epochs, 30 % mission noise), one
    with two extra input channels (log of the fix noise per axis over the window's step unit, and
@@ -43,6 +45,7 @@ import torch
 
 from benchmarks.common import time_repeats, write_result
 from gcs_loc.prediction import default_weights_path
+from gcs_loc.prediction.base import MotionPredictor
 from gcs_loc.prediction.cv import CvKalmanPredictor
 from gcs_loc.prediction.data import MISSION_RATIO_RANGE, TrajectoryBatch, generate_windows
 from gcs_loc.prediction.evaluation import ellipse_coverage, evaluate_predictor, noise_to_step
@@ -338,6 +341,20 @@ def _gru_ablation(train: TrajectoryBatch, drop: np.ndarray, sets: dict, args, rn
     return out
 
 
+class _WithoutCov(MotionPredictor):
+    """A predictor given no fix covariance (the row "no covariance given")."""
+
+    def __init__(self, inner: MotionPredictor):
+        self.inner = inner
+        self.method = inner.method
+
+    def predict_batch(self, fixes_m, dt_s, horizon, cov_m2=None):
+        return self.inner.predict_batch(fixes_m, dt_s, horizon, None)
+
+    def modes_batch(self, fixes_m, dt_s, cov_m2=None):
+        return self.inner.modes_batch(fixes_m, dt_s, None)
+
+
 def _latency_ms(pred, fixes, cov, k: int, repeats: int) -> float:
     rng = np.random.default_rng(0)
     times = time_repeats(lambda: pred.predict_samples(fixes, 60.0, 5, k, rng, cov_m2=cov), repeats)
@@ -422,6 +439,10 @@ def main(argv: list[str] | None = None) -> int:
                         f"CNN+RNN, {short.net_window}-fix member": short, **{
                             k: v for k, v in methods.items() if k != "CNN+RNN (nn)"}}
         long_member = nn.member_for(long_w)
+        if long_member.cov_cnn is not None:  # the covariance-blind CNN of the same member
+            methods_long = {"CNN+RNN (nn)": nn,
+                            "CNN+RNN, no covariance given": _WithoutCov(nn),
+                            **{k: v for k, v in methods_long.items() if k != "CNN+RNN (nn)"}}
         if len(long_member.cnns) > 1:  # the ensemble's first CNN alone, same GRUs and spread
             first = copy.copy(long_member)
             first.cnn = long_member.cnns[0]

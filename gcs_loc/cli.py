@@ -84,6 +84,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", type=Path, default=None, help="weights file to write")
     t.add_argument("--seed", type=_non_negative_int, default=0)
     t.add_argument("--size", choices=("tiny", "default", "long", "ensemble2"), default="default")
+    t.add_argument("--jobs", type=_positive_int, default=None,
+                   help="members trained at once, one process each (default: one per member, "
+                        "at most the CPUs); the result does not depend on it")
     t.add_argument("--quiet", action="store_true")
 
     e = sub.add_parser("experiment", help="Monte Carlo comparisons (paper Figs. 10-14)")

@@ -50,7 +50,7 @@ class CurrentEstimatePredictor(MotionPredictor):
         mean = np.broadcast_to(x[:, -1][:, None, None, :], (b, 1, int(horizon), 2)).copy()
         return PredictiveMixture(np.ones((b, 1)), mean, np.zeros((b, 1, int(horizon), 2, 2)))
 
-    def modes_batch(self, fixes_m, dt_s):
+    def modes_batch(self, fixes_m, dt_s, cov_m2=None):
         return np.full(np.asarray(fixes_m).shape[0], "cv")
 
 

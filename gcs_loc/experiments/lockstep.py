@@ -366,7 +366,7 @@ def _tick_job(pipeline: EstimationPipeline, predictor: Any, planner: Any,
     cov = np.array([w[1] for w in window])
     try:
         t1 = time.perf_counter()
-        out["mode"] = str(predictor.mode_of(fixes, float(p.tick_s)))
+        out["mode"] = str(predictor.mode_of(fixes, float(p.tick_s), cov_m2=cov))
         samples = predictor.predict_samples(fixes, float(p.tick_s), p.horizon, p.samples, rng,
                                             cov_m2=cov)
         t2 = time.perf_counter()

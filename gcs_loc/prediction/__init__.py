@@ -5,8 +5,9 @@ Public API (contract)::
     from gcs_loc.prediction import build_predictor, classify_modes
     predictor = build_predictor(mission.predictor)        # method "nn" | "imm" | "cv"
     samples = predictor.predict_samples(fixes_m, dt_s, horizon, k, rng, cov_m2=None)  # (H, K, 2)
-    mode = predictor.mode_of(fixes_m, dt_s)                # "cv" | "ca" | "ct"
+    mode = predictor.mode_of(fixes_m, dt_s, cov_m2=None)   # "cv" | "ca" | "ct"
     modes = classify_modes(fixes_m, dt_s)                  # (B, W, 2) -> (B,) with shipped weights
+    modes = classify_modes(fixes_m, dt_s, cov_m2=cov_m2)   # fix covariances (B, W, 2, 2) known
 
 Methods: ``nn`` — a 1-D CNN picks the motion mode, a per-mode GRU predicts the horizon with its own
 Gaussian uncertainty (:mod:`gcs_loc.prediction.nn`; the shipped weights hold networks for 6 and for
@@ -85,7 +86,10 @@ def build_predictor(cfg: Predictor | None = None) -> MotionPredictor:
 
 
 def classify_modes(
-    fixes_m: ArrayLike, dt_s: float | ArrayLike, weights: str | Path | None = None
+    fixes_m: ArrayLike,
+    dt_s: float | ArrayLike,
+    weights: str | Path | None = None,
+    cov_m2: ArrayLike | None = None,
 ) -> NDArray[np.str_]:
     """Motion mode of each window by the CNN of the shipped (or given) weights.
 
@@ -99,6 +103,10 @@ def classify_modes(
         Tick, s.
     weights : path, optional
         A weights file from ``gcs-loc train``; default the shipped one.
+    cov_m2 : array_like, shape (B, W, 2, 2), optional
+        Covariance of each fix, m². Given, a member that has a covariance-reading CNN uses it
+        (the shipped 12-fix member does; its accuracy with and without the covariance is in
+        ``docs/prediction.md``); without it the covariance-blind CNN decides.
 
     Returns
     -------
@@ -111,4 +119,4 @@ def classify_modes(
     x = np.asarray(fixes_m, dtype=np.float64)
     if x.ndim != 3 or x.shape[2] != 2:
         raise ValueError(f"fixes_m must have shape (B, W, 2), got {x.shape}")
-    return net.classify(x, np.asarray(dt_s, dtype=np.float64))
+    return net.classify(x, np.asarray(dt_s, dtype=np.float64), cov_m2)

@@ -20,6 +20,7 @@ __all__ = [
     "MODES",
     "UNKNOWN_FIX_VAR_M2",
     "batch_dt",
+    "batch_cov",
     "MotionPredictor",
     "PredictiveMixture",
     "check_window",
@@ -89,15 +90,7 @@ def check_window(
     dt = float(dt_s)
     if not (dt > 0 and np.isfinite(dt)):
         raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
-    cov = None
-    if cov_m2 is not None:
-        cov = np.asarray(cov_m2, dtype=np.float64)
-        if cov.shape != (x.shape[0], 2, 2):
-            raise ValueError(f"cov_m2 must have shape ({x.shape[0]}, 2, 2), got {cov.shape}")
-        bad = ~np.all(np.isfinite(cov), axis=(1, 2))
-        if np.any(bad):
-            cov = cov.copy()
-            cov[bad] = UNKNOWN_FIX_VAR_M2 * np.eye(2)
+    cov = batch_cov(cov_m2, x.shape[:1])
     return x, dt, cov
 
 
@@ -107,6 +100,25 @@ def batch_dt(dt_s: float | ArrayLike, b: int) -> NDArray[np.float64]:
     if not np.all((dt > 0) & np.isfinite(dt)):
         raise ValueError("dt_s must be finite and > 0")
     return dt
+
+
+def batch_cov(cov_m2: ArrayLike | None, lead: tuple[int, ...]) -> NDArray[np.float64] | None:
+    """Fix covariances as float64 of shape ``(*lead, 2, 2)`` (None stays None), m².
+
+    ``lead`` is (W,) for one window or (B, W) for a batch; a fix whose covariance is not finite
+    gets an isotropic :data:`UNKNOWN_FIX_VAR_M2`. :class:`ValueError` on any other shape.
+    """
+    if cov_m2 is None:
+        return None
+    cov = np.asarray(cov_m2, dtype=np.float64)
+    want = (*lead, 2, 2)
+    if cov.shape != want:
+        raise ValueError(f"cov_m2 must have shape {want}, got {cov.shape}")
+    bad = ~np.all(np.isfinite(cov), axis=(-2, -1))
+    if np.any(bad):
+        cov = cov.copy()
+        cov[bad] = UNKNOWN_FIX_VAR_M2 * np.eye(2)
+    return cov
 
 
 def sample_mixture(
@@ -183,9 +195,13 @@ class MotionPredictor(ABC):
 
     @abstractmethod
     def modes_batch(
-        self, fixes_m: NDArray[np.float64], dt_s: float | NDArray[np.float64]
+        self,
+        fixes_m: NDArray[np.float64],
+        dt_s: float | NDArray[np.float64],
+        cov_m2: NDArray[np.float64] | None = None,
     ) -> NDArray[np.str_]:
-        """Mode decision per window (fixes (B, W, 2), dt (B,) or scalar): (B,) of mode names."""
+        """Mode decision per window (fixes (B, W, 2), dt (B,) or scalar, optional fix
+        covariances (B, W, 2, 2) m²): (B,) of mode names."""
 
     def predict_samples(
         self,
@@ -226,7 +242,8 @@ class MotionPredictor(ABC):
         )
         return sample_mixture(mix, k, rng)[0]
 
-    def mode_of(self, fixes_m: ArrayLike, dt_s: float) -> str:
-        """The current motion mode, ``"cv" | "ca" | "ct"`` (``"cv"`` when too few fixes)."""
-        x, dt, _ = check_window(fixes_m, dt_s)
-        return str(self.modes_batch(x[None], dt)[0])
+    def mode_of(self, fixes_m: ArrayLike, dt_s: float, cov_m2: ArrayLike | None = None) -> str:
+        """The current motion mode, ``"cv" | "ca" | "ct"`` (``"cv"`` when too few fixes);
+        ``cov_m2`` (W, 2, 2) as in :meth:`predict_samples`."""
+        x, dt, cov = check_window(fixes_m, dt_s, cov_m2)
+        return str(self.modes_batch(x[None], dt, None if cov is None else cov[None])[0])

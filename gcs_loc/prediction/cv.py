@@ -142,6 +142,6 @@ class CvKalmanPredictor(MotionPredictor):
             chol[:, 0, h] = _safe_chol(p[:, :2, :2])
         return PredictiveMixture(np.ones((b, 1)), mean, chol)
 
-    def modes_batch(self, fixes_m, dt_s):
+    def modes_batch(self, fixes_m, dt_s, cov_m2=None):
         b = np.asarray(fixes_m).shape[0]
         return np.full(b, MODES[0])

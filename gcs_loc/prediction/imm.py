@@ -220,12 +220,12 @@ class ImmPredictor(MotionPredictor):
         cov = None if cov_m2 is None else np.asarray(cov_m2)[:, -self.window:]
         return x, cov
 
-    def modes_batch(self, fixes_m, dt_s):
-        x, _ = self._window(fixes_m, None)
+    def modes_batch(self, fixes_m, dt_s, cov_m2=None):
+        x, cov = self._window(fixes_m, cov_m2)
         b, w, _ = x.shape
         if w < 3:
             return np.full(b, MODES[0])
-        _, _, mu = self.run(x, batch_dt(dt_s, b), self._r(b, w, None))
+        _, _, mu = self.run(x, batch_dt(dt_s, b), self._r(b, w, cov))
         return np.asarray(MODES)[np.argmax(mu, 1)]
 
     def mode_probs(self, fixes_m, dt_s, cov_m2=None) -> NDArray[np.float64]:

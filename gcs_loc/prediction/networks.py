@@ -24,6 +24,8 @@ __all__ = [
     "decode_horizon",
     "normalise_windows",
     "window_features",
+    "cov_features",
+    "COV_CHANNELS",
     "gaussian_nll",
     "ARCH",
 ]
@@ -32,6 +34,10 @@ __all__ = [
 ARCH = "cnn1d-modes+gru-horizon/v1"
 MIN_SCALE_M = 1.0
 LOG_SD_MIN, LOG_SD_MAX = -7.0, 6.0
+#: per-fix input channels a covariance-reading mode CNN gets on top of :func:`window_features`.
+COV_CHANNELS = 4
+#: clip of the log standard deviations of :func:`cov_features` (in step units).
+LOG_FIX_SD_MIN, LOG_FIX_SD_MAX = -8.0, 3.0
 
 
 @dataclass(frozen=True)
@@ -53,6 +59,10 @@ class NetConfig:
     cnn_members : int
         Independently trained mode CNNs (:class:`ModeCnnEnsemble` if more than 1), whose class
         probabilities are averaged. Files without this key hold one CNN.
+    cnn_cov : int
+        1: the member also holds a mode CNN that reads each fix's covariance as well
+        (:func:`cov_features`), used whenever the covariance is given; the covariance-blind CNN
+        (``cnn_members``) serves calls without one. 0 (files without this key): no such CNN.
     """
 
     window: int = 6
@@ -61,10 +71,13 @@ class NetConfig:
     hidden: int = 64
     layers: int = 1
     cnn_members: int = 1
+    cnn_cov: int = 0
 
     def __post_init__(self) -> None:
         if self.cnn_members < 1:
             raise ValueError(f"cnn_members must be >= 1, got {self.cnn_members}")
+        if self.cnn_cov not in (0, 1):
+            raise ValueError(f"cnn_cov must be 0 or 1, got {self.cnn_cov}")
 
     def to_dict(self) -> dict[str, int]:
         return {k: int(v) for k, v in asdict(self).items()}
@@ -108,17 +121,50 @@ def window_features(u: NDArray[np.float64]) -> torch.Tensor:
     return torch.from_numpy(np.concatenate([u, step], axis=-1).astype(np.float32))
 
 
+def cov_features(
+    cov_m2: NDArray[np.float64], rot: NDArray[np.float64], scale_m: NDArray[np.float64]
+) -> torch.Tensor:
+    r"""Per-fix covariance channels (B, W, 4) in the window's frame and step unit.
+
+    With :math:`C' = R^T C R / s^2` (``rot`` :math:`R` and ``scale_m`` :math:`s` from
+    :func:`normalise_windows`): :math:`\ln\sqrt{C'_{xx}}`, :math:`\ln\sqrt{C'_{yy}}` (both
+    clipped to [-8, 3]), the correlation :math:`C'_{xy}/\sqrt{C'_{xx}C'_{yy}}`, and a
+    constant 1 (the "covariance given" flag). Invariant, like the positions, under rotations,
+    translations and changes of scale of the window (the covariance rotated and scaled along).
+
+    Parameters
+    ----------
+    cov_m2 : ndarray, shape (B, W, 2, 2)
+        Fix covariances, m² (non-finite ones should have been replaced, see
+        :func:`gcs_loc.prediction.base.check_window`).
+    rot : ndarray, shape (B, 2, 2)
+    scale_m : ndarray, shape (B,)
+    """
+    c = np.einsum("bji,bwjk,bkl->bwil", rot, cov_m2, rot) / (scale_m**2)[:, None, None, None]
+    sx = np.sqrt(np.maximum(c[..., 0, 0], 1e-12))
+    sy = np.sqrt(np.maximum(c[..., 1, 1], 1e-12))
+    rho = np.clip(c[..., 0, 1] / (sx * sy), -1.0, 1.0)
+    g = np.stack([
+        np.clip(np.log(sx), LOG_FIX_SD_MIN, LOG_FIX_SD_MAX),
+        np.clip(np.log(sy), LOG_FIX_SD_MIN, LOG_FIX_SD_MAX),
+        rho, np.ones_like(sx),
+    ], -1)
+    return torch.from_numpy(g.astype(np.float32))
+
+
 class ModeCnn(nn.Module):
     """1-D CNN over a window of W fixes → logits over (cv, ca, ct).
 
-    Input (B, W, 4) features; three 3-tap convolutions with ReLU, then two dense layers.
+    Input (B, W, 4) features (:func:`window_features`), or (B, W, 8) with ``with_cov``
+    (followed by :func:`cov_features`); three 3-tap convolutions with ReLU, then two dense
+    layers.
     """
 
-    def __init__(self, cfg: NetConfig):
+    def __init__(self, cfg: NetConfig, with_cov: bool = False):
         super().__init__()
         c = cfg.cnn_channels
         self.conv = nn.Sequential(
-            nn.Conv1d(4, c, 3, padding=1), nn.ReLU(),
+            nn.Conv1d(4 + (COV_CHANNELS if with_cov else 0), c, 3, padding=1), nn.ReLU(),
             nn.Conv1d(c, c, 3, padding=1), nn.ReLU(),
             nn.Conv1d(c, c, 3, padding=1), nn.ReLU(),
         )

@@ -25,9 +25,20 @@ import torch
 from numpy.typing import NDArray
 
 from gcs_loc.errors import WeightsError
-from gcs_loc.prediction.base import MODES, MotionPredictor, PredictiveMixture, batch_dt
+from gcs_loc.prediction.base import (
+    MODES,
+    MotionPredictor,
+    PredictiveMixture,
+    batch_cov,
+    batch_dt,
+)
 from gcs_loc.prediction.cv import CvKalmanPredictor
-from gcs_loc.prediction.networks import StackedHorizonRnn, normalise_windows, window_features
+from gcs_loc.prediction.networks import (
+    StackedHorizonRnn,
+    cov_features,
+    normalise_windows,
+    window_features,
+)
 from gcs_loc.prediction.store import NetBundle, WindowBundles, load_weights
 
 __all__ = ["NnPredictor", "single_thread"]
@@ -97,32 +108,53 @@ class NnPredictor(MotionPredictor):
         return self.bundle.for_fixes(n_fixes)
 
     # -- network evaluation ------------------------------------------------------------------
-    def mode_probs(self, fixes_m: NDArray[np.float64]) -> NDArray[np.float64]:
+    @staticmethod
+    def _mode_logits(
+        member: NetBundle, feats: torch.Tensor, rot: NDArray, scale: NDArray,
+        cov_m2: NDArray[np.float64] | None,
+    ) -> torch.Tensor:
+        """Mode logits (B, 3): the covariance-reading CNN if the member has one and ``cov_m2``
+        (B, W, 2, 2) is given, else the covariance-blind CNN. Call under inference mode."""
+        if cov_m2 is not None and member.cov_cnn is not None:
+            return member.cov_cnn(torch.cat([feats, cov_features(cov_m2, rot, scale)], -1))
+        return member.cnn(feats)
+
+    def mode_probs(
+        self, fixes_m: NDArray[np.float64], cov_m2: NDArray[np.float64] | None = None
+    ) -> NDArray[np.float64]:
         """CNN mode probabilities (B, 3) over :data:`MODES` for windows (B, W, 2).
 
-        ``W`` >= :attr:`net_window`; the longest member that fits is used, on the last fixes.
+        ``W`` >= :attr:`net_window`; the longest member that fits is used, on the last fixes;
+        with ``cov_m2`` (B, W, 2, 2) its covariance-reading CNN where it has one.
         """
         member = self.member_for(fixes_m.shape[1])
         if member is None:
             raise ValueError(f"need windows of >= {self.net_window} fixes, got {fixes_m.shape[1]}")
-        u, _, _, _ = normalise_windows(fixes_m[:, -member.cfg.window:])
+        w = member.cfg.window
+        u, _, rot, scale = normalise_windows(fixes_m[:, -w:])
+        cov = batch_cov(cov_m2, fixes_m.shape[:2])
+        cov = None if cov is None else cov[:, -w:]
         with single_thread(), torch.inference_mode():
-            logits = member.cnn(window_features(u))
+            logits = self._mode_logits(member, window_features(u), rot, scale, cov)
             return torch.softmax(logits, -1).double().numpy()
 
-    def classify(self, fixes_m: NDArray[np.float64], dt_s: float | NDArray) -> NDArray[np.str_]:
-        """Mode names (B,) for windows (B, W, 2), W >= :attr:`net_window` (longest member used)."""
+    def classify(
+        self, fixes_m: NDArray[np.float64], dt_s: float | NDArray,
+        cov_m2: NDArray[np.float64] | None = None,
+    ) -> NDArray[np.str_]:
+        """Mode names (B,) for windows (B, W, 2), W >= :attr:`net_window` (longest member used;
+        ``cov_m2`` (B, W, 2, 2) as in :meth:`mode_probs`)."""
         x = np.asarray(fixes_m, dtype=np.float64)
         if x.ndim != 3 or x.shape[1] < self.net_window:
             raise ValueError(f"need windows of >= {self.net_window} fixes, got shape {x.shape}")
         batch_dt(dt_s, x.shape[0])
-        return np.asarray(MODES)[np.argmax(self.mode_probs(x), axis=1)]
+        return np.asarray(MODES)[np.argmax(self.mode_probs(x, cov_m2), axis=1)]
 
-    def modes_batch(self, fixes_m, dt_s):
+    def modes_batch(self, fixes_m, dt_s, cov_m2=None):
         x = np.asarray(fixes_m, dtype=np.float64)
         if x.shape[1] < self.net_window:
             return np.full(x.shape[0], MODES[0])
-        return self.classify(x, dt_s)
+        return self.classify(x, dt_s, cov_m2)
 
     def predict_batch(self, fixes_m, dt_s, horizon, cov_m2=None) -> PredictiveMixture:
         x = np.asarray(fixes_m, dtype=np.float64)
@@ -131,7 +163,10 @@ class NnPredictor(MotionPredictor):
         member = self.member_for(x.shape[1])
         if member is None:
             return self.fallback.predict_batch(x, dt_s, horizon, cov_m2)
-        x = x[:, -member.cfg.window:]
+        w_fix = member.cfg.window
+        cov = batch_cov(cov_m2, x.shape[:2])
+        x = x[:, -w_fix:]
+        cov = None if cov is None else cov[:, -w_fix:]
         u, origin, rot, scale = normalise_windows(x)
         feats = window_features(u)
         with single_thread(), torch.inference_mode():
@@ -140,7 +175,8 @@ class NnPredictor(MotionPredictor):
                 mean_t, chol_t = mean_t[:, None], chol_t[:, None]
                 w = np.ones((b, 1))
             else:
-                w = torch.softmax(member.cnn(feats), -1).double().numpy()
+                logits = self._mode_logits(member, feats, rot, scale, cov)
+                w = torch.softmax(logits, -1).double().numpy()
                 mean_t, chol_t = self.stacked[member.cfg.window](feats)
             mean_u = mean_t.double().numpy()  # (B, J, Hn, 2)
             chol_u = chol_t.double().numpy()  # (B, J, Hn, 2, 2)

@@ -15,7 +15,9 @@ a 6-fix and a 12-fix member. The file is a ``torch.save`` dictionary (loaded wit
 
 A member whose config has ``cnn_members`` > 1 holds a CNN ensemble
 (:class:`~gcs_loc.prediction.networks.ModeCnnEnsemble`) under ``"cnn"`` (keys ``nets.<i>.*``);
-configs without that key (all files written before it existed) hold one CNN.
+configs without that key (all files written before it existed) hold one CNN. A member whose
+config has ``cnn_cov`` = 1 also holds, under ``"cov_cnn"``, the mode CNN that reads the fixes'
+covariances (the shipped 12-fix member does); configs without that key hold none.
 
 Anything else — a missing or unreadable file, another format, version (version 1 files held a
 single window's networks at the top level) or architecture, no members, two members of the same
@@ -42,6 +44,8 @@ __all__ = [
     "WindowBundles",
     "save_weights",
     "load_weights",
+    "member_entry",
+    "member_from_entry",
     "check_writable",
 ]
 
@@ -55,7 +59,9 @@ class NetBundle:
 
     With ``cfg.cnn_members`` > 1 ``cnn`` is a :class:`ModeCnnEnsemble`; its first CNN and the
     RNNs are initialised before the other CNNs, so under one torch seed they start from the same
-    weights as in a one-CNN bundle.
+    weights as in a one-CNN bundle. With ``cfg.cnn_cov`` = 1 ``cov_cnn`` is the mode CNN that
+    also reads the fixes' covariances, initialised last (the others start as without it);
+    otherwise None.
     """
 
     def __init__(
@@ -74,6 +80,7 @@ class NetBundle:
         if cfg.cnn_members > 1:
             more = [ModeCnn(cfg) for _ in range(cfg.cnn_members - 1)]
             self.cnn = ModeCnnEnsemble([self.cnn, *more])
+        self.cov_cnn: ModeCnn | None = ModeCnn(cfg, with_cov=True) if cfg.cnn_cov else None
 
     @property
     def cnns(self) -> list[ModeCnn]:
@@ -83,6 +90,8 @@ class NetBundle:
     def modules(self) -> dict[str, torch.nn.Module]:
         out: dict[str, torch.nn.Module] = {"cnn": self.cnn, "single": self.single}
         out.update(zip(RNN_KEYS, self.rnns, strict=True))
+        if self.cov_cnn is not None:
+            out["cov_cnn"] = self.cov_cnn
         return out
 
     def eval(self) -> NetBundle:
@@ -159,15 +168,7 @@ def save_weights(bundle: NetBundle | WindowBundles, path: Path) -> None:
         "format": FORMAT,
         "version": VERSION,
         "arch": ARCH,
-        "members": [
-            {
-                "config": m.cfg.to_dict(),
-                "spread": {k: float(v) for k, v in m.spread.items()},
-                "state": {k: mod.state_dict() for k, mod in m.modules().items()},
-                "meta": m.meta,
-            }
-            for m in bundles.members
-        ],
+        "members": [member_entry(m) for m in bundles.members],
         "meta": bundles.meta,
     }
     tmp = path.with_name(path.name + ".part")
@@ -176,6 +177,16 @@ def save_weights(bundle: NetBundle | WindowBundles, path: Path) -> None:
         tmp.replace(path)
     except OSError as exc:
         raise OutputError(f"cannot write weights to {path}: {exc.strerror or exc}") from None
+
+
+def member_entry(member: NetBundle) -> dict[str, Any]:
+    """One member as stored in a weights file (also how training workers hand one back)."""
+    return {
+        "config": member.cfg.to_dict(),
+        "spread": {k: float(v) for k, v in member.spread.items()},
+        "state": {k: mod.state_dict() for k, mod in member.modules().items()},
+        "meta": member.meta,
+    }
 
 
 def check_writable(path: Path) -> None:
@@ -191,7 +202,15 @@ def check_writable(path: Path) -> None:
         raise OutputError(f"{path.parent} is not writable")
 
 
-def _load_member(entry: Any) -> NetBundle:
+def member_from_entry(entry: Any) -> NetBundle:
+    """The :class:`NetBundle` of a :func:`member_entry` dictionary.
+
+    Raises
+    ------
+    KeyError, TypeError, ValueError, RuntimeError
+        The entry does not describe a member (:func:`load_weights` turns these into
+        :class:`gcs_loc.errors.WeightsError`).
+    """
     cfg = NetConfig(**{k: int(v) for k, v in dict(entry["config"]).items()})
     spread = {k: float(entry["spread"][k]) for k in ("nn", "single")}
     if not all(0.0 < v < 100.0 for v in spread.values()):
@@ -199,6 +218,9 @@ def _load_member(entry: Any) -> NetBundle:
     with torch.random.fork_rng():  # random init is overwritten below: keep the global RNG
         member = NetBundle(cfg, entry.get("meta") or {}, spread)
     state = entry["state"]
+    extra = set(state) - set(member.modules())
+    if extra:
+        raise ValueError(f"networks {sorted(extra)} that the config does not have")
     for key, module in member.modules().items():
         module.load_state_dict(state[key])
     return member
@@ -235,7 +257,7 @@ def load_weights(path: Path) -> WindowBundles:
     if blob.get("arch") != ARCH:
         raise WeightsError(f"{path}: architecture {blob.get('arch')!r}, expected {ARCH!r}")
     try:
-        members = [_load_member(e) for e in list(blob["members"])]
+        members = [member_from_entry(e) for e in list(blob["members"])]
         bundles = WindowBundles(members, blob.get("meta") or {})
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         raise WeightsError(f"{path}: weights do not fit their config ({exc})") from None

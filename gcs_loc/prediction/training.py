@@ -12,15 +12,23 @@ tests. The first member draws its data from ``default_rng(seed)`` (so the 6-fix 
 ensemble of mode CNNs (:class:`.networks.ModeCnnEnsemble`): the first as a one-CNN member would,
 CNN ``i > 0`` on the same windows, initialised after the GRUs and with batches shuffled by
 ``default_rng([seed, window, i])``, so the first CNN and the GRUs are unchanged by the others.
+A member with ``NetConfig.cnn_cov`` = 1 (the 12-fix member of ``default``) also trains, last, a
+mode CNN that reads each fix's covariance (:func:`.networks.cov_features`), on the same windows
+as the first CNN, initialised after every other network and with batches shuffled by
+``default_rng([seed, window, COV_CNN_STREAM])``: the other networks are as without it.
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
+import os
+import signal
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
+from queue import Empty
 from typing import Any
 
 import numpy as np
@@ -31,15 +39,33 @@ from gcs_loc.prediction.base import MODES
 from gcs_loc.prediction.data import TrajectoryBatch, generate_windows
 from gcs_loc.prediction.networks import (
     NetConfig,
+    cov_features,
     gaussian_nll,
     normalise_windows,
     window_features,
 )
-from gcs_loc.prediction.store import NetBundle, WindowBundles, check_writable, save_weights
+from gcs_loc.prediction.store import (
+    NetBundle,
+    WindowBundles,
+    check_writable,
+    member_entry,
+    member_from_entry,
+    save_weights,
+)
 
-__all__ = ["TrainSize", "SIZES", "train_bundle", "train_members", "cmd_train", "DEFAULT_OUT"]
+__all__ = [
+    "TrainSize",
+    "SIZES",
+    "train_bundle",
+    "train_members",
+    "default_jobs",
+    "cmd_train",
+    "DEFAULT_OUT",
+]
 
 DEFAULT_OUT = Path("gcs-loc-weights.pt")
+#: third entry of the batch-order seed ``[seed, window, ·]`` of the covariance-reading CNN.
+COV_CNN_STREAM = 100
 
 
 @dataclass(frozen=True)
@@ -88,31 +114,37 @@ def _draw(n: int, rng: np.random.Generator, size: TrainSize) -> TrajectoryBatch:
     b = generate_windows(n_m, rng, window=cfg.window, horizon=cfg.horizon, noise="mission")
     return TrajectoryBatch(*(np.concatenate([getattr(a, f), getattr(b, f)]) for f in (
         "fixes_m", "cov_m2", "truth_m", "future_m", "dt_s", "mode", "switched",
-        "new_mode_steps")))
+        "new_mode_steps", "first_mode")))
 
 
 _TINY = TrainSize(NetConfig(cnn_channels=8, hidden=16), 3000, 600, 2, 256, 3e-3)
 _W6 = TrainSize(NetConfig(), 300_000, 6000, 10, 256, 3e-3)
-_W12 = TrainSize(NetConfig(window=12), 200_000, 6000, 8, 256, 3e-3, mission_frac=0.3,
+_W12 = TrainSize(NetConfig(window=12, cnn_cov=1), 200_000, 6000, 8, 256, 3e-3, mission_frac=0.3,
                  cnn_n_train=600_000, cnn_epochs=10)
 
 #: members (one per window length) of each ``--size``; ``default`` is the shipped file.
 SIZES: dict[str, tuple[TrainSize, ...]] = {
-    "tiny": (_TINY, replace(_TINY, net=replace(_TINY.net, window=12, cnn_members=2))),
+    "tiny": (_TINY, replace(_TINY, net=replace(_TINY.net, window=12, cnn_members=2, cnn_cov=1))),
     "default": (_W6, _W12),
     "long": (replace(_W6, mission_frac=0.3), replace(_W12, mission_frac=0.3)),
     # the default with two mode CNNs in the 12-fix member: the ensemble tried for issue 5 and
     # not shipped (docs/prediction.md, "CNN ensembles"; benchmarks/bench_cnn_ensemble.py)
-    "ensemble2": (_W6, replace(_W12, net=replace(_W12.net, cnn_members=2))),
+    "ensemble2": (_W6, replace(_W12, net=replace(_W12.net, cnn_members=2, cnn_cov=0))),
 }
 
 
-def _tensors(data: TrajectoryBatch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Features (B, W, 4), normalised future (B, H, 2) and mode labels (B,)."""
+def _tensors(
+    data: TrajectoryBatch, with_cov: bool = False
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Features (B, W, 4) — (B, W, 8) with the covariance channels if ``with_cov`` —,
+    normalised future (B, H, 2) and mode labels (B,)."""
     u, origin, rot, scale = normalise_windows(data.fixes_m)
     fut = np.einsum("bji,bhj->bhi", rot, data.future_m - origin[:, None]) / scale[:, None, None]
+    feats = window_features(u)
+    if with_cov:
+        feats = torch.cat([feats, cov_features(data.cov_m2, rot, scale)], -1)
     return (
-        window_features(u),
+        feats,
         torch.from_numpy(fut.astype(np.float32)),
         torch.from_numpy(data.mode.astype(np.int64)),
     )
@@ -128,7 +160,8 @@ def _steps(size: TrainSize) -> int:
     nb = (size.n_train + size.batch - 1) // size.batch
     cnn_n = max(size.n_train, size.cnn_n_train or 0)
     cnn_ep = size.cnn_epochs or size.epochs
-    cnn_steps = size.net.cnn_members * cnn_ep * ((cnn_n + size.batch - 1) // size.batch)
+    n_cnns = size.net.cnn_members + size.net.cnn_cov
+    cnn_steps = n_cnns * cnn_ep * ((cnn_n + size.batch - 1) // size.batch)
     return cnn_steps + size.epochs * (2 * nb + 3)
 
 
@@ -163,8 +196,10 @@ def train_bundle(
     xf, yf, lab = _tensors(train)
     vxf, vyf, vlab = _tensors(val)
     cnn_x, cnn_lab = xf, lab
+    cnn_data = [train]
     if size.cnn_n_train is not None and size.cnn_n_train > size.n_train:
-        extra_x, _, extra_lab = _tensors(_draw(size.cnn_n_train - size.n_train, rng, size))
+        cnn_data.append(_draw(size.cnn_n_train - size.n_train, rng, size))
+        extra_x, _, extra_lab = _tensors(cnn_data[-1])
         cnn_x, cnn_lab = torch.cat([xf, extra_x]), torch.cat([lab, extra_lab])
     cnn_epochs = size.cnn_epochs or size.epochs
     with torch.random.fork_rng():
@@ -214,12 +249,26 @@ def train_bundle(
     for j, rnn in enumerate(bundle.rnns):
         fit(rnn, np.flatnonzero(train.mode == j), nll, f"{MODES[j]} GRU", size.epochs)
     fit(bundle.single, all_idx, nll, "single GRU", size.epochs)
+    vcov = None
+    if bundle.cov_cnn is not None:
+        # last, with its own batch order: every other network trains exactly as without it
+        cov_x = torch.cat([_tensors(d, with_cov=True)[0] for d in cnn_data])
+        vcov = _tensors(val, with_cov=True)[0]
+
+        def ce_cov(module, idx):
+            return torch.nn.functional.cross_entropy(module(cov_x[idx]), cnn_lab[idx])
+
+        fit(bundle.cov_cnn, np.arange(cov_x.shape[0]), ce_cov, "mode CNN (covariance)",
+            cnn_epochs, np.random.default_rng([seed, cfg.window, COV_CNN_STREAM]))
+        del cov_x
     if progress is not None:
         progress(total, total, "done")
 
     with torch.inference_mode():
         acc = float((bundle.cnn(vxf).argmax(-1) == vlab).float().mean())
         acc_each = [float((c(vxf).argmax(-1) == vlab).float().mean()) for c in cnns]
+        acc_cov = None if vcov is None else float(
+            (bundle.cov_cnn(vcov).argmax(-1) == vlab).float().mean())
         per_mode = {}
         for j, rnn in enumerate(bundle.rnns):
             sel = vlab == j
@@ -243,6 +292,7 @@ def train_bundle(
         "mission_frac": float(size.mission_frac),
         "val_mode_accuracy": acc,
         "val_mode_accuracy_per_cnn": acc_each,
+        "val_mode_accuracy_with_cov": acc_cov,
         "val_nll_per_mode": per_mode,
         "val_nll_single": single_nll,
         "spread": dict(bundle.spread),
@@ -252,41 +302,100 @@ def train_bundle(
     return bundle
 
 
+def _member_job(size: TrainSize, seed: int, stream: int | None, queue: Any) -> dict[str, Any]:
+    """Train one member in a worker process; progress as (window, done, description) on
+    ``queue`` (at most every 0.5 s, and the last step); the member as a
+    :func:`.store.member_entry` dictionary."""
+    torch.set_num_threads(1)
+    sent = [-1.0]
+
+    def tick(done: int, total: int, desc: str) -> None:
+        now = time.monotonic()
+        if queue is not None and (done >= total or now - sent[0] >= 0.5):
+            sent[0] = now
+            queue.put((size.net.window, done, desc))
+
+    return member_entry(train_bundle(size, seed, tick, stream=stream))
+
+
+def _ignore_sigint() -> None:
+    """Pool initialiser: Ctrl-C is the parent's to handle (it terminates the pool)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _train_parallel(
+    sizes: tuple[TrainSize, ...], seed: int, streams: list[int | None], jobs: int,
+    progress: Callable[[int, int, str], None] | None,
+) -> list[NetBundle]:
+    """The members trained in ``jobs`` spawned worker processes, in the order of ``sizes``."""
+    ctx = multiprocessing.get_context("spawn")
+    grand = sum(_steps(s) for s in sizes)
+    with ctx.Manager() as manager, ctx.Pool(min(jobs, len(sizes)), _ignore_sigint) as pool:
+        queue = manager.Queue() if progress is not None else None
+        results = [pool.apply_async(_member_job, (size, seed, stream, queue))
+                   for size, stream in zip(sizes, streams, strict=True)]
+        try:
+            if queue is None:
+                entries = [r.get() for r in results]
+            else:
+                done_by: dict[int, int] = {}
+                while not all(r.ready() for r in results):
+                    try:
+                        window, done, desc = queue.get(timeout=0.5)
+                    except Empty:
+                        continue
+                    done_by[window] = done
+                    progress(min(sum(done_by.values()), grand), grand, f"W={window} {desc}")
+                entries = [r.get() for r in results]
+        except BaseException:
+            pool.terminate()  # Ctrl-C or a failed member: stop the others now
+            raise
+    return [member_from_entry(e).eval() for e in entries]
+
+
 def train_members(
     sizes: tuple[TrainSize, ...],
     seed: int,
     progress: Callable[[int, int, str], None] | None = None,
     name: str = "",
+    jobs: int = 1,
 ) -> WindowBundles:
     """Train every member of a size (:data:`SIZES`) into one :class:`WindowBundles`.
 
     The first member's data come from ``default_rng(seed)``, member ``i > 0``'s from
-    ``default_rng([seed, window])``; the networks are initialised from ``seed``.
+    ``default_rng([seed, window])``; the networks are initialised from ``seed``. Members are
+    independent, so ``jobs`` > 1 trains them in that many worker processes at once (one torch
+    thread each) with exactly the same result as one after the other (tested).
 
     Returns
     -------
     WindowBundles
-        With file-level ``meta``: seed, size name, windows, seconds taken.
+        With file-level ``meta``: seed, size name, windows, seconds taken, jobs.
     """
     t0 = time.perf_counter()
-    grand = sum(_steps(s) for s in sizes)
-    members = []
-    offset = 0
-    for i, size in enumerate(sizes):
-        w = size.net.window
+    streams = [None if i == 0 else size.net.window for i, size in enumerate(sizes)]
+    if jobs > 1 and len(sizes) > 1:
+        members = _train_parallel(sizes, seed, streams, jobs, progress)
+    else:
+        grand = sum(_steps(s) for s in sizes)
+        members = []
+        offset = 0
+        for size, stream in zip(sizes, streams, strict=True):
+            w = size.net.window
 
-        def tick(done: int, total: int, desc: str, _off=offset, _w=w) -> None:
-            if progress is not None:
-                progress(_off + done, grand, f"W={_w} {desc}")
+            def tick(done: int, total: int, desc: str, _off=offset, _w=w) -> None:
+                if progress is not None:
+                    progress(_off + done, grand, f"W={_w} {desc}")
 
-        members.append(train_bundle(size, seed, tick, stream=None if i == 0 else w))
-        offset += _steps(size)
+            members.append(train_bundle(size, seed, tick, stream=stream))
+            offset += _steps(size)
     meta = {
         "created_by": "gcs-loc train",
         "seed": int(seed),
         "size": name,
         "windows": [int(s.net.window) for s in sizes],
         "train_seconds": float(time.perf_counter() - t0),
+        "jobs": int(min(max(jobs, 1), len(sizes))),
         "torch": str(torch.__version__),
     }
     return WindowBundles(members, meta)
@@ -324,11 +433,19 @@ def fit_spread(
     return float(np.exp(0.5 * (lo + hi)))
 
 
+def default_jobs(sizes: tuple[TrainSize, ...]) -> int:
+    """Worker processes ``gcs-loc train`` uses without ``--jobs``: one per member, at most one
+    per CPU this process may run on."""
+    return max(1, min(len(sizes), len(os.sched_getaffinity(0))))
+
+
 def cmd_train(args: argparse.Namespace) -> int:
-    """``gcs-loc train [--out FILE] [--seed N] [--size tiny|default|long|ensemble2] [--quiet]``."""
+    """``gcs-loc train [--out FILE] [--seed N] [--size tiny|default|long|ensemble2] [--jobs N]
+    [--quiet]``."""
     size_name = getattr(args, "size", "default") or "default"
     sizes = SIZES[size_name]
     seed = int(getattr(args, "seed", 0) or 0)
+    jobs = getattr(args, "jobs", None) or default_jobs(sizes)
     out = Path(args.out) if getattr(args, "out", None) is not None else DEFAULT_OUT
     quiet = bool(getattr(args, "quiet", False))
     check_writable(out)  # fail before minutes of training, not after
@@ -337,7 +454,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
     try:
         if quiet:
-            bundle = train_members(sizes, seed, name=size_name)
+            bundle = train_members(sizes, seed, name=size_name, jobs=jobs)
         else:
             from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -350,7 +467,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                 def tick(done: int, total: int, desc: str) -> None:
                     bar.update(task, completed=done, total=total, description=desc)
 
-                bundle = train_members(sizes, seed, tick, name=size_name)
+                bundle = train_members(sizes, seed, tick, name=size_name, jobs=jobs)
         save_weights(bundle, out)
     finally:
         torch.set_num_threads(threads)

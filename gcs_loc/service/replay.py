@@ -315,7 +315,7 @@ def _offline_plan(planning, mission, window, uav, altitude, tick, rng, t_s, plan
     fixes = np.array([w[0] for w in window])
     cov = np.array([w[1] for w in window])
     p = mission.planner
-    mode = str(predictor.mode_of(fixes, tick))
+    mode = str(predictor.mode_of(fixes, tick, cov_m2=cov))
     samples = predictor.predict_samples(fixes, tick, p.horizon, p.samples, rng, cov_m2=cov)
     state = swarm_state(pos_m=pos, vel_mps=np.zeros_like(pos), alive=known, altitude_m=alt)
     t0 = time.perf_counter()

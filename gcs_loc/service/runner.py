@@ -358,7 +358,7 @@ class MissionRunner:
         p = self.mission.planner
         fixes = np.array([w[0] for w in self.window])
         cov = np.array([w[1] for w in self.window])
-        out.mode = str(self.predictor.mode_of(fixes, self.tick_s))
+        out.mode = str(self.predictor.mode_of(fixes, self.tick_s, cov_m2=cov))
         samples = self.predictor.predict_samples(fixes, self.tick_s, p.horizon, p.samples,
                                                  self.rng, cov_m2=cov)
         t0 = time.perf_counter()

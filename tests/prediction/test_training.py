@@ -10,6 +10,7 @@ from gcs_loc.cli import main
 from gcs_loc.mission import Predictor
 from gcs_loc.prediction import build_predictor, classify_modes
 from gcs_loc.prediction.store import load_weights
+from tests.prediction.helpers import assert_same_networks, train_tiny12_pair
 
 
 @pytest.fixture(scope="module")
@@ -98,26 +99,34 @@ def test_unwritable_output_is_an_error(tmp_path, capsys):
 
 def test_cnn_ensemble_leaves_the_first_cnn_and_the_grus_as_without_it():
     """More CNNs in a member (cnn_members > 1) add networks; the others train exactly as before."""
-    from dataclasses import replace
-
     from gcs_loc.prediction.networks import ModeCnnEnsemble
-    from gcs_loc.prediction.nn import single_thread
-    from gcs_loc.prediction.training import SIZES, train_bundle
 
-    tiny12 = SIZES["tiny"][1]
-    assert tiny12.net.cnn_members == 2
-    with single_thread():
-        two = train_bundle(tiny12, 5, stream=12)
-        one = train_bundle(replace(tiny12, net=replace(tiny12.net, cnn_members=1)), 5, stream=12)
+    two, one = train_tiny12_pair(5, cnn_members=1)
+    assert two.cfg.cnn_members == 2
     assert isinstance(two.cnn, ModeCnnEnsemble) and len(two.cnns) == 2 and len(one.cnns) == 1
-    pairs = [(two.cnns[0], one.cnn), (two.single, one.single),
-             *zip(two.rnns, one.rnns, strict=True)]
-    for a, b in pairs:
-        for (n1, t1), (n2, t2) in zip(a.state_dict().items(), b.state_dict().items(),
-                                      strict=True):
-            assert n1 == n2 and torch.equal(t1, t2), n1
+    assert_same_networks([(two.cnns[0], one.cnn), (two.single, one.single),
+                          *zip(two.rnns, one.rnns, strict=True)])
     second = two.cnns[1].state_dict()
     assert any(not torch.equal(t, second[n]) for n, t in one.cnn.state_dict().items())
     acc = two.meta["val_mode_accuracy_per_cnn"]
     assert len(acc) == 2 and all(0.0 <= a <= 1.0 for a in acc)
     assert one.meta["val_mode_accuracy_per_cnn"] == [one.meta["val_mode_accuracy"]]
+
+
+def test_members_trained_in_parallel_are_those_trained_one_after_the_other():
+    """``jobs`` > 1 (worker processes, the ``gcs-loc train`` default) changes nothing."""
+    from gcs_loc.prediction.nn import single_thread
+    from gcs_loc.prediction.training import SIZES, train_members
+
+    seen: list[tuple[int, int]] = []
+    with single_thread():  # as gcs-loc train and its workers (float sums depend on threads)
+        one = train_members(SIZES["tiny"], 4, jobs=1)
+    two = train_members(SIZES["tiny"], 4, lambda d, t, _: seen.append((d, t)), jobs=2)
+    assert two.meta["jobs"] == 2 and one.meta["jobs"] == 1
+    assert seen and seen[-1][0] == seen[-1][1]  # progress reached the total
+    assert all(a <= b for (a, _), (b, _) in zip(seen[:-1], seen[1:], strict=True))  # no going back
+    for m1, m2 in zip(one.members, two.members, strict=True):
+        assert m1.cfg == m2.cfg and m1.spread == m2.spread
+        s1, s2 = m1.modules(), m2.modules()
+        assert s1.keys() == s2.keys()
+        assert_same_networks((s1[key], s2[key]) for key in s1)
