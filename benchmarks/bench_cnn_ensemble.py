@@ -1,21 +1,22 @@
-"""Validation of the 12-fix mode CNN(s) of a weights file: each CNN alone, their ensemble, and
-the covariance-reading CNN given the fixes' covariances.
+"""Validation of one member's mode CNNs (the 12-fix member by default): each CNN alone, their
+ensemble, and the covariance-reading CNN given the fixes' covariances.
 
-``python -m benchmarks.bench_cnn_ensemble [--weights FILE]`` (default: the shipped
-``default.pt``, whose 12-fix member has one CNN). Validation sets only, never the evaluation
-seeds 2026/2027 of ``bench_prediction``: V1 = 3,600 realistic 12-fix windows from
-``default_rng(999)``, V2 = 20,000 from ``default_rng(1999)``. Rows: every CNN of the 12-fix
-member alone, then (with two or more) the mean of their probabilities (what
+``python -m benchmarks.bench_cnn_ensemble [--weights FILE] [--window 6|12]`` (default: the
+shipped ``default.pt``, its 12-fix member). Validation sets only, never the evaluation
+seeds 2026/2027 of ``bench_prediction``: V1 = 3,600 realistic windows of the member's length
+from ``default_rng(999)``, V2 = 20,000 from ``default_rng(1999)``. Rows: every CNN of the member
+alone, then (with two or more) the mean of their probabilities (what
 ``ModeCnnEnsemble`` computes), with the windows won / lost against the first CNN and a
 one-sided McNemar (exact binomial) p; where the member has a covariance-reading CNN
 (``NetConfig.cnn_cov``, the shipped file since 2026-12-15), its row "covariance CNN" scores it
 given the windows' ``cov_m2``, against CNN 0 given none. This reproduces the "CNN ensembles" table of
 ``docs/prediction.md`` for its shipped CNN and candidate A:
 
-    gcs-loc train --size ensemble2 --out /tmp/ens2.pt      # ~520 s: A = CNN 0 + CNN 1
+    gcs-loc train --size ensemble2 --out /tmp/ens2.pt      # A = CNN 0 + CNN 1 (518 s measured
+                                                           # one member after the other)
     python -m benchmarks.bench_cnn_ensemble --weights /tmp/ens2.pt
 
-Writes ``benchmarks/results/cnn_ensemble.json``.
+Writes ``benchmarks/results/cnn_ensemble.json`` (``cnn_ensemble_w6.json`` for ``--window 6``).
 """
 
 from __future__ import annotations
@@ -45,11 +46,12 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(prog="bench_cnn_ensemble")
     ap.add_argument("--weights", type=Path, default=None)
+    ap.add_argument("--window", type=int, default=12, help="the member to validate (6 or 12)")
     args = ap.parse_args(argv)
     args.weights = args.weights or default_weights_path()
-    member = load_weights(args.weights).for_fixes(12)
-    if member is None or member.cfg.window != 12:
-        print(f"{args.weights} has no 12-fix member", file=sys.stderr)
+    member = load_weights(args.weights).for_fixes(args.window)
+    if member is None or member.cfg.window != args.window:
+        print(f"{args.weights} has no {args.window}-fix member", file=sys.stderr)
         return 2
     cnns = member.cnns
     n_out = len(cnns) + (member.cov_cnn is not None)  # log-prob arrays per set
@@ -57,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     logp: dict[str, list[np.ndarray]] = {}
     labels: dict[str, np.ndarray] = {}
     for name, n, seed in SETS:
-        d = generate_windows(n, np.random.default_rng(seed), window=12, horizon=5)
+        d = generate_windows(n, np.random.default_rng(seed), window=args.window, horizon=5)
         u, _, rot, scale = normalise_windows(d.fixes_m)
         feats = window_features(u)
         with torch.inference_mode():
@@ -74,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     if member.cov_cnn is not None:
         rows.append(("covariance CNN (given the fixes' covariances)", [len(cnns)]))
     out: dict[str, dict] = {}
-    print(f"12-fix CNNs of {args.weights}\n")
+    print(f"{args.window}-fix CNNs of {args.weights}\n")
     print("| CNNs | " + " | ".join(f"{k} accuracy" for k in logp) + " | won / lost vs CNN 0 "
           "(V1+V2) | McNemar p (one-sided) |")
     print("|---|" + "---|" * (len(logp) + 2))
@@ -93,8 +95,9 @@ def main(argv: list[str] | None = None) -> int:
         rec["mcnemar_p"] = float(p)
         out[label] = rec
         print(f"| {label} | " + " | ".join(cells) + f" | {w} / {lo} | {p:.3g} |")
-    path = write_result("cnn_ensemble", {"weights": str(args.weights), "rows": out,
-                                         "machine": machine()})
+    name = "cnn_ensemble" if args.window == 12 else f"cnn_ensemble_w{args.window}"
+    path = write_result(name, {"weights": str(args.weights), "window": args.window,
+                               "rows": out, "machine": machine()})
     print(f"\nwrote {path}")
     return 0
 

@@ -411,6 +411,9 @@ def main(argv: list[str] | None = None) -> int:
         "IMM": ImmPredictor(),
         "CV Kalman": CvKalmanPredictor(),
     }
+    if nn.member_for(nn.net_window).cov_cnn is not None:  # its covariance-blind CNN decides
+        methods = {"CNN+RNN (nn)": nn, "CNN+RNN, no covariance given": _WithoutCov(nn),
+                   **{k: v for k, v in methods.items() if k != "CNN+RNN (nn)"}}
     rng = np.random.default_rng(args.seed)
     sets = {
         "realistic": generate_windows(args.windows, rng, horizon=args.horizon),
@@ -435,14 +438,13 @@ def main(argv: list[str] | None = None) -> int:
     long_w = max(nn.windows)
     if long_w > nn.net_window:
         short = NnPredictor(WindowBundles([nn.member_for(nn.net_window)]))
-        methods_long = {"CNN+RNN (nn)": nn,
-                        f"CNN+RNN, {short.net_window}-fix member": short, **{
-                            k: v for k, v in methods.items() if k != "CNN+RNN (nn)"}}
         long_member = nn.member_for(long_w)
+        methods_long = {"CNN+RNN (nn)": nn}
         if long_member.cov_cnn is not None:  # the covariance-blind CNN of the same member
-            methods_long = {"CNN+RNN (nn)": nn,
-                            "CNN+RNN, no covariance given": _WithoutCov(nn),
-                            **{k: v for k, v in methods_long.items() if k != "CNN+RNN (nn)"}}
+            methods_long["CNN+RNN, no covariance given"] = _WithoutCov(nn)
+        methods_long[f"CNN+RNN, {short.net_window}-fix member"] = short
+        methods_long.update({k: v for k, v in methods.items()
+                             if k not in ("CNN+RNN (nn)", "CNN+RNN, no covariance given")})
         if len(long_member.cnns) > 1:  # the ensemble's first CNN alone, same GRUs and spread
             first = copy.copy(long_member)
             first.cnn = long_member.cnns[0]

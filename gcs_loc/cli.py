@@ -157,7 +157,7 @@ HANDLERS: dict[str, Callable[[argparse.Namespace], int]] = {
     "fly": _lazy("gcs_loc.service.commands", "cmd_fly"),
     "sim": _lazy("gcs_loc.service.commands", "cmd_sim"),
     "replay": _lazy("gcs_loc.service.commands", "cmd_replay"),
-    "train": _lazy("gcs_loc.prediction.training", "cmd_train"),
+    "train": _lazy("gcs_loc.train", "cmd_train"),
     "experiment": _lazy("gcs_loc.experiments.commands", "cmd_experiment"),
 }
 

@@ -43,7 +43,7 @@ def test_core_module_is_pure(path):
         name for name in _imports(path)
         if any(name == f or name.startswith(f + ".") for f in FORBIDDEN)
     }
-    # training is the one core module with a command-line entry (progress bar, wall-clock budget)
+    # training times itself (train_seconds in the weights file; the command is gcs_loc/train.py)
     if path.name == "training.py":
         bad -= {"time"}
     assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"

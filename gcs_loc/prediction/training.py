@@ -12,7 +12,7 @@ tests. The first member draws its data from ``default_rng(seed)`` (so the 6-fix 
 ensemble of mode CNNs (:class:`.networks.ModeCnnEnsemble`): the first as a one-CNN member would,
 CNN ``i > 0`` on the same windows, initialised after the GRUs and with batches shuffled by
 ``default_rng([seed, window, i])``, so the first CNN and the GRUs are unchanged by the others.
-A member with ``NetConfig.cnn_cov`` = 1 (the 12-fix member of ``default``) also trains, last, a
+A member with ``NetConfig.cnn_cov`` = 1 (both members of ``default``) also trains, last, a
 mode CNN that reads each fix's covariance (:func:`.networks.cov_features`), on the same windows
 as the first CNN, initialised after every other network and with batches shuffled by
 ``default_rng([seed, window, COV_CNN_STREAM])``: the other networks are as without it.
@@ -20,15 +20,9 @@ as the first CNN, initialised after every other network and with batches shuffle
 
 from __future__ import annotations
 
-import argparse
-import multiprocessing
-import os
-import signal
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from pathlib import Path
-from queue import Empty
 from typing import Any
 
 import numpy as np
@@ -44,26 +38,19 @@ from gcs_loc.prediction.networks import (
     normalise_windows,
     window_features,
 )
-from gcs_loc.prediction.store import (
-    NetBundle,
-    WindowBundles,
-    check_writable,
-    member_entry,
-    member_from_entry,
-    save_weights,
-)
+from gcs_loc.prediction.store import NetBundle, WindowBundles
 
 __all__ = [
     "TrainSize",
     "SIZES",
     "train_bundle",
     "train_members",
-    "default_jobs",
-    "cmd_train",
-    "DEFAULT_OUT",
+    "train_steps",
+    "member_streams",
+    "file_meta",
+    "fit_spread",
 ]
 
-DEFAULT_OUT = Path("gcs-loc-weights.pt")
 #: third entry of the batch-order seed ``[seed, window, ·]`` of the covariance-reading CNN.
 COV_CNN_STREAM = 100
 
@@ -118,7 +105,7 @@ def _draw(n: int, rng: np.random.Generator, size: TrainSize) -> TrajectoryBatch:
 
 
 _TINY = TrainSize(NetConfig(cnn_channels=8, hidden=16), 3000, 600, 2, 256, 3e-3)
-_W6 = TrainSize(NetConfig(), 300_000, 6000, 10, 256, 3e-3)
+_W6 = TrainSize(NetConfig(cnn_cov=1), 300_000, 6000, 10, 256, 3e-3)
 _W12 = TrainSize(NetConfig(window=12, cnn_cov=1), 200_000, 6000, 8, 256, 3e-3, mission_frac=0.3,
                  cnn_n_train=600_000, cnn_epochs=10)
 
@@ -127,9 +114,11 @@ SIZES: dict[str, tuple[TrainSize, ...]] = {
     "tiny": (_TINY, replace(_TINY, net=replace(_TINY.net, window=12, cnn_members=2, cnn_cov=1))),
     "default": (_W6, _W12),
     "long": (replace(_W6, mission_frac=0.3), replace(_W12, mission_frac=0.3)),
-    # the default with two mode CNNs in the 12-fix member: the ensemble tried for issue 5 and
-    # not shipped (docs/prediction.md, "CNN ensembles"; benchmarks/bench_cnn_ensemble.py)
-    "ensemble2": (_W6, replace(_W12, net=replace(_W12.net, cnn_members=2, cnn_cov=0))),
+    # the default as it was before the covariance CNNs, with two mode CNNs in the 12-fix
+    # member: the ensemble tried for issue 5 and not shipped (docs/prediction.md, "CNN
+    # ensembles"; benchmarks/bench_cnn_ensemble.py)
+    "ensemble2": tuple(replace(size, net=replace(size.net, cnn_members=members, cnn_cov=0))
+                       for size, members in ((_W6, 1), (_W12, 2))),
 }
 
 
@@ -155,7 +144,7 @@ def _batches(n: int, batch: int, rng: np.random.Generator) -> list[NDArray[np.in
     return [perm[i: i + batch] for i in range(0, n, batch)]
 
 
-def _steps(size: TrainSize) -> int:
+def train_steps(size: TrainSize) -> int:
     """Optimiser steps of one member (progress total; the per-mode subsets are approximated)."""
     nb = (size.n_train + size.batch - 1) // size.batch
     cnn_n = max(size.n_train, size.cnn_n_train or 0)
@@ -207,7 +196,7 @@ def train_bundle(
         bundle = NetBundle(cfg)
 
     n = size.n_train
-    total = _steps(size)
+    total = train_steps(size)
     done = 0
 
     def fit(module: torch.nn.Module, idx_all: NDArray[np.int64], loss_fn, name: str,
@@ -302,55 +291,25 @@ def train_bundle(
     return bundle
 
 
-def _member_job(size: TrainSize, seed: int, stream: int | None, queue: Any) -> dict[str, Any]:
-    """Train one member in a worker process; progress as (window, done, description) on
-    ``queue`` (at most every 0.5 s, and the last step); the member as a
-    :func:`.store.member_entry` dictionary."""
-    torch.set_num_threads(1)
-    sent = [-1.0]
-
-    def tick(done: int, total: int, desc: str) -> None:
-        now = time.monotonic()
-        if queue is not None and (done >= total or now - sent[0] >= 0.5):
-            sent[0] = now
-            queue.put((size.net.window, done, desc))
-
-    return member_entry(train_bundle(size, seed, tick, stream=stream))
+def member_streams(sizes: tuple[TrainSize, ...]) -> list[int | None]:
+    """Data stream of each member: None (``default_rng(seed)``) for the first, its window
+    (``default_rng([seed, window])``) for the others."""
+    return [None if i == 0 else size.net.window for i, size in enumerate(sizes)]
 
 
-def _ignore_sigint() -> None:
-    """Pool initialiser: Ctrl-C is the parent's to handle (it terminates the pool)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-def _train_parallel(
-    sizes: tuple[TrainSize, ...], seed: int, streams: list[int | None], jobs: int,
-    progress: Callable[[int, int, str], None] | None,
-) -> list[NetBundle]:
-    """The members trained in ``jobs`` spawned worker processes, in the order of ``sizes``."""
-    ctx = multiprocessing.get_context("spawn")
-    grand = sum(_steps(s) for s in sizes)
-    with ctx.Manager() as manager, ctx.Pool(min(jobs, len(sizes)), _ignore_sigint) as pool:
-        queue = manager.Queue() if progress is not None else None
-        results = [pool.apply_async(_member_job, (size, seed, stream, queue))
-                   for size, stream in zip(sizes, streams, strict=True)]
-        try:
-            if queue is None:
-                entries = [r.get() for r in results]
-            else:
-                done_by: dict[int, int] = {}
-                while not all(r.ready() for r in results):
-                    try:
-                        window, done, desc = queue.get(timeout=0.5)
-                    except Empty:
-                        continue
-                    done_by[window] = done
-                    progress(min(sum(done_by.values()), grand), grand, f"W={window} {desc}")
-                entries = [r.get() for r in results]
-        except BaseException:
-            pool.terminate()  # Ctrl-C or a failed member: stop the others now
-            raise
-    return [member_from_entry(e).eval() for e in entries]
+def file_meta(
+    sizes: tuple[TrainSize, ...], seed: int, name: str, seconds: float, jobs: int = 1
+) -> dict[str, Any]:
+    """File-level ``meta`` of a training run's weights file."""
+    return {
+        "created_by": "gcs-loc train",
+        "seed": int(seed),
+        "size": name,
+        "windows": [int(s.net.window) for s in sizes],
+        "train_seconds": float(seconds),
+        "jobs": int(jobs),
+        "torch": str(torch.__version__),
+    }
 
 
 def train_members(
@@ -358,47 +317,34 @@ def train_members(
     seed: int,
     progress: Callable[[int, int, str], None] | None = None,
     name: str = "",
-    jobs: int = 1,
 ) -> WindowBundles:
-    """Train every member of a size (:data:`SIZES`) into one :class:`WindowBundles`.
+    """Train every member of a size (:data:`SIZES`), one after the other, into one
+    :class:`WindowBundles`.
 
     The first member's data come from ``default_rng(seed)``, member ``i > 0``'s from
-    ``default_rng([seed, window])``; the networks are initialised from ``seed``. Members are
-    independent, so ``jobs`` > 1 trains them in that many worker processes at once (one torch
-    thread each) with exactly the same result as one after the other (tested).
+    ``default_rng([seed, window])`` (:func:`member_streams`); the networks are initialised
+    from ``seed``. Members are independent: ``gcs-loc train`` trains them in worker processes
+    at once (:mod:`gcs_loc.train`), with exactly this function's result (tested).
 
     Returns
     -------
     WindowBundles
-        With file-level ``meta``: seed, size name, windows, seconds taken, jobs.
+        With file-level ``meta`` (:func:`file_meta`).
     """
     t0 = time.perf_counter()
-    streams = [None if i == 0 else size.net.window for i, size in enumerate(sizes)]
-    if jobs > 1 and len(sizes) > 1:
-        members = _train_parallel(sizes, seed, streams, jobs, progress)
-    else:
-        grand = sum(_steps(s) for s in sizes)
-        members = []
-        offset = 0
-        for size, stream in zip(sizes, streams, strict=True):
-            w = size.net.window
+    grand = sum(train_steps(s) for s in sizes)
+    members = []
+    offset = 0
+    for size, stream in zip(sizes, member_streams(sizes), strict=True):
+        w = size.net.window
 
-            def tick(done: int, total: int, desc: str, _off=offset, _w=w) -> None:
-                if progress is not None:
-                    progress(_off + done, grand, f"W={_w} {desc}")
+        def tick(done: int, total: int, desc: str, _off=offset, _w=w) -> None:
+            if progress is not None:
+                progress(_off + done, grand, f"W={_w} {desc}")
 
-            members.append(train_bundle(size, seed, tick, stream=stream))
-            offset += _steps(size)
-    meta = {
-        "created_by": "gcs-loc train",
-        "seed": int(seed),
-        "size": name,
-        "windows": [int(s.net.window) for s in sizes],
-        "train_seconds": float(time.perf_counter() - t0),
-        "jobs": int(min(max(jobs, 1), len(sizes))),
-        "torch": str(torch.__version__),
-    }
-    return WindowBundles(members, meta)
+        members.append(train_bundle(size, seed, tick, stream=stream))
+        offset += train_steps(size)
+    return WindowBundles(members, file_meta(sizes, seed, name, time.perf_counter() - t0))
 
 
 def fit_spread(
@@ -431,50 +377,3 @@ def fit_spread(
         else:
             hi = mid
     return float(np.exp(0.5 * (lo + hi)))
-
-
-def default_jobs(sizes: tuple[TrainSize, ...]) -> int:
-    """Worker processes ``gcs-loc train`` uses without ``--jobs``: one per member, at most one
-    per CPU this process may run on."""
-    return max(1, min(len(sizes), len(os.sched_getaffinity(0))))
-
-
-def cmd_train(args: argparse.Namespace) -> int:
-    """``gcs-loc train [--out FILE] [--seed N] [--size tiny|default|long|ensemble2] [--jobs N]
-    [--quiet]``."""
-    size_name = getattr(args, "size", "default") or "default"
-    sizes = SIZES[size_name]
-    seed = int(getattr(args, "seed", 0) or 0)
-    jobs = getattr(args, "jobs", None) or default_jobs(sizes)
-    out = Path(args.out) if getattr(args, "out", None) is not None else DEFAULT_OUT
-    quiet = bool(getattr(args, "quiet", False))
-    check_writable(out)  # fail before minutes of training, not after
-    threads = torch.get_num_threads()
-    # one thread: these small networks train fastest single-threaded on a shared CPU
-    torch.set_num_threads(1)
-    try:
-        if quiet:
-            bundle = train_members(sizes, seed, name=size_name, jobs=jobs)
-        else:
-            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-            with Progress(
-                TextColumn("{task.description:<22}"), BarColumn(),
-                TextColumn("{task.percentage:>5.1f}%"), TimeElapsedColumn(),
-            ) as bar:
-                task = bar.add_task("generating data", total=None)
-
-                def tick(done: int, total: int, desc: str) -> None:
-                    bar.update(task, completed=done, total=total, description=desc)
-
-                bundle = train_members(sizes, seed, tick, name=size_name, jobs=jobs)
-        save_weights(bundle, out)
-    finally:
-        torch.set_num_threads(threads)
-    if not quiet:
-        meta: dict[str, Any] = bundle.meta
-        accs = ", ".join(
-            f"W={m.cfg.window} {m.meta['val_mode_accuracy']:.4f}" for m in bundle.members
-        )
-        print(f"wrote {out}: validation mode accuracy {accs}, {meta['train_seconds']:.0f} s")
-    return 0

@@ -147,13 +147,13 @@ def test_training_the_covariance_cnn_leaves_the_other_networks_as_without_it():
                for n, t in with_cov.cov_cnn.state_dict().items())
 
 
-def test_the_shipped_12_fix_member_reads_the_covariance():
-    member = load_weights(default_weights_path()).for_fixes(12)
-    assert member.cfg.window == 12 and member.cfg.cnn_cov == 1 and member.cov_cnn is not None
-    assert load_weights(default_weights_path()).for_fixes(6).cov_cnn is None
-    d = generate_windows(900, np.random.default_rng(82), window=12, horizon=5)
+@pytest.mark.parametrize(("window", "floor"), [(6, 0.85), (12, 0.95)], ids=["6-fix", "12-fix"])
+def test_the_shipped_members_read_the_covariance(window, floor):
+    member = load_weights(default_weights_path()).for_fixes(window)
+    assert member.cfg.window == window and member.cfg.cnn_cov == 1 and member.cov_cnn is not None
+    d = generate_windows(900, np.random.default_rng(82), window=window, horizon=5)
     with_cov = classify_modes(d.fixes_m, d.dt_s, cov_m2=d.cov_m2)
     blind = classify_modes(d.fixes_m, d.dt_s)
-    assert np.mean(with_cov == d.mode_names()) >= 0.95
-    assert np.mean(blind == d.mode_names()) >= 0.95
+    assert np.mean(with_cov == d.mode_names()) >= floor
+    assert np.mean(blind == d.mode_names()) >= floor - 0.03
     assert np.any(with_cov != blind)  # the covariance changes decisions

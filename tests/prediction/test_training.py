@@ -114,14 +114,15 @@ def test_cnn_ensemble_leaves_the_first_cnn_and_the_grus_as_without_it():
 
 
 def test_members_trained_in_parallel_are_those_trained_one_after_the_other():
-    """``jobs`` > 1 (worker processes, the ``gcs-loc train`` default) changes nothing."""
+    """Worker processes (``gcs-loc train``'s default, ``--jobs``) change nothing."""
     from gcs_loc.prediction.nn import single_thread
     from gcs_loc.prediction.training import SIZES, train_members
+    from gcs_loc.train import train_members_parallel
 
     seen: list[tuple[int, int]] = []
     with single_thread():  # as gcs-loc train and its workers (float sums depend on threads)
-        one = train_members(SIZES["tiny"], 4, jobs=1)
-    two = train_members(SIZES["tiny"], 4, lambda d, t, _: seen.append((d, t)), jobs=2)
+        one = train_members(SIZES["tiny"], 4)
+    two = train_members_parallel(SIZES["tiny"], 4, 2, lambda d, t, _: seen.append((d, t)))
     assert two.meta["jobs"] == 2 and one.meta["jobs"] == 1
     assert seen and seen[-1][0] == seen[-1][1]  # progress reached the total
     assert all(a <= b for (a, _), (b, _) in zip(seen[:-1], seen[1:], strict=True))  # no going back
