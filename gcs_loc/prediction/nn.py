@@ -130,10 +130,8 @@ class NnPredictor(MotionPredictor):
         member = self.member_for(fixes_m.shape[1])
         if member is None:
             raise ValueError(f"need windows of >= {self.net_window} fixes, got {fixes_m.shape[1]}")
-        w = member.cfg.window
-        u, _, rot, scale = normalise_windows(fixes_m[:, -w:])
-        cov = batch_cov(cov_m2, fixes_m.shape[:2])
-        cov = None if cov is None else cov[:, -w:]
+        x, cov = _member_window(member, fixes_m, cov_m2)
+        u, _, rot, scale = normalise_windows(x)
         with single_thread(), torch.inference_mode():
             logits = self._mode_logits(member, window_features(u), rot, scale, cov)
             return torch.softmax(logits, -1).double().numpy()
@@ -163,10 +161,7 @@ class NnPredictor(MotionPredictor):
         member = self.member_for(x.shape[1])
         if member is None:
             return self.fallback.predict_batch(x, dt_s, horizon, cov_m2)
-        w_fix = member.cfg.window
-        cov = batch_cov(cov_m2, x.shape[:2])
-        x = x[:, -w_fix:]
-        cov = None if cov is None else cov[:, -w_fix:]
+        x, cov = _member_window(member, x, cov_m2)
         u, origin, rot, scale = normalise_windows(x)
         feats = window_features(u)
         with single_thread(), torch.inference_mode():
@@ -186,6 +181,16 @@ class NnPredictor(MotionPredictor):
         mean = origin[:, None, None] + s * np.einsum("bij,bkhj->bkhi", rot, mean_u)
         chol = s[..., None] * np.einsum("bij,bkhjl->bkhil", rot, chol_u)
         return PredictiveMixture(w, mean, chol)
+
+
+def _member_window(
+    member: NetBundle, fixes_m: NDArray[np.float64], cov_m2: NDArray | None
+) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    """The last ``member.cfg.window`` fixes (B, W, 2) and their covariances (B, W, 2, 2), or
+    None without ``cov_m2`` (checked and cleaned by :func:`.base.batch_cov`)."""
+    w = member.cfg.window
+    cov = batch_cov(cov_m2, fixes_m.shape[:2])
+    return fixes_m[:, -w:], None if cov is None else cov[:, -w:]
 
 
 def _extend(

@@ -17,7 +17,7 @@ A member whose config has ``cnn_members`` > 1 holds a CNN ensemble
 (:class:`~gcs_loc.prediction.networks.ModeCnnEnsemble`) under ``"cnn"`` (keys ``nets.<i>.*``);
 configs without that key (all files written before it existed) hold one CNN. A member whose
 config has ``cnn_cov`` = 1 also holds, under ``"cov_cnn"``, the mode CNN that reads the fixes'
-covariances (the shipped 12-fix member does); configs without that key hold none.
+covariances (both shipped members do); configs without that key hold none.
 
 Anything else — a missing or unreadable file, another format, version (version 1 files held a
 single window's networks at the top level) or architecture, no members, two members of the same

@@ -61,15 +61,20 @@ def test_nn_beats_cv_and_is_calibrated(nn):
 
 
 @pytest.mark.parametrize("w", [6, 12])
-def test_predictions_rotate_translate_and_scale_with_the_window(nn, w):
+@pytest.mark.parametrize("with_cov", [False, True], ids=["no-cov", "cov"])
+def test_predictions_rotate_translate_and_scale_with_the_window(nn, w, with_cov):
     rng = np.random.default_rng(5)
     d = generate_windows(1, rng, window=w)
     fixes = d.fixes_m[0]
-    base = nn.predict_batch(fixes[None], 60.0, 4)
     th = 1.1
     rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
     shift = np.array([300.0, -700.0])
-    moved = nn.predict_batch(((fixes @ rot.T) * 2.0 + shift)[None], 30.0, 4)
+    cov = cov_moved = None
+    if with_cov:  # the covariance rotates and scales with the window (× 2² for × 2)
+        cov = d.cov_m2
+        cov_moved = 4.0 * np.einsum("ij,bwjk,lk->bwil", rot, cov, rot)
+    base = nn.predict_batch(fixes[None], 60.0, 4, cov)
+    moved = nn.predict_batch(((fixes @ rot.T) * 2.0 + shift)[None], 30.0, 4, cov_moved)
     np.testing.assert_allclose(moved.weights, base.weights, atol=1e-5)
     np.testing.assert_allclose(
         moved.point_m()[0], (base.point_m()[0] @ rot.T) * 2.0 + shift, atol=1e-2
