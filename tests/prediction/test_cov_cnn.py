@@ -22,7 +22,8 @@ from gcs_loc.prediction.networks import (
 )
 from gcs_loc.prediction.nn import NnPredictor
 from gcs_loc.prediction.store import NetBundle, WindowBundles, load_weights, save_weights
-from tests.prediction.helpers import assert_same_networks, train_tiny12_pair
+
+from .helpers import assert_same_networks, train_tiny12_pair
 
 TINY12 = NetConfig(window=12, cnn_channels=8, hidden=16, cnn_cov=1)
 

@@ -10,7 +10,8 @@ from gcs_loc.cli import main
 from gcs_loc.mission import Predictor
 from gcs_loc.prediction import build_predictor, classify_modes
 from gcs_loc.prediction.store import load_weights
-from tests.prediction.helpers import assert_same_networks, train_tiny12_pair
+
+from .helpers import assert_same_networks, train_tiny12_pair
 
 
 @pytest.fixture(scope="module")
