@@ -1,0 +1,129 @@
+"""Is the covariance the mode CNNs read in flight calibrated, and how much does it matter?
+
+Two measurements (``docs/prediction.md``, "Telling the 12-fix CNN the fixes' covariances"):
+
+1. **In flight.** The paper mission flown in lockstep (fig13's "ours": CNN+RNN + HPSO, the
+   service's estimator and tracker) for ``--runs`` seeds; every tick the ``(fix, covariance)``
+   the predictor is given — the tracker's ``pos_m`` and ``pos_cov_m2`` — is compared with the
+   emitter's true position: normalised estimation error squared ``NEES = eᵀ C⁻¹ e`` (a
+   calibrated 2-D Gaussian: mean 2, median 1.39, 10 % above 4.61) and error / RMS sd, by how
+   many fixes the window held (1–5: CV fallback, 6–11: the 6-fix member, >= 12: the 12-fix one).
+2. **Sensitivity.** Mode accuracy of the shipped members on validation windows (3,600 of each
+   set from ``default_rng(999)``, as ``bench_cnn_ensemble``'s V1; never the evaluation seeds)
+   given no covariance, the true one, and the true one scaled by 0.35, 0.5 and 2 (0.35 ≈ the
+   over-confidence measured in 1.).
+
+``python -m benchmarks.bench_cov_calibration [--runs N]`` (default 6 runs, ≈ 30 s); writes
+``benchmarks/results/cov_calibration.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.common import write_result  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+CHI2_2DOF_90 = float(-2.0 * np.log(0.1))
+SCALES = (("none", None), ("true", 1.0), ("x0.35", 0.35), ("x0.5", 0.5), ("x2", 2.0))
+
+
+def _in_flight(runs: int) -> list[dict]:
+    """NEES of the tracker's covariance over ``runs`` lockstep flights of the paper mission."""
+    from gcs_loc.experiments.definitions.missions import build_method
+    from gcs_loc.experiments.lockstep import fly_lockstep
+    from gcs_loc.mission import load_mission
+
+    mission = load_mission(ROOT / "missions" / "paper.yaml")
+    samples = []  # (fixes in the window, NEES, error / RMS sd)
+    for seed in range(runs):
+        predictor, planner = build_method(mission, "ours")
+        given: list[tuple[np.ndarray, np.ndarray, int]] = []
+        inner = predictor.predict_samples
+
+        def recording(fixes, dt_s, horizon, k, rng, cov_m2=None, _inner=inner, _given=given):
+            _given.append((np.asarray(fixes)[-1].copy(), np.asarray(cov_m2)[-1].copy(),
+                           len(fixes)))
+            return _inner(fixes, dt_s, horizon, k, rng, cov_m2=cov_m2)
+
+        predictor.predict_samples = recording
+        rec = fly_lockstep(mission, predictor, planner, np.random.SeedSequence([2026, seed]))
+        est = np.stack([rec["est_x_m"], rec["est_y_m"]], 1)
+        true = np.stack([rec["true_x_m"], rec["true_y_m"]], 1)
+        for fix, cov, n in given:  # the tick whose track position is the window's last fix
+            row = np.flatnonzero(np.all(np.abs(est - fix) < 1e-9, axis=1))
+            if row.size != 1:
+                continue
+            e = fix - true[row[0]]
+            samples.append((n, float(e @ np.linalg.solve(cov, e)),
+                            float(np.hypot(*e) / np.sqrt(np.trace(cov) / 2.0))))
+        print(f"run {seed}: {len(given)} predictor calls, final error "
+              f"{rec['final_error_m']:.1f} m", flush=True)
+    a = np.array(samples)
+    rows = []
+    print("\n| fixes in the window | ticks | NEES mean | NEES median | share above the 90 % "
+          "bound | error / RMS sd, median |")
+    print("|---|---|---|---|---|---|")
+    for lo, hi in ((1, 5), (6, 11), (12, 10**6)):
+        sel = (a[:, 0] >= lo) & (a[:, 0] <= hi)
+        if not sel.any():
+            continue
+        nees, ratio = a[sel, 1], a[sel, 2]
+        row = {"lo": lo, "hi": hi, "ticks": int(sel.sum()), "nees_mean": float(nees.mean()),
+               "nees_median": float(np.median(nees)),
+               "above_90": float(np.mean(nees > CHI2_2DOF_90)),
+               "err_over_sd_median": float(np.median(ratio))}
+        rows.append(row)
+        label = f"{lo}–{hi}" if hi < 10**6 else f">= {lo}"
+        print(f"| {label} | {row['ticks']} | {row['nees_mean']:.2f} | {row['nees_median']:.2f} "
+              f"| {row['above_90']:.2f} | {row['err_over_sd_median']:.2f} |")
+    print("(calibrated: NEES mean 2, median 1.39, 10 % above the bound)")
+    return rows
+
+
+def _sensitivity() -> list[dict]:
+    """Mode accuracy of the shipped members given mis-scaled covariances."""
+    import torch
+
+    from gcs_loc.prediction import default_weights_path
+    from gcs_loc.prediction.data import generate_windows
+    from gcs_loc.prediction.nn import NnPredictor
+
+    torch.set_num_threads(1)
+    nn = NnPredictor.from_file(default_weights_path())
+    rows = []
+    print("\n| validation set | " + " | ".join(name for name, _ in SCALES) + " |")
+    print("|---|" + "---|" * len(SCALES))
+    for noise in ("default", "mission"):
+        for w in nn.windows:
+            d = generate_windows(3600, np.random.default_rng(999), window=w, horizon=5,
+                                 noise=noise)
+            acc = {name: float(np.mean(
+                nn.mode_probs(d.fixes_m, None if f is None else d.cov_m2 * f).argmax(1)
+                == d.mode)) for name, f in SCALES}
+            rows.append({"noise": noise, "window": w, "accuracy": acc})
+            set_name = "realistic" if noise == "default" else "mission"
+            print(f"| {set_name}, W = {w} | "
+                  + " | ".join(f"{100 * acc[n]:.2f} %" for n, _ in SCALES) + " |")
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="bench_cov_calibration")
+    ap.add_argument("--runs", type=int, default=6)
+    args = ap.parse_args(argv)
+    result = {"runs": args.runs, "in_flight": _in_flight(args.runs),
+              "sensitivity": _sensitivity()}
+    print(f"\nwrote {write_result('cov_calibration', result)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
