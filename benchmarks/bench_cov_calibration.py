@@ -7,7 +7,9 @@ Two measurements (``docs/prediction.md``, "Telling the 12-fix CNN the fixes' cov
    the predictor is given — the tracker's ``pos_m`` and ``pos_cov_m2`` — is compared with the
    emitter's true position: normalised estimation error squared ``NEES = eᵀ C⁻¹ e`` (a
    calibrated 2-D Gaussian: mean 2, median 1.39, 10 % above 4.61) and error / RMS sd, by how
-   many fixes the window held (1–5: CV fallback, 6–11: the 6-fix member, >= 12: the 12-fix one).
+   many fixes the window held (1–5: CV fallback, 6–11: the 6-fix member, >= 12: the 12-fix one);
+   and the same NEES for the raw ML fixes the tracker accepted (their CRLB, at the fix's
+   epoch), by estimation tick.
 2. **Sensitivity.** Mode accuracy of the shipped members on validation windows (3,600 of each
    set from ``default_rng(999)``, as ``bench_cnn_ensemble``'s V1; never the evaluation seeds)
    given no covariance, the true one, and the true one scaled by 0.35, 0.5 and 2 (0.35 ≈ the
@@ -21,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -35,14 +38,40 @@ CHI2_2DOF_90 = float(-2.0 * np.log(0.1))
 SCALES = (("none", None), ("true", 1.0), ("x0.35", 0.35), ("x0.5", 0.5), ("x2", 2.0))
 
 
-def _in_flight(runs: int) -> list[dict]:
-    """NEES of the tracker's covariance over ``runs`` lockstep flights of the paper mission."""
+@contextmanager
+def _recording_fixes(out: list):
+    """Record every tick's (batch, estimate) made by any EstimationPipeline (one-off
+    instrumentation of this benchmark: the lockstep builds its pipeline inside)."""
+    from gcs_loc.estimation.pipeline import EstimationPipeline
+
+    inner = EstimationPipeline.estimate
+
+    def estimate(self, batch):
+        est = inner(self, batch)
+        out.append((batch, est))
+        return est
+
+    EstimationPipeline.estimate = estimate
+    try:
+        yield
+    finally:
+        EstimationPipeline.estimate = inner
+
+
+def _nees(e: np.ndarray, cov: np.ndarray) -> float:
+    return float(e @ np.linalg.solve(cov, e))
+
+
+def _in_flight(runs: int) -> dict:
+    """NEES of the tracker's covariance (what the predictor gets) and of the raw ML fixes'
+    (the CRLB the tracker is fed) over ``runs`` lockstep flights of the paper mission."""
     from gcs_loc.experiments.definitions.missions import build_method
-    from gcs_loc.experiments.lockstep import fly_lockstep
+    from gcs_loc.experiments.lockstep import LockstepWorld, fly_lockstep
     from gcs_loc.mission import load_mission
 
     mission = load_mission(ROOT / "missions" / "paper.yaml")
     samples = []  # (fixes in the window, NEES, error / RMS sd)
+    fix_nees = []  # (tick index, NEES of the tick's accepted ML fix at its epoch)
     for seed in range(runs):
         predictor, planner = build_method(mission, "ours")
         given: list[tuple[np.ndarray, np.ndarray, int]] = []
@@ -54,7 +83,14 @@ def _in_flight(runs: int) -> list[dict]:
             return _inner(fixes, dt_s, horizon, k, rng, cov_m2=cov_m2)
 
         predictor.predict_samples = recording
-        rec = fly_lockstep(mission, predictor, planner, np.random.SeedSequence([2026, seed]))
+        ticks: list = []
+        with _recording_fixes(ticks):
+            rec = fly_lockstep(mission, predictor, planner, np.random.SeedSequence([2026, seed]))
+        truth = LockstepWorld(mission, np.random.default_rng(0)).truth  # the emitter's path
+        for k, (batch, est) in enumerate(ticks):
+            if est.fix is not None and est.fix_used:
+                e = est.fix.pos_m - truth(float(np.mean(batch.t_s)))
+                fix_nees.append((k, _nees(e, est.fix.cov_m2)))
         est = np.stack([rec["est_x_m"], rec["est_y_m"]], 1)
         true = np.stack([rec["true_x_m"], rec["true_y_m"]], 1)
         for fix, cov, n in given:  # the tick whose track position is the window's last fix
@@ -62,8 +98,7 @@ def _in_flight(runs: int) -> list[dict]:
             if row.size != 1:
                 continue
             e = fix - true[row[0]]
-            samples.append((n, float(e @ np.linalg.solve(cov, e)),
-                            float(np.hypot(*e) / np.sqrt(np.trace(cov) / 2.0))))
+            samples.append((n, _nees(e, cov), float(np.hypot(*e) / np.sqrt(np.trace(cov) / 2.0))))
         print(f"run {seed}: {len(given)} predictor calls, final error "
               f"{rec['final_error_m']:.1f} m", flush=True)
     a = np.array(samples)
@@ -85,7 +120,24 @@ def _in_flight(runs: int) -> list[dict]:
         print(f"| {label} | {row['ticks']} | {row['nees_mean']:.2f} | {row['nees_median']:.2f} "
               f"| {row['above_90']:.2f} | {row['err_over_sd_median']:.2f} |")
     print("(calibrated: NEES mean 2, median 1.39, 10 % above the bound)")
-    return rows
+    f = np.array(fix_nees)
+    fix_rows = []
+    print("\n| ML fixes the tracker accepted, ticks | fixes | NEES mean | NEES median | share "
+          "above the 90 % bound |")
+    print("|---|---|---|---|---|")
+    for lo, hi in ((0, 20), (20, 40), (40, 10**6)):
+        sel = (f[:, 0] >= lo) & (f[:, 0] < hi)
+        if not sel.any():
+            continue
+        nees = f[sel, 1]
+        row = {"lo": lo, "hi": hi, "fixes": int(sel.sum()), "nees_mean": float(nees.mean()),
+               "nees_median": float(np.median(nees)),
+               "above_90": float(np.mean(nees > CHI2_2DOF_90))}
+        fix_rows.append(row)
+        label = f"{lo}–{hi - 1}" if hi < 10**6 else f">= {lo}"
+        print(f"| {label} | {row['fixes']} | {row['nees_mean']:.2f} | {row['nees_median']:.2f} "
+              f"| {row['above_90']:.2f} |")
+    return {"track": rows, "fixes": fix_rows}
 
 
 def _sensitivity() -> list[dict]:
