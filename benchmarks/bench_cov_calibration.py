@@ -10,12 +10,15 @@ Two measurements (``docs/prediction.md``, "Telling the 12-fix CNN the fixes' cov
    many fixes the window held (1–5: CV fallback, 6–11: the 6-fix member, >= 12: the 12-fix one);
    and the same NEES for the raw ML fixes the tracker accepted (their CRLB, at the fix's
    epoch), by estimation tick.
-2. **Sensitivity.** Mode accuracy of the shipped members on validation windows (3,600 of each
+2. **A suspect ruled out.** The localiser treats the emitter as static within a tick; the same
+   NEES for ML fixes of an emitter moving 0 / 1.5 / 3 m/s through a 60 s tick, seen by 5
+   drones on a circle (radius 150 / 300 / 600 m).
+3. **Sensitivity.** Mode accuracy of the shipped members on validation windows (3,600 of each
    set from ``default_rng(999)``, as ``bench_cnn_ensemble``'s V1; never the evaluation seeds)
    given no covariance, the true one, and the true one scaled by 0.35, 0.5 and 2 (0.35 ≈ the
    over-confidence measured in 1.).
 
-``python -m benchmarks.bench_cov_calibration [--runs N]`` (default 6 runs, ≈ 30 s); writes
+``python -m benchmarks.bench_cov_calibration [--runs N]`` (default 6 runs, ≈ 1 min); writes
 ``benchmarks/results/cov_calibration.json``.
 """
 
@@ -140,6 +143,42 @@ def _in_flight(runs: int) -> dict:
     return {"track": rows, "fixes": fix_rows}
 
 
+def _moving_emitter(trials: int = 200) -> list[dict]:
+    """NEES of ML fixes when the emitter moves during the tick (the localiser assumes it
+    static): 5 drones on a circle at 100 m altitude, 60 samples each at 1 Hz, the emitter
+    crossing its tick-mean position at 0, 1.5 or 3 m/s; the paper mission's RF model."""
+    from gcs_loc.rss import LogDistanceRssModel
+    from gcs_loc.rss.locate import locate
+
+    model = LogDistanceRssModel(p0_dbm=30.0, gamma=2.5, alpha=1.0, sigma0_db=0.13)
+    rng = np.random.default_rng(2026)
+    t = np.arange(60.0) - 29.5
+    rows = []
+    print("\n| drones' circle radius | emitter speed | NEES median | NEES mean | above the 90 % "
+          "bound |")
+    print("|---|---|---|---|---|")
+    for radius_m in (150.0, 300.0, 600.0):
+        for speed_mps in (0.0, 1.5, 3.0):
+            nees = []
+            for _ in range(trials):
+                th = rng.uniform(0.0, 2.0 * np.pi) + np.arange(5) * 2.0 * np.pi / 5
+                uav = np.stack([radius_m * np.cos(th), radius_m * np.sin(th),
+                                np.full(5, 100.0)], -1)
+                head = rng.uniform(0.0, 2.0 * np.pi)
+                path = t[:, None] * speed_mps * np.array([np.cos(head), np.sin(head)])
+                rss = model.simulate(uav[None], path, rng).reshape(-1)  # (60·5,)
+                fix = locate(rss, np.broadcast_to(uav, (60, 5, 3)).reshape(-1, 3), model)
+                nees.append(_nees(fix.pos_m, fix.cov_m2))  # truth at the mean epoch: 0
+            a = np.array(nees)
+            row = {"radius_m": radius_m, "speed_mps": speed_mps,
+                   "nees_median": float(np.median(a)), "nees_mean": float(a.mean()),
+                   "above_90": float(np.mean(a > CHI2_2DOF_90))}
+            rows.append(row)
+            print(f"| {radius_m:.0f} m | {speed_mps} m/s | {row['nees_median']:.2f} | "
+                  f"{row['nees_mean']:.2f} | {row['above_90']:.2f} |")
+    return rows
+
+
 def _sensitivity() -> list[dict]:
     """Mode accuracy of the shipped members given mis-scaled covariances."""
     import torch
@@ -172,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", type=int, default=6)
     args = ap.parse_args(argv)
     result = {"runs": args.runs, "in_flight": _in_flight(args.runs),
-              "sensitivity": _sensitivity()}
+              "moving_emitter": _moving_emitter(), "sensitivity": _sensitivity()}
     print(f"\nwrote {write_result('cov_calibration', result)}")
     return 0
 
