@@ -10,9 +10,10 @@ Two measurements (``docs/prediction.md``, "Telling the 12-fix CNN the fixes' cov
    many fixes the window held (1–5: CV fallback, 6–11: the 6-fix member, >= 12: the 12-fix one);
    and the same NEES for the raw ML fixes the tracker accepted (their CRLB, at the fix's
    epoch), by estimation tick.
-2. **A suspect ruled out.** The localiser treats the emitter as static within a tick; the same
-   NEES for ML fixes of an emitter moving 0 / 1.5 / 3 m/s through a 60 s tick, seen by 5
-   drones on a circle (radius 150 / 300 / 600 m).
+2. **The cause, in the core alone.** The localiser treats the emitter as static within a
+   tick. The same NEES for ML fixes of an emitter moving at 1.5 m/s through a 60 s tick while
+   5 drones on an arc 300 / 800 m away follow it at 0 / 1.5 / 3 m/s, fitted as they are and
+   with the drones' positions moved into the emitter's frame (its true velocity).
 3. **Sensitivity.** Mode accuracy of the shipped members on validation windows (3,600 of each
    set from ``default_rng(999)``, as ``bench_cnn_ensemble``'s V1; never the evaluation seeds)
    given no covariance, the true one, and the true one scaled by 0.35, 0.5 and 2 (0.35 ≈ the
@@ -143,10 +144,13 @@ def _in_flight(runs: int) -> dict:
     return {"track": rows, "fixes": fix_rows}
 
 
-def _moving_emitter(trials: int = 200) -> list[dict]:
+def _moving_emitter(trials: int = 150) -> list[dict]:
     """NEES of ML fixes when the emitter moves during the tick (the localiser assumes it
-    static): 5 drones on a circle at 100 m altitude, 60 samples each at 1 Hz, the emitter
-    crossing its tick-mean position at 0, 1.5 or 3 m/s; the paper mission's RF model."""
+    static) and the drones chase it: 5 drones on a 60° arc at 300 or 800 m from the emitter's
+    tick-mean position, 100 m altitude, 60 samples each at 1 Hz; the emitter moves away from
+    them at 1.5 m/s, the drones follow at 0, 1.5 or 3 m/s; the paper mission's RF model. Each
+    batch is fitted as it is (static model) and with the drones' positions moved into the
+    emitter's frame by its true velocity (motion-compensated)."""
     from gcs_loc.rss import LogDistanceRssModel
     from gcs_loc.rss.locate import locate
 
@@ -154,28 +158,39 @@ def _moving_emitter(trials: int = 200) -> list[dict]:
     rng = np.random.default_rng(2026)
     t = np.arange(60.0) - 29.5
     rows = []
-    print("\n| drones' circle radius | emitter speed | NEES median | NEES mean | above the 90 % "
-          "bound |")
-    print("|---|---|---|---|---|")
-    for radius_m in (150.0, 300.0, 600.0):
-        for speed_mps in (0.0, 1.5, 3.0):
-            nees = []
+    print("\n| distance | drones' speed | static model: NEES median | above the bound | error "
+          "median | motion-compensated: NEES median | above the bound | error median |")
+    print("|---|---|---|---|---|---|---|---|")
+    for dist_m in (300.0, 800.0):
+        for drone_mps in (0.0, 1.5, 3.0):
+            out: dict[bool, list[tuple[float, float]]] = {False: [], True: []}
             for _ in range(trials):
-                th = rng.uniform(0.0, 2.0 * np.pi) + np.arange(5) * 2.0 * np.pi / 5
-                uav = np.stack([radius_m * np.cos(th), radius_m * np.sin(th),
-                                np.full(5, 100.0)], -1)
-                head = rng.uniform(0.0, 2.0 * np.pi)
-                path = t[:, None] * speed_mps * np.array([np.cos(head), np.sin(head)])
-                rss = model.simulate(uav[None], path, rng).reshape(-1)  # (60·5,)
-                fix = locate(rss, np.broadcast_to(uav, (60, 5, 3)).reshape(-1, 3), model)
-                nees.append(_nees(fix.pos_m, fix.cov_m2))  # truth at the mean epoch: 0
-            a = np.array(nees)
-            row = {"radius_m": radius_m, "speed_mps": speed_mps,
-                   "nees_median": float(np.median(a)), "nees_mean": float(a.mean()),
-                   "above_90": float(np.mean(a > CHI2_2DOF_90))}
+                c = rng.uniform(0.0, 2.0 * np.pi)
+                th = c + np.deg2rad(np.linspace(-30.0, 30.0, 5))
+                start = np.stack([dist_m * np.cos(th), dist_m * np.sin(th)], -1)  # (5, 2)
+                away = -np.array([np.cos(c), np.sin(c)])
+                emitter = t[:, None] * 1.5 * away  # (60, 2), at the origin at the mean epoch
+                xy = start[None] + t[:, None, None] * drone_mps * away  # (60, 5, 2)
+                uav = np.concatenate([xy, np.full((60, 5, 1), 100.0)], -1)
+                rss = model.simulate(uav, emitter, rng).reshape(-1)
+                for comp in (False, True):
+                    u = uav.reshape(-1, 3).copy()
+                    if comp:
+                        u[:, :2] -= np.repeat(emitter, 5, axis=0)
+                    fix = locate(rss, u, model)
+                    out[comp].append((_nees(fix.pos_m, fix.cov_m2), float(np.hypot(*fix.pos_m))))
+            row = {"distance_m": dist_m, "drones_mps": drone_mps}
+            for comp, key in ((False, "static"), (True, "compensated")):
+                a = np.array(out[comp])
+                row[key] = {"nees_median": float(np.median(a[:, 0])),
+                            "above_90": float(np.mean(a[:, 0] > CHI2_2DOF_90)),
+                            "error_median_m": float(np.median(a[:, 1]))}
             rows.append(row)
-            print(f"| {radius_m:.0f} m | {speed_mps} m/s | {row['nees_median']:.2f} | "
-                  f"{row['nees_mean']:.2f} | {row['above_90']:.2f} |")
+            st, co = row["static"], row["compensated"]
+            print(f"| {dist_m:.0f} m | {drone_mps} m/s | {st['nees_median']:.2f} | "
+                  f"{st['above_90']:.2f} | {st['error_median_m']:.1f} m | "
+                  f"{co['nees_median']:.2f} | {co['above_90']:.2f} | "
+                  f"{co['error_median_m']:.1f} m |")
     return rows
 
 
