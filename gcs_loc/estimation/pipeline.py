@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -60,6 +60,14 @@ class EstimationPipeline:
         With a track, the (costly) global search of the likelihood runs only every this many
         ticks, or when the local mode next to the track's prediction does not pass its gate;
         in between the local refinement from the prediction is the fix.
+    compensate_max_mps : float or None
+        Motion compensation: the localiser's model has the emitter static within a tick, but
+        it moves while the drones chase it, which biases the fit and makes its CRLB
+        over-confident (``docs/prediction.md``, "Limits"). With a track whose speed is at
+        most this, every sample's drone position is moved into the emitter's frame,
+        ``uav_xy − v_track · (t − t_mean)``, before fitting, so the fix is the emitter's
+        position at the batch's mean epoch with a CRLB of the relative geometry. A faster
+        track (likely a wrong one) is not trusted for it. None: never compensate.
     """
 
     def __init__(
@@ -71,6 +79,7 @@ class EstimationPipeline:
         unknown_p0: bool = False,
         mode_margin_nll: float = 4.0,
         global_every: int = 4,
+        compensate_max_mps: float | None = 5.0,
     ) -> None:
         self.ingest = ingest
         self.localiser = localiser
@@ -79,6 +88,8 @@ class EstimationPipeline:
         self.unknown_p0 = bool(unknown_p0)
         self.mode_margin_nll = float(mode_margin_nll)
         self.global_every = int(global_every)
+        self.compensate_max_mps = None if compensate_max_mps is None else float(compensate_max_mps)
+        self.compensated = 0
         self.near_modes = 0
         self.steps = 0
         self._last_p0: float | None = None
@@ -95,12 +106,13 @@ class EstimationPipeline:
         used = False
         why: str | None = None
         self.steps += 1
+        seen = self._in_emitter_frame(batch)  # what the localiser fits
         try:
-            fix = self._near_only(batch)
+            fix = self._near_only(seen)
             if fix is None:
-                fix = self.localiser.localise(batch)
+                fix = self.localiser.localise(seen)
                 if self.tracker.initialised:
-                    fix = self._track_consistent(batch, fix)
+                    fix = self._track_consistent(seen, fix)
         except EstimationError as exc:
             why = str(exc)
         if fix is not None:
@@ -110,6 +122,22 @@ class EstimationPipeline:
                 why = "the tick's fix was rejected by the tracker (degenerate or an outlier)"
         track = self.tracker.estimate(t_end_s) if self.tracker.initialised else None
         return TickEstimate(batch, fix, used, track, why)
+
+    def _in_emitter_frame(self, batch: TickBatch) -> TickBatch:
+        """``batch`` with the drones' positions moved by the track's velocity into the frame of
+        the emitter at the batch's mean epoch (see ``compensate_max_mps``); unchanged without
+        a track, with a too-fast one, or with compensation off."""
+        if self.compensate_max_mps is None or batch.n == 0 or not self.tracker.initialised:
+            return batch
+        t = batch.t_mean_s
+        vel = np.asarray(self.tracker.estimate(t).vel_mps, dtype=np.float64)
+        speed = float(np.hypot(*vel))
+        if not np.isfinite(speed) or speed > self.compensate_max_mps:
+            return batch
+        uav = batch.uav_m.copy()
+        uav[:, :2] -= (batch.t_s - t)[:, None] * vel[None, :]
+        self.compensated += 1
+        return replace(batch, uav_m=uav)
 
     def _near_only(self, batch: TickBatch) -> Fix | None:
         """Between global searches (every ``global_every`` ticks), the local mode next to an
