@@ -36,9 +36,9 @@ if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import write_result  # noqa: E402
+from gcs_loc.prediction.evaluation import CHI2_2DOF_90  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-CHI2_2DOF_90 = float(-2.0 * np.log(0.1))
 SCALES = (("none", None), ("true", 1.0), ("x0.35", 0.35), ("x0.5", 0.5), ("x2", 2.0))
 
 
@@ -64,6 +64,13 @@ def _recording_fixes(out: list):
 
 def _nees(e: np.ndarray, cov: np.ndarray) -> float:
     return float(e @ np.linalg.solve(cov, e))
+
+
+def _nees_stats(nees: np.ndarray) -> dict:
+    """Mean, median and share above the 90 % bound of NEES values (calibrated 2-D: 2, 1.39,
+    0.10)."""
+    return {"nees_mean": float(nees.mean()), "nees_median": float(np.median(nees)),
+            "above_90": float(np.mean(nees > CHI2_2DOF_90))}
 
 
 def _in_flight(runs: int) -> dict:
@@ -114,11 +121,8 @@ def _in_flight(runs: int) -> dict:
         sel = (a[:, 0] >= lo) & (a[:, 0] <= hi)
         if not sel.any():
             continue
-        nees, ratio = a[sel, 1], a[sel, 2]
-        row = {"lo": lo, "hi": hi, "ticks": int(sel.sum()), "nees_mean": float(nees.mean()),
-               "nees_median": float(np.median(nees)),
-               "above_90": float(np.mean(nees > CHI2_2DOF_90)),
-               "err_over_sd_median": float(np.median(ratio))}
+        row = {"lo": lo, "hi": hi, "ticks": int(sel.sum()), **_nees_stats(a[sel, 1]),
+               "err_over_sd_median": float(np.median(a[sel, 2]))}
         rows.append(row)
         label = f"{lo}–{hi}" if hi < 10**6 else f">= {lo}"
         print(f"| {label} | {row['ticks']} | {row['nees_mean']:.2f} | {row['nees_median']:.2f} "
@@ -133,10 +137,7 @@ def _in_flight(runs: int) -> dict:
         sel = (f[:, 0] >= lo) & (f[:, 0] < hi)
         if not sel.any():
             continue
-        nees = f[sel, 1]
-        row = {"lo": lo, "hi": hi, "fixes": int(sel.sum()), "nees_mean": float(nees.mean()),
-               "nees_median": float(np.median(nees)),
-               "above_90": float(np.mean(nees > CHI2_2DOF_90))}
+        row = {"lo": lo, "hi": hi, "fixes": int(sel.sum()), **_nees_stats(f[sel, 1])}
         fix_rows.append(row)
         label = f"{lo}–{hi - 1}" if hi < 10**6 else f">= {lo}"
         print(f"| {label} | {row['fixes']} | {row['nees_mean']:.2f} | {row['nees_median']:.2f} "
@@ -182,9 +183,7 @@ def _moving_emitter(trials: int = 150) -> list[dict]:
             row = {"distance_m": dist_m, "drones_mps": drone_mps}
             for comp, key in ((False, "static"), (True, "compensated")):
                 a = np.array(out[comp])
-                row[key] = {"nees_median": float(np.median(a[:, 0])),
-                            "above_90": float(np.mean(a[:, 0] > CHI2_2DOF_90)),
-                            "error_median_m": float(np.median(a[:, 1]))}
+                row[key] = {**_nees_stats(a[:, 0]), "error_median_m": float(np.median(a[:, 1]))}
             rows.append(row)
             st, co = row["static"], row["compensated"]
             print(f"| {dist_m:.0f} m | {drone_mps} m/s | {st['nees_median']:.2f} | "

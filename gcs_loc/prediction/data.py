@@ -86,9 +86,6 @@ class TrajectoryBatch:
         Intervals of the window (of its W - 1) governed by the second mode: 0 without a switch in
         the window, 1 when only the last interval is (the switch happened one tick ago). None
         where unknown (windows not from :func:`generate_windows`).
-    first_mode : ndarray of int, shape (B,), optional
-        Mode of the window's first interval (equal to ``mode`` unless the mode switched inside
-        the window). None where unknown.
     """
 
     fixes_m: NDArray[np.float64]
@@ -99,7 +96,6 @@ class TrajectoryBatch:
     mode: NDArray[np.int64]
     switched: NDArray[np.bool_]
     new_mode_steps: NDArray[np.int64] | None = None
-    first_mode: NDArray[np.int64] | None = None
 
     def __len__(self) -> int:
         return int(self.fixes_m.shape[0])
@@ -138,8 +134,8 @@ def _mode_params(
 def _simulate_truth(
     b: int, n_ticks: int, window: int, switch_prob: float, rng: np.random.Generator
 ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-    """True positions (B, n_ticks, 2), dt (B,), current mode (B,), switched (B,), the window's
-    intervals under the second mode (B,) and the mode of its first interval (B,)."""
+    """True positions (B, n_ticks, 2), dt (B,), current mode (B,), switched (B,), and the
+    window's intervals under the second mode (B,)."""
     dt = rng.uniform(*DT_RANGE_S, size=b)
     v = rng.uniform(*SPEED_RANGE_MPS, size=b)
     psi = rng.uniform(0.0, 2.0 * np.pi, size=b)
@@ -171,7 +167,7 @@ def _simulate_truth(
     last = window - 2  # the interval ending at the last fix
     mode = np.where(last >= tau, m2, m1)
     new_steps = np.clip(window - 1 - tau, 0, window - 1)
-    return pos, dt, mode, switched, new_steps, m1  # tau >= 1: the first interval is m1's
+    return pos, dt, mode, switched, new_steps
 
 
 def _crlb_cov(b: int, rng: np.random.Generator, model: LogDistanceRssModel) -> NDArray:
@@ -228,9 +224,7 @@ def generate_windows(
         raise ValueError("need n >= 1, window >= 2, horizon >= 1")
     # the same motion statistics whatever the horizon asked for: always simulate >= MIN_FUTURE
     n_ticks = window + max(horizon, MIN_FUTURE)
-    pos, dt, mode, switched, new_steps, first = _simulate_truth(
-        n, n_ticks, window, switch_prob, rng
-    )
+    pos, dt, mode, switched, new_steps = _simulate_truth(n, n_ticks, window, switch_prob, rng)
     truth = pos[:, :window]
     future = pos[:, window: window + horizon]
     if noise == "none":
@@ -260,4 +254,4 @@ def generate_windows(
         z = np.where((kind == 2)[:, None, None], z / np.sqrt(chi)[..., None], z)
         fixes = truth + np.einsum("bwij,bwj->bwi", chol, z)
     return TrajectoryBatch(fixes, cov, truth, future, dt, mode.astype(np.int64), switched,
-                           new_steps.astype(np.int64), first.astype(np.int64))
+                           new_steps.astype(np.int64))

@@ -101,7 +101,7 @@ def _draw(n: int, rng: np.random.Generator, size: TrainSize) -> TrajectoryBatch:
     b = generate_windows(n_m, rng, window=cfg.window, horizon=cfg.horizon, noise="mission")
     return TrajectoryBatch(*(np.concatenate([getattr(a, f), getattr(b, f)]) for f in (
         "fixes_m", "cov_m2", "truth_m", "future_m", "dt_s", "mode", "switched",
-        "new_mode_steps", "first_mode")))
+        "new_mode_steps")))
 
 
 _TINY = TrainSize(NetConfig(cnn_channels=8, hidden=16), 3000, 600, 2, 256, 3e-3)
