@@ -33,9 +33,10 @@ import numpy as np  # noqa: E402
 from scipy import stats  # noqa: E402
 
 from benchmarks.common import RESULTS, time_repeats, write_result  # noqa: E402
+from gcs_loc.assembly import build_planner  # noqa: E402
 from gcs_loc.mission import load_mission  # noqa: E402
 from gcs_loc.mission.models import Vehicle  # noqa: E402
-from gcs_loc.planning import SwarmState, build_planner  # noqa: E402
+from gcs_loc.planning import SwarmState  # noqa: E402
 from gcs_loc.planning.cost import CrlbNumbaCost, CrlbReferenceCost  # noqa: E402
 from gcs_loc.planning.optimizers import OPTIMIZERS, build_optimizer  # noqa: E402
 from gcs_loc.planning.optimizers.hpso import TimePeriodHpsoOptimizer  # noqa: E402

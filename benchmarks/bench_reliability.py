@@ -24,8 +24,8 @@ sys.path.insert(0, str(ROOT))
 
 from benchmarks.common import write_result  # noqa: E402
 from gcs_loc.mission import load_mission  # noqa: E402
-from gcs_loc.service.commands import sim_mission  # noqa: E402
 from gcs_loc.service.live import NullView  # noqa: E402
+from gcs_loc.service.session import sim_mission  # noqa: E402
 from tests.reliability.flights import constraint_problems, fault_cases, small_mission  # noqa: E402
 
 

@@ -108,7 +108,7 @@ class SoakView:
 def main(argv: list[str] | None = None) -> int:
     import gcs_loc.link as link
     from gcs_loc.mission import load_mission
-    from gcs_loc.service.commands import sim_mission
+    from gcs_loc.service.session import sim_mission
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hours", type=float, default=0.5)

@@ -1,8 +1,8 @@
 """The gcs-loc error hierarchy.
 
 Every failure the project reports is one of these; code raises, it never returns ``None`` or
-``False`` for failure. The command line maps each family to an exit code (``../DESIGN.md`` §4)
-and prints ``str(error)``, one sentence, unless ``--debug`` is given.
+``False`` for failure. The command line maps each family to an exit code
+(``docs/contracts.md`` §4.2) and prints ``str(error)``, one sentence, unless ``--debug`` is given.
 
 ::
 

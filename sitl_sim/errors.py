@@ -1,8 +1,8 @@
 """Errors raised by the SITL swarm.
 
-``sitl_sim`` shares no code with ``gcs_loc`` (``DESIGN.md`` §2), so it has its own two classes:
-a bad configuration or argument is a :class:`SitlConfigError` (a ``ValueError``: the CLI exits 2),
-anything that stops a running swarm is a :class:`SitlRuntimeError` (exit 1).
+``sitl_sim`` shares no code with ``gcs_loc`` (``docs/contracts.md`` §2), so it has its own two
+classes: a bad configuration or argument is a :class:`SitlConfigError` (a ``ValueError``: the
+CLI exits 2), anything that stops a running swarm is a :class:`SitlRuntimeError` (exit 1).
 """
 
 from __future__ import annotations

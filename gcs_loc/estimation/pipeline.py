@@ -45,7 +45,8 @@ class EstimationPipeline:
 
     Parameters
     ----------
-    ingest : InterpolatingRssIngest
+    ingest : InterpolatingRssIngest or None
+        Cuts the ticks for :meth:`step` (None: batches come to :meth:`estimate` cut).
     localiser : Localiser
     tracker : Tracker
     model : LogDistanceRssModel
@@ -72,7 +73,7 @@ class EstimationPipeline:
 
     def __init__(
         self,
-        ingest: InterpolatingRssIngest,
+        ingest: InterpolatingRssIngest | None,
         localiser: Localiser,
         tracker: Tracker,
         model: LogDistanceRssModel,
@@ -96,6 +97,8 @@ class EstimationPipeline:
 
     def step(self, t_start_s: float, t_end_s: float) -> TickEstimate:
         """Close the tick ``[t_start_s, t_end_s)`` and estimate from its samples."""
+        if self.ingest is None:
+            raise ValueError("step() needs the pipeline's ingest; estimate() takes a batch")
         return self.estimate(self.ingest.close_tick(t_start_s, t_end_s))
 
     def estimate(self, batch: TickBatch) -> TickEstimate:

@@ -7,7 +7,7 @@ the very model ``sitl_sim`` flies, with its default airframe limits), the emitte
 at ``sim.rss_rate_hz``, on true 3-D positions) are stepped at the physics rate, and the ground
 station's side runs the same objects as ``gcs-loc sim`` (:class:`gcs_loc.estimation.EstimationPipeline`
 with the ML localiser and the CV Kalman tracker, the mission's predictor and planner,
-:class:`gcs_loc.service.safety.SetpointGuard`, :class:`gcs_loc.service.metrics.SummaryAccumulator`).
+:class:`gcs_loc.guidance.safety.SetpointGuard`, :class:`gcs_loc.service.metrics.SummaryAccumulator`).
 
 It mirrors :class:`gcs_loc.service.runner.MissionRunner` tick for tick (``docs/RESULTS.md``, "Method"):
 
@@ -31,29 +31,21 @@ over their start points at ``t = 0`` (no take-off).
 from __future__ import annotations
 
 import math
-import time
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs_loc.errors import GcsLocError
-from gcs_loc.estimation import (
-    ConstantVelocityKalmanTracker,
-    EstimationPipeline,
-    InterpolatingRssIngest,
-    MaximumLikelihoodLocaliser,
-    TickBatch,
-)
-from gcs_loc.geo import LocalFrame
+from gcs_loc.assembly import build_core, build_solver, rss_model_of
+from gcs_loc.estimation import TickBatch
 from gcs_loc.mission import Mission
-from gcs_loc.planning import SwarmState, check_positions
-from gcs_loc.service.metrics import SummaryAccumulator
-from gcs_loc.service.pursuit import PursuitCommander
-from gcs_loc.service.runner import RunnerSettings, model_of, warm_up
-from gcs_loc.service.safety import SetpointGuard
+from gcs_loc.planning import SwarmState
+from gcs_loc.planning.base import SwarmPlanner
+from gcs_loc.prediction.base import MotionPredictor
+from gcs_loc.service.outputs import TrackRow
+from gcs_loc.service.runner import RunnerSettings
+from gcs_loc.service.tick import TickInput, TickSolution
 
 __all__ = ["LockstepSettings", "LockstepWorld", "fly_lockstep"]
 
@@ -113,7 +105,7 @@ class LockstepWorld:
         self.model.mode[:] = POS
         self.model.armed[:] = True
         self.altitude_m = alt
-        self.rss_model = model_of(mission)
+        self.rss_model = rss_model_of(mission)
         self.rng = rng
         self.dt_s = float(s.physics_dt_s)
         self.step_count = 0
@@ -156,8 +148,8 @@ def _steps(t_s: float, dt_s: float) -> int:
 
 def fly_lockstep(
     mission: Mission,
-    predictor: Any,
-    planner: Any,
+    predictor: MotionPredictor,
+    planner: SwarmPlanner,
     seeds: np.random.SeedSequence,
     ticks: int | None = None,
     settings: LockstepSettings = LockstepSettings(),
@@ -192,25 +184,14 @@ def fly_lockstep(
     """
     rss_ss, gcs_ss = seeds.spawn(2)
     world = LockstepWorld(mission, np.random.default_rng(rss_ss), settings)
-    rng = np.random.default_rng(gcs_ss)
     n_ticks = int(ticks) if ticks is not None else mission.ticks
     m = len(mission.vehicles)
     sysids = np.array([v.sysid for v in mission.vehicles], dtype=np.int64)
-    p = mission.planner
-    tick_s = float(p.tick_s)
-    model = model_of(mission)
-    frame = LocalFrame(mission.origin.lat_deg, mission.origin.lon_deg, mission.origin.alt_m)
-    pipeline = EstimationPipeline(
-        InterpolatingRssIngest(frame, sysids.tolist()),
-        MaximumLikelihoodLocaliser(model, mission.emitter.unknown_p0),
-        ConstantVelocityKalmanTracker(), model, mission.emitter.unknown_p0)
-    guard = SetpointGuard(mission.constraints, check_positions)
-    acc = SummaryAccumulator(mission.constraints, m)
-    cmd = PursuitCommander(m, tick_s, mission.constraints.vmax_mps,
-                           mission.constraints.min_separation_m, settings.runner)
-    window: deque[tuple[NDArray, NDArray]] = deque(maxlen=mission.predictor.window)
+    tick_s = float(mission.planner.tick_s)
+    solver = build_solver(mission, rng=np.random.default_rng(gcs_ss),
+                          stages=(predictor, planner), warm=True)
+    core = build_core(mission, solver, settings.runner)
     alive = np.ones(m, dtype=bool)
-    warm_up(mission, predictor, planner, SwarmState)
 
     dt = world.dt_s
     rss_every = max(1, _steps(1.0 / mission.sim.rss_rate_hz, dt))
@@ -219,13 +200,12 @@ def fly_lockstep(
     grace_steps = _steps(settings.runner.close_grace_s, dt)
     here = world.pos_xy()
     for i in range(m):
-        cmd.command(i, world.t_s, here[i], here[i])
-    world.set_targets(*cmd.carrot(here, world.t_s))
+        core.pursuit.command(i, world.t_s, here[i], here[i])
+    world.set_targets(*core.carrot(here, world.t_s))
 
     rows: dict[str, list] = {k: [] for k in (
         "t_s", "err_m", "crlb_rmse_m", "mode", "est_x_m", "est_y_m", "true_x_m", "true_y_m",
         "est_ms", "predict_ms", "plan_ms", "uav_m")}
-    holds = 0
     samples_t: list[float] = []
     samples_rss: list[NDArray] = []
     samples_pos: list[NDArray] = []
@@ -233,7 +213,7 @@ def fly_lockstep(
     flight_pos: list[NDArray] = []
     flight_speed: list[NDArray] = []
     snap_pos: NDArray = here
-    pending: tuple[int, Any] | None = None  # (apply step, plan or hold reason)
+    pending: tuple[int, TickSolution, NDArray] | None = None  # (apply step, solution, start)
     total_steps = n_ticks * tick_steps + grace_steps
     t_start_s = 0.0
     tick = 0
@@ -257,42 +237,29 @@ def fly_lockstep(
             samples_t, samples_rss, samples_pos = kept
             n_fl = sum(1 for ft in flight_t if ft < t_end_s - 1e-9)
             if n_fl:
-                acc.add_flight(np.stack(flight_pos[:n_fl], axis=1),
-                               np.concatenate(flight_speed[:n_fl]))
+                core.add_flight(np.stack(flight_pos[:n_fl], axis=1),
+                                np.concatenate(flight_speed[:n_fl]))
             flight_t, flight_pos = flight_t[n_fl:], flight_pos[n_fl:]
             flight_speed = flight_speed[n_fl:]
             plan = tick < n_ticks - 1
             state = SwarmState(pos_m=snap_pos, vel_mps=world.vel_xy(), alive=alive,
                                altitude_m=world.altitude_m) if plan else None
-            out = _tick_job(pipeline, predictor, planner, window, rng, mission, batch, state)
-            _record(rows, out, pipeline, world, batch, t_end_s, snap_pos, acc)
+            sol = core.solve(TickInput(batch, plan=plan, state=state))
+            _record(rows, core.record(sol, world.truth(t_end_s), snap_pos), sol)
             if plan:
-                pending = (k + stream_every, out)
+                pending = (k + stream_every, sol, snap_pos)
             t_start_s = t_end_s
             tick += 1
         if pending is not None and k == pending[0]:
-            out = pending[1]
+            _, sol, start = pending
             pending = None
             here = world.pos_xy()
-            if out["result"] is not None:
-                result = out["result"]
-                acc.add_plan_ms(out["plan_ms"])
-                prev = np.where(cmd.has_cmd[:, None], cmd.carrot(here, world.t_s)[0], snap_pos)
-                step, reasons = guard.vet(prev, result.next_pos_m, alive)
-                if reasons:
-                    holds += 1
-                for i in range(m):
-                    cmd.command(i, world.t_s, prev[i], step[i])
-            else:
-                holds += 1
-                hold = cmd.carrot(here, world.t_s)[0]
-                for i in range(m):
-                    cmd.command(i, world.t_s, hold[i], hold[i])
-            world.set_targets(*cmd.carrot(here, world.t_s))
+            core.apply(sol, here, world.t_s, alive, start)
+            world.set_targets(*core.carrot(here, world.t_s))
         elif k % stream_every == 0:
-            world.set_targets(*cmd.carrot(world.pos_xy(), world.t_s))
+            world.set_targets(*core.carrot(world.pos_xy(), world.t_s))
 
-    figs = acc.figures()
+    figs = core.acc.figures()
     plan_s = np.array(rows["plan_ms"], dtype=np.float64) / 1e3
     work_s = (np.array(rows["est_ms"]) + np.nan_to_num(np.array(rows["predict_ms"]))) / 1e3 \
         + np.nan_to_num(plan_s)
@@ -308,9 +275,9 @@ def fly_lockstep(
         "comm_connected_fraction": _num(figs["comm_connected_fraction"]),
         "obstacle_violations": int(figs["obstacle_violations"] or 0),
         "geofence_violations": int(figs["geofence_violations"] or 0),
-        "holds": int(holds),
-        "separation_stops": int(cmd.separation_stops),
-        "refused": int(guard.refused),
+        "holds": int(core.holds),
+        "separation_stops": int(core.pursuit.separation_stops),
+        "refused": int(core.guard.refused),
         "ticks": len(rows["t_s"]),
         "total_time_s": float(np.sum(work_s)),
         "time_per_point_s": float(np.mean(work_s[planned])) if planned.any() else math.nan,
@@ -343,61 +310,17 @@ def _cut(t_l: list[float], rss_l: list[NDArray], pos_l: list[NDArray], sysids: N
     return batch, kept
 
 
-def _tick_job(pipeline: EstimationPipeline, predictor: Any, planner: Any,
-              window: deque, rng: np.random.Generator, mission: Mission, batch: TickBatch,
-              state: SwarmState | None) -> dict[str, Any]:
-    """Localise → track → predict → plan (the service's worker job), timed."""
-    out: dict[str, Any] = {"est": None, "mode": "", "result": None, "est_ms": math.nan,
-                           "predict_ms": math.nan, "plan_ms": math.nan}
-    t0 = time.perf_counter()
-    try:
-        est = pipeline.estimate(batch)
-    except GcsLocError:
-        out["est_ms"] = (time.perf_counter() - t0) * 1e3
-        return out
-    out["est_ms"] = (time.perf_counter() - t0) * 1e3
-    out["est"] = est
-    if est.track is not None:
-        window.append((est.track.pos_m.copy(), est.track.pos_cov_m2.copy()))
-    if state is None or not window:
-        return out
-    p = mission.planner
-    fixes = np.array([w[0] for w in window])
-    cov = np.array([w[1] for w in window])
-    try:
-        t1 = time.perf_counter()
-        out["mode"] = str(predictor.mode_of(fixes, float(p.tick_s), cov_m2=cov))
-        samples = predictor.predict_samples(fixes, float(p.tick_s), p.horizon, p.samples, rng,
-                                            cov_m2=cov)
-        t2 = time.perf_counter()
-        out["predict_ms"] = (t2 - t1) * 1e3
-        out["result"] = planner.plan(state, samples, rng)
-        out["plan_ms"] = (time.perf_counter() - t2) * 1e3
-    except GcsLocError:
-        out["result"] = None
-    return out
-
-
-def _record(rows: dict[str, list], out: dict[str, Any], pipeline: EstimationPipeline,
-            world: LockstepWorld, batch: TickBatch, t_end_s: float, uav_m: NDArray,
-            acc: SummaryAccumulator) -> None:
-    """One tick's row (the service's ``track.csv`` columns) into ``rows`` and the summary."""
-    true = world.truth(t_end_s)
-    est = out["est"]
-    track = est.track if est is not None else None
-    pos = track.pos_m if track is not None else np.full(2, np.nan)
-    err = float(np.hypot(*(pos - true))) if track is not None else math.nan
-    crlb = pipeline.crlb_rmse_m(batch, true)
-    acc.add_tick(err, crlb, track is not None)
-    rows["t_s"].append(float(t_end_s))
-    rows["err_m"].append(err)
-    rows["crlb_rmse_m"].append(float(crlb))
-    rows["mode"].append(out["mode"])
-    rows["est_x_m"].append(float(pos[0]))
-    rows["est_y_m"].append(float(pos[1]))
-    rows["true_x_m"].append(float(true[0]))
-    rows["true_y_m"].append(float(true[1]))
-    rows["est_ms"].append(float(out["est_ms"]))
-    rows["predict_ms"].append(float(out["predict_ms"]))
-    rows["plan_ms"].append(float(out["plan_ms"]))
-    rows["uav_m"].append(np.asarray(uav_m, dtype=np.float64).copy())
+def _record(rows: dict[str, list], row: TrackRow, sol: TickSolution) -> None:
+    """One tick's row (the service's ``track.csv`` columns) and timings into ``rows``."""
+    rows["t_s"].append(float(row.t_s))
+    rows["err_m"].append(float(row.err_m))
+    rows["crlb_rmse_m"].append(float(row.crlb_rmse_m))
+    rows["mode"].append(row.mode)
+    rows["est_x_m"].append(float(row.est_m[0]))
+    rows["est_y_m"].append(float(row.est_m[1]))
+    rows["true_x_m"].append(float(row.true_m[0]))
+    rows["true_y_m"].append(float(row.true_m[1]))
+    rows["est_ms"].append(float(sol.est_ms))
+    rows["predict_ms"].append(float(sol.predict_ms))
+    rows["plan_ms"].append(float(sol.plan_ms))
+    rows["uav_m"].append(np.asarray(row.uav_m, dtype=np.float64).copy())

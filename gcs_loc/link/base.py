@@ -31,7 +31,7 @@ __all__ = [
     "SETPOINT_TYPE_MASK",
 ]
 
-# Identity of this ground station on the wire (DESIGN.md §3, contract).
+# Identity of this ground station on the wire (docs/contracts.md §3.1, contract).
 GCS_SYSID = 255
 GCS_COMPID = 190
 AUTOPILOT_COMPID = 1

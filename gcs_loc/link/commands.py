@@ -1,6 +1,6 @@
 """COMMAND_LONG with acknowledgement: send, wait on the registry's Condition, resend, decide.
 
-Behaviour (what MAVSDK and MAVProxy do, ``shared/notes/mavlink-clients.md``): the identical
+Behaviour (what MAVSDK 4.x and MAVProxy do, ``docs/contracts.md`` §3.4): the identical
 command is resent every ``resend_s`` until an ack for that command id arrives, at most ``tries``
 sends. ``MAV_RESULT_IN_PROGRESS`` stops the resends and extends the wait for the final ack. A
 final result other than ACCEPTED raises :class:`~gcs_loc.errors.CommandRejected`; silence raises

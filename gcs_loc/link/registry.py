@@ -5,7 +5,7 @@ with decoded messages, and any thread may read snapshots, drain queues or block 
 ``threading.Condition`` until something it waits for arrives (a heartbeat, a position, an
 acknowledgement, a vehicle clock reading). No waiting here polls.
 
-Rules (DESIGN.md §3, issue 6):
+Rules (docs/contracts.md §3.2, issue 6):
 
 - only system ids of the mission are acted on; everything else counts as ``messages_foreign``;
 - only the autopilot component (compid 1) updates state; other components of a mission sysid

@@ -1,4 +1,4 @@
-"""Pydantic models of a mission file (``DESIGN.md`` §6).
+"""Pydantic models of a mission file (``docs/contracts.md`` §6).
 
 Every section forbids unknown keys; every number is finite and range-checked, so that a typo or a
 NaN is a precise error with its key path rather than a silently ignored setting.

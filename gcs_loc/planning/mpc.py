@@ -298,21 +298,3 @@ class MpcSwarmPlanner(SwarmPlanner):
             evaluations=int(evaluations),
             violations=violations,
         )
-
-
-def spec_from_mission(mission) -> CostSpec:
-    """The objective and constraints of a :class:`gcs_loc.mission.Mission`."""
-    from gcs_loc.rss import LogDistanceRssModel
-
-    em = mission.emitter
-    model = LogDistanceRssModel(
-        p0_dbm=em.p0_for_model_dbm, gamma=em.gamma, alpha=em.alpha, sigma0_db=em.sigma0_db
-    )
-    return CostSpec(
-        model=model,
-        unknown_p0=bool(em.unknown_p0),
-        n_per_tick=max(1.0, float(mission.planner.tick_s * mission.sim.rss_rate_hz)),
-        decay=float(mission.planner.decay),
-        dt_s=float(mission.planner.tick_s),
-        constraints=ConstraintArrays.from_mission(mission.constraints),
-    )

@@ -324,7 +324,7 @@ def train_members(
     The first member's data come from ``default_rng(seed)``, member ``i > 0``'s from
     ``default_rng([seed, window])`` (:func:`member_streams`); the networks are initialised
     from ``seed``. Members are independent: ``gcs-loc train`` trains them in worker processes
-    at once (:mod:`gcs_loc.train`), with exactly this function's result (tested).
+    at once (:mod:`gcs_loc.cli.train`), with exactly this function's result (tested).
 
     Returns
     -------

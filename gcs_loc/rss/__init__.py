@@ -1,6 +1,6 @@
 """RSS measurement model, Fisher information, CRLB and maximum-likelihood localisation.
 
-Public API (contract, ``DESIGN.md`` §8)::
+Public API (contract, ``docs/contracts.md`` §7)::
 
     model = LogDistanceRssModel(p0_dbm=30.0, gamma=2.5, alpha=1.0, sigma0_db=0.13)
     model.mean_dbm(d_m); model.std_db(d_m)

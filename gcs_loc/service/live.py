@@ -3,11 +3,21 @@
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Protocol
 
-__all__ = ["NullView", "RichLiveView", "PrintView"]
+__all__ = ["LiveView", "NullView", "RichLiveView", "PrintView"]
 
 COPTER_MODES = {0: "STABILIZE", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND"}
+
+
+class LiveView(Protocol):
+    """What the service tells the operator: one line per event, one update per tick."""
+
+    def say(self, text: str) -> None: ...
+
+    def tick(self, info: dict[str, Any]) -> None: ...
+
+    def close(self) -> None: ...
 
 
 class NullView:

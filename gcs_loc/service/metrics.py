@@ -1,7 +1,7 @@
 """Mission figures computed from the drones' reported positions and the per-tick errors.
 
 Everything here is pure and vectorised; :class:`SummaryAccumulator` gathers tick by tick what
-``summary.json`` (``DESIGN.md`` §5) reports.
+``summary.json`` (``docs/contracts.md`` §5.4) reports.
 """
 
 from __future__ import annotations

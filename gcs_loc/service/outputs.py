@@ -1,4 +1,5 @@
-"""The output folder (``DESIGN.md`` §5, contract): ``track.csv``, ``summary.json``, ``report.png``.
+"""The output folder (``docs/contracts.md`` §5, contract): ``track.csv``, ``summary.json`` and
+``report.png``.
 
 ``telemetry.tlog`` is written by the link layer into the same folder.
 """

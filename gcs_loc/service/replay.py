@@ -10,29 +10,24 @@ from __future__ import annotations
 
 import math
 import re
-import time
-from collections import deque
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
+from gcs_loc.assembly import build_core, build_solver
 from gcs_loc.errors import GcsLocError, LogError
-from gcs_loc.estimation import (
-    ConstantVelocityKalmanTracker,
-    EstimationPipeline,
-    InterpolatingRssIngest,
-    MaximumLikelihoodLocaliser,
-)
+from gcs_loc.estimation import InterpolatingRssIngest
 from gcs_loc.geo import LocalFrame
 from gcs_loc.link.base import GCS_SYSID, PositionSample, RssSample
 from gcs_loc.mission import Emitter, Mission, Origin, Vehicle
-from gcs_loc.service.live import NullView
-from gcs_loc.service.metrics import SummaryAccumulator
-from gcs_loc.service.outputs import RunOutputs, TrackRow
-from gcs_loc.service.runner import LAG_LIMIT_S, RunnerSettings, model_of
+from gcs_loc.planning import SwarmState
+from gcs_loc.service.live import LiveView, NullView
+from gcs_loc.service.outputs import RunOutputs
+from gcs_loc.service.runner import LAG_LIMIT_S, RunnerSettings
+from gcs_loc.service.tick import TickInput
 
 __all__ = ["LogContent", "read_log", "replay_log", "default_mission"]
 
@@ -145,8 +140,8 @@ def replay_log(
     out_dir: Path,
     tick_s: float | None = None,
     plan: bool = False,
-    view: Any = None,
-    planning: tuple[Any, Any, Callable[..., Any]] | None = None,
+    view: LiveView | None = None,
+    planning: tuple[Any, Any] | None = None,
     settings: RunnerSettings = RunnerSettings(),
 ) -> dict[str, Any]:
     """Rerun localisation and tracking on ``log_path``; write ``track.csv`` + ``summary.json``.
@@ -163,7 +158,7 @@ def replay_log(
         Also run the planner offline each tick and write what it would have commanded to
         ``plan.csv``.
     view : live view, optional
-    planning : (predictor, planner, SwarmState), optional
+    planning : (predictor, planner), optional
         Needed when ``plan``.
     settings : RunnerSettings
         The live run's grace (for identical tick cuts).
@@ -196,19 +191,17 @@ def replay_log(
             f"drone of mission {mission.name!r} ({sysids})"
         )
     frame = LocalFrame(mission.origin.lat_deg, mission.origin.lon_deg, mission.origin.alt_m)
-    model = model_of(mission)
-    unknown = mission.emitter.unknown_p0
     ingest = InterpolatingRssIngest(frame, sysids)
-    pipeline = EstimationPipeline(
-        ingest, MaximumLikelihoodLocaliser(model, unknown), ConstantVelocityKalmanTracker(),
-        model, unknown)
-    acc = SummaryAccumulator(mission.constraints, len(sysids))
+    if tick != mission.planner.tick_s:
+        mission = mission.model_copy(
+            update={"planner": mission.planner.model_copy(update={"tick_s": tick})})
+    # without planning, the solver estimates only (it never calls a predictor or planner)
+    solver = build_solver(mission, stages=planning if plan and planning is not None
+                          else (None, None))
+    core = build_core(mission, solver, settings)
     outputs = RunOutputs(out_dir, len(sysids))
     altitude = np.array([v.altitude_m for v in mission.vehicles], dtype=np.float64)
-    rng = np.random.default_rng(mission.planner.seed)
-    window: deque = deque(maxlen=mission.predictor.window)
     plan_rows: list[list[Any]] = []
-    last_track = None
     grace = settings.close_grace_s
     mine = set(sysids)
 
@@ -218,31 +211,26 @@ def replay_log(
     newest = -math.inf
 
     def close(t0: float) -> None:
-        nonlocal last_track
         t1 = t0 + tick
-        est = pipeline.step(t0, t1)
+        batch = ingest.close_tick(t0, t1)
         grid = np.arange(t0, t1, 1.0)
-        acc.add_flight(ingest.positions_at(grid),
-                       np.concatenate([np.hypot(r[:, 4], r[:, 5])
-                                       for r in ingest.reports_between(t0, t1)]))
-        nan2 = np.full(2, np.nan)
-        pos, vel = (est.track.pos_m, est.track.vel_mps) if est.track is not None else (nan2, nan2)
-        crlb = pipeline.crlb_rmse_m(est.batch, pos) if est.track is not None else math.nan
+        core.add_flight(ingest.positions_at(grid),
+                        np.concatenate([np.hypot(r[:, 4], r[:, 5])
+                                        for r in ingest.reports_between(t0, t1)]))
         uav = ingest.positions_at(t1)[:, 0, :]
-        mode, plan_ms = "", math.nan
-        if est.track is not None:
-            window.append((pos.copy(), est.track.pos_cov_m2.copy()))
-            last_track = est.track
-            if plan and planning is not None:
-                mode, plan_ms = _offline_plan(planning, mission, window, uav, altitude, tick,
-                                              rng, t1, plan_rows, view)
-        acc.add_tick(math.nan, crlb, est.track is not None)
-        if math.isfinite(plan_ms):
-            acc.add_plan_ms(plan_ms)
-        outputs.write_row(TrackRow(t1, pos.copy(), vel.copy(), nan2, crlb, mode, plan_ms,
-                                   uav[:, :2]))
-        view.tick({"tick": acc.ticks, "ticks": 0, "t_s": t1, "est_m": pos, "err_m": math.nan,
-                   "plan_ms": plan_ms, "mode": mode, "drones": [], "crlb_rmse_m": crlb})
+        state = _offline_state(uav, altitude) if plan and planning is not None else None
+        sol = core.solve(TickInput(batch, plan=state is not None, state=state))
+        if sol.result is not None:
+            plan_rows.append([t1, *np.asarray(sol.result.next_pos_m, float).ravel(),
+                              sol.plan_ms, "yes" if sol.result.feasible else "no",
+                              sol.result.fallback or ""])
+        elif sol.planned and sol.est.track is not None and sol.why is not None:
+            view.say(f"t = {t1:.0f} s: {sol.why}")
+        row = core.record(sol, None, uav[:, :2])
+        outputs.write_row(row)
+        view.tick({"tick": core.acc.ticks, "ticks": 0, "t_s": t1, "est_m": row.est_m,
+                   "err_m": math.nan, "plan_ms": row.plan_ms, "mode": row.mode, "drones": [],
+                   "crlb_rmse_m": row.crlb_rmse_m})
 
     # a live run closes a tick once every live drone has reported its end plus the grace (or
     # a drone lags by LAG_LIMIT_S more): the same rule here, with "live" = heard in the tick
@@ -272,25 +260,11 @@ def replay_log(
     if newest >= t_start:
         close(t_start)  # the last, possibly partial, tick
 
-    fin: dict[str, Any] = {"x_m": None, "y_m": None, "lat_deg": None, "lon_deg": None}
-    if last_track is not None:
-        x, y = (float(v) for v in last_track.pos_m)
-        lat, lon, _ = frame.to_geodetic(x, y, 0.0)
-        fin = {"x_m": x, "y_m": y, "lat_deg": float(lat), "lon_deg": float(lon)}
     foreign = sum(n for sid, n in content.by_sysid.items()
                   if sid not in mine and sid not in (0, GCS_SYSID))
-    summary: dict[str, Any] = {
-        "mission": mission.name, "ticks": acc.ticks, "duration_s": acc.ticks * tick,
-        "vehicles": len(sysids), "vehicles_lost": 0,
-    }
-    summary.update(acc.figures())
-    summary.update({
-        "messages_rx": content.records - content.bad, "messages_bad": content.bad,
-        "messages_foreign": foreign,
-        "origin": {"lat_deg": mission.origin.lat_deg, "lon_deg": mission.origin.lon_deg,
-                   "alt_m": mission.origin.alt_m},
-        "final_estimate": fin, "status": "completed",
-    })
+    summary = core.summary("completed", mission=mission.name, frame=frame, vehicles_lost=0,
+                           counters={"messages_rx": content.records - content.bad,
+                                     "messages_bad": content.bad, "messages_foreign": foreign})
     outputs.write_summary(summary)
     if plan:
         head = ["t_s"] + [f"uav{i + 1}_{c}" for i in range(len(sysids))
@@ -305,26 +279,12 @@ def replay_log(
     return summary
 
 
-def _offline_plan(planning, mission, window, uav, altitude, tick, rng, t_s, plan_rows, view):
-    predictor, planner, swarm_state = planning
+def _offline_state(uav: NDArray, altitude_m: NDArray) -> SwarmState | None:
+    """The swarm as the log shows it at a tick's end, for an offline plan: unknown drones at
+    the known ones' mean, altitudes from the log where it has them (None: nobody is known)."""
     known = np.all(np.isfinite(uav[:, :2]), axis=1)
     if not known.any():
-        return "", math.nan
+        return None
     pos = np.where(known[:, None], uav[:, :2], np.nanmean(uav[known, :2], axis=0))
-    alt = np.where(known & np.isfinite(uav[:, 2]) & (uav[:, 2] > 1.0), uav[:, 2], altitude)
-    fixes = np.array([w[0] for w in window])
-    cov = np.array([w[1] for w in window])
-    p = mission.planner
-    mode = str(predictor.mode_of(fixes, tick, cov_m2=cov))
-    samples = predictor.predict_samples(fixes, tick, p.horizon, p.samples, rng, cov_m2=cov)
-    state = swarm_state(pos_m=pos, vel_mps=np.zeros_like(pos), alive=known, altitude_m=alt)
-    t0 = time.perf_counter()
-    try:
-        result = planner.plan(state, samples, rng)
-    except GcsLocError as exc:
-        view.say(f"t = {t_s:.0f} s: no plan ({exc})")
-        return mode, math.nan
-    ms = (time.perf_counter() - t0) * 1e3
-    plan_rows.append([t_s, *np.asarray(result.next_pos_m, float).ravel(), ms,
-                      "yes" if result.feasible else "no", result.fallback or ""])
-    return mode, ms
+    alt = np.where(known & np.isfinite(uav[:, 2]) & (uav[:, 2] > 1.0), uav[:, 2], altitude_m)
+    return SwarmState(pos_m=pos, vel_mps=np.zeros_like(pos), alive=known, altitude_m=alt)

@@ -2,11 +2,15 @@
 
 Per tick ``[t_start, t_end)`` of vehicle time::
 
-    stream setpoints every stream_period_s  ──►  at t_end + grace: close the tick
-    ingest → localise → track → row, summary  ──►  worker: predict → plan
-    plan ready → SetpointGuard → new carrots (streamed while the next tick runs)
+    stream setpoints every stream_period_s  ──►  at t_end + grace: cut the tick's batch
+    worker: TickCore.solve (localise → track → predict → plan; gcs_loc.service.tick)
+    solution ready → TickCore.record (row, summary) → TickCore.apply (SetpointGuard,
+    pursuit segments) → new carrots (streamed while the next tick runs)
 
-The hub's reader threads never wait for anything here; planning runs on a worker thread while the
+The runner only schedules ticks and feeds the tick core (:mod:`gcs_loc.service.tick`), which the
+replay and the lockstep experiments feed too. The link's reader threads never wait for anything
+here; the numeric tick runs on a worker thread (and, with
+:class:`gcs_loc.service.worker.ProcessTickSolver`, in a process of its own) while the
 main thread keeps streaming ``SET_POSITION_TARGET_GLOBAL_INT`` to every drone, so no drone is
 left without a command stream while the planner thinks. Each drone flies its step by pure pursuit:
 its setpoint lies on the straight segment from where it was commanded to the planned point,
@@ -18,8 +22,6 @@ binds, and a lagging vehicle is never made to sprint.
 from __future__ import annotations
 
 import math
-import time
-from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -29,31 +31,24 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs_loc.errors import GcsLocError
-from gcs_loc.estimation import EstimationPipeline, InterpolatingRssIngest, TickEstimate
-from gcs_loc.estimation.base import Localiser, Tracker
+from gcs_loc.estimation import InterpolatingRssIngest
 from gcs_loc.geo import LocalFrame
+from gcs_loc.guidance import return_all_to_launch
+from gcs_loc.link.protocol import VehicleLink
 from gcs_loc.mission import Mission
-from gcs_loc.rss import LogDistanceRssModel
+from gcs_loc.planning import SwarmState
 from gcs_loc.service.clock import VehicleClock
-from gcs_loc.service.live import NullView
-from gcs_loc.service.metrics import SummaryAccumulator
+from gcs_loc.service.live import LiveView, NullView
 from gcs_loc.service.outputs import RunOutputs, TrackRow
 from gcs_loc.service.preflight import PreflightSettings, run_preflight
-from gcs_loc.service.pursuit import PursuitCommander
-from gcs_loc.service.safety import SetpointGuard, return_all_to_launch
+from gcs_loc.service.tick import TickCore, TickInput, TickSolution
 
-__all__ = ["MissionRunner", "RunnerSettings", "RunResult", "model_of", "warm_up", "LAG_LIMIT_S"]
+__all__ = ["MissionRunner", "RunnerSettings", "RunResult", "LAG_LIMIT_S"]
 
 Truth = Callable[[float], tuple[float, float]]
 # A tick closes once every live drone has reported its end (plus the grace), but waits for a
 # lagging drone at most this long (vehicle seconds) beyond that.
 LAG_LIMIT_S = 10.0
-
-
-def model_of(mission: Mission) -> LogDistanceRssModel:
-    """The mission's path-loss model (p0 is the guess when it is ``unknown``)."""
-    em = mission.emitter
-    return LogDistanceRssModel(em.p0_for_model_dbm, em.gamma, em.alpha, em.sigma0_db)
 
 
 @dataclass(frozen=True)
@@ -83,6 +78,10 @@ class RunnerSettings:
     stall_timeout_s : float
         Wall seconds vehicle time may stand still before the mission fails.
     preflight : PreflightSettings
+    solver_process : bool
+        Run the numeric tick in a worker process of its own
+        (:class:`gcs_loc.service.worker.ProcessTickSolver`), away from the link's MAVLink
+        parsing (``benchmarks/bench_inloop.py``); False: on a thread of this process.
     """
 
     stream_period_s: float = 1.0
@@ -94,6 +93,7 @@ class RunnerSettings:
     echo_tol_m: float = 1.0
     stall_timeout_s: float = 10.0
     preflight: PreflightSettings = field(default_factory=PreflightSettings)
+    solver_process: bool = True
 
 
 @dataclass
@@ -107,146 +107,111 @@ class RunResult:
 
 @dataclass
 class _Pending:
-    """A closed tick whose estimation (and plan) runs on the worker."""
+    """A closed tick whose numeric work runs on the worker."""
 
     t_end_s: float
-    batch: Any
-    state: Any
+    state: SwarmState | None
     future: Future
 
 
-@dataclass
-class _JobOut:
-    """What the worker made of a tick."""
+class _InlineExecutor:
+    """Runs each job at once on the calling thread (deterministic tests with a fake link)."""
 
-    est: TickEstimate
-    mode: str = ""
-    result: Any = None
-    plan_ms: float = math.nan
-    why: str | None = None
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Future:
+        fut: Future = Future()
+        try:
+            fut.set_result(fn(*args))
+        except BaseException as exc:  # noqa: BLE001 - handed to whoever reads the future
+            fut.set_exception(exc)
+        return fut
 
-
-def warm_up(mission: Mission, predictor: Any, planner: Any, swarm_state: Callable) -> None:
-    """Run the predictor and planner once on a made-up tick (JIT compilation, caches), then
-    make the planner forget it, so that the first real tick is not late."""
-    rng = np.random.default_rng(0)
-    start = np.array([[v.start_x_m, v.start_y_m] for v in mission.vehicles], float)
-    target = start.mean(axis=0) + np.array([1000.0, 500.0])
-    # a full window, so that the predictor's own path runs (with fewer fixes the nn predictor
-    # falls back to the CV filter and torch's first call would land on the first real tick)
-    n_fix = max(3, int(mission.predictor.window))
-    fixes = target + np.arange(n_fix)[:, None] * np.array([10.0, 0.0])
-    p = mission.planner
-    tick = float(p.tick_s)
-    try:
-        samples = predictor.predict_samples(fixes, tick, p.horizon, p.samples, rng,
-                                            cov_m2=np.tile(np.eye(2) * 1e4, (n_fix, 1, 1)))
-        state = swarm_state(pos_m=start, vel_mps=np.zeros_like(start),
-                            alive=np.ones(len(start), bool),
-                            altitude_m=np.array([v.altitude_m for v in mission.vehicles]))
-        planner.plan(state, samples, rng)
-    finally:
-        planner.reset()
+    def shutdown(self, wait: bool = True, cancel_futures: bool = False) -> None:
+        """Nothing runs in the background."""
 
 
 class MissionRunner:
-    """Flies a mission: everything it needs comes in through the constructor.
+    """Flies a mission: schedules its ticks on vehicle time and feeds them to the tick core.
 
     Parameters
     ----------
     mission : Mission
-    hub : LinkHub
-        Entered (started) by the caller.
-    localiser : Localiser
-    tracker : Tracker
-    predictor : MotionPredictor
-        ``predict_samples`` and ``mode_of`` (``docs/interfaces.md``).
-    planner : SwarmPlanner
-        ``plan(state, samples, rng) -> PlanResult``.
+        Vehicles (sysids, altitudes), ticks, origin; the pre-flight's checks.
+    link : VehicleLink
+        The drones (:class:`gcs_loc.link.LinkHub`, entered by the caller, or a
+        :class:`gcs_loc.link.fake.FakeLink`).
+    core : TickCore
+        The per-tick rules (:func:`gcs_loc.assembly.build_core`).
     outputs : RunOutputs
     clock : VehicleClock
-    check_positions : callable
-        ``gcs_loc.planning.check_positions``.
-    swarm_state : callable
-        ``gcs_loc.planning.SwarmState`` (the constructor).
-    view : live view, optional
-        ``tick(dict)`` and ``say(str)``; default silent.
+    view : LiveView, optional
+        ``tick(dict)``, ``say(str)``, ``close()``; default silent.
     truth : callable, optional
         ``truth(t_s) -> (x_m, y_m)`` of the emitter (sim only).
-    rng : numpy.random.Generator, optional
-        For the predictor's samples and the planner; default seeded by ``planner.seed``.
     settings : RunnerSettings
-    warmed : bool
-        The predictor and planner were already run once (see :func:`warm_up`); otherwise
-        that happens on the worker during the pre-flight.
+    warm_up : callable, optional
+        Run on the worker before the first tick (e.g. ``TickSolver.warm_up``), while the
+        pre-flight runs; None when the solver is already warm.
+    inline : bool
+        Run each tick's numeric work on the calling thread instead of a worker thread (a
+        deterministic run against a fake link; never over a real link, whose setpoint stream
+        must not stop while the planner thinks).
     """
 
     def __init__(
         self,
         mission: Mission,
-        hub: Any,
-        localiser: Localiser,
-        tracker: Tracker,
-        predictor: Any,
-        planner: Any,
+        link: VehicleLink,
+        core: TickCore,
         outputs: RunOutputs,
         clock: VehicleClock,
-        check_positions: Callable[..., list[str]],
-        swarm_state: Callable[..., Any],
-        view: Any = None,
+        view: LiveView | None = None,
         truth: Truth | None = None,
-        rng: np.random.Generator | None = None,
         settings: RunnerSettings = RunnerSettings(),
-        warmed: bool = False,
+        warm_up: Callable[[], None] | None = None,
+        inline: bool = False,
     ) -> None:
-        self.warmed = bool(warmed)
         self.mission = mission
-        self.hub = hub
-        self.predictor = predictor
-        self.planner = planner
+        self.hub = link
+        self.core = core
         self.outputs = outputs
         self.clock = clock
-        self.view = view if view is not None else NullView()
+        self.view: LiveView = view if view is not None else NullView()
         self.truth = truth
-        self.rng = rng if rng is not None else np.random.default_rng(mission.planner.seed)
         self.settings = settings
-        self._swarm_state = swarm_state
+        self._warm_up = warm_up
         self.frame = LocalFrame(mission.origin.lat_deg, mission.origin.lon_deg,
                                 mission.origin.alt_m)
         self.sysids = [v.sysid for v in mission.vehicles]
         self.m = len(self.sysids)
         self.altitude_m = np.array([v.altitude_m for v in mission.vehicles], dtype=np.float64)
         self.tick_s = float(mission.planner.tick_s)
-        self.vmax_mps = float(mission.constraints.vmax_mps)
-        self.model = model_of(mission)
         self.ingest = InterpolatingRssIngest(self.frame, self.sysids)
-        self.pipeline = EstimationPipeline(self.ingest, localiser, tracker, self.model,
-                                           mission.emitter.unknown_p0)
-        self.guard = SetpointGuard(mission.constraints, check_positions)
-        self.acc = SummaryAccumulator(mission.constraints, self.m)
-        self.window: deque[tuple[NDArray, NDArray]] = deque(maxlen=mission.predictor.window)
         self.alive = np.zeros(self.m, dtype=bool)
         self.lost_ever: set[int] = set()
-        # commanded segments, flown by pure pursuit (shared with the lockstep experiments)
-        self.pursuit = PursuitCommander(self.m, self.tick_s, self.vmax_mps,
-                                        mission.constraints.min_separation_m, self.settings)
-        self.has_cmd = self.pursuit.has_cmd
         self._last_sent: list[tuple[float, float, float] | None] = [None] * self.m
         self.echo_misses = 0
         self.plans_skipped = 0
         self.setpoints_sent = 0
-        self.holds = 0
         self.ticks_done = 0
         self.t_mission_start_s = math.nan
         self._t_catch = math.nan  # start of the oldest tick not yet cut (NaN: no RSS yet)
-        self.last_track: Any = None
         self.status = "running"
         self.error: str | None = None
-        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner")
+        self._executor: Any = (_InlineExecutor() if inline else
+                               ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner"))
+
+    @property
+    def holds(self) -> int:
+        """Ticks on which the swarm held (or the guard refused a plan)."""
+        return self.core.holds
+
+    @property
+    def last_track(self) -> Any:
+        return self.core.last_track
 
     # ------------------------------------------------------------------ I/O helpers
     def _pump(self) -> None:
-        """Drain the hub's samples into the ingest; follow the drones' links."""
+        """Drain the link's samples into the ingest; follow the drones' links."""
         self.ingest.add_positions(self.hub.drain_positions())
         self.ingest.add_rss(self.hub.drain_rss())
         for i, s in enumerate(self.sysids):
@@ -254,7 +219,8 @@ class MissionRunner:
             if lost and self.alive[i]:
                 self.lost_ever.add(s)
                 self.view.say(f"vehicle {s} lost: it leaves the plan and holds")
-                self._hold(i, self.clock.now_s())
+                t_s = self.clock.now_s()
+                self.core.hold(i, self._here_m(t_s), t_s)
             elif not lost and not self.alive[i] and self.ticks_done > 0:
                 self.view.say(f"vehicle {s} regained: it rejoins the plan")
             self.alive[i] = not lost
@@ -277,28 +243,13 @@ class MissionRunner:
             out[i] = xy
         return out
 
-    def _carrot(self, t_s: float) -> tuple[NDArray, NDArray]:
-        """(M, 2) setpoints and (M, 2) feed-forward velocities at vehicle time ``t_s``
-        (:class:`PursuitCommander`, from where the drones are now)."""
-        return self.pursuit.carrot(self._here_m(t_s), t_s)
-
-    def _command(self, i: int, t_s: float, from_m: NDArray, to_m: NDArray) -> None:
-        """Fly drone ``i`` along the segment ``from_m → to_m`` at the pace of a tick (never
-        faster than ``speed_fraction · vmax``)."""
-        self.pursuit.command(i, t_s, from_m, to_m)
-
-    def _hold(self, i: int, t_s: float) -> None:
-        here = self._carrot(t_s)[0][i] if self.has_cmd[i] else self._reported_xy(i)
-        if np.all(np.isfinite(here)):
-            self._command(i, t_s, here, here)
-
     def _stream(self, t_s: float) -> None:
         """Send every drone its setpoint."""
-        pos, vel = self._carrot(t_s)
+        pos, vel = self.core.carrot(self._here_m(t_s), t_s)
         lat, lon, _ = self.frame.to_geodetic(pos[:, 0], pos[:, 1], 0.0)
         lat, lon = np.atleast_1d(lat), np.atleast_1d(lon)
         for i, s in enumerate(self.sysids):
-            if not self.has_cmd[i]:
+            if not self.core.pursuit.has_cmd[i]:
                 continue
             last = self._last_sent[i]
             if last is not None and self.alive[i] and not self.hub.echo_matches(
@@ -332,95 +283,29 @@ class MissionRunner:
             if t >= t_until_s:
                 return pending
 
-    # ------------------------------------------------------------------ worker jobs
-    def _warm_up(self) -> None:
-        warm_up(self.mission, self.predictor, self.planner, self._swarm_state)
-
-    def _estimate_only(self, batch: Any) -> _JobOut:
-        est = self.pipeline.estimate(batch)
-        if est.track is not None:
-            self.window.append((est.track.pos_m.copy(), est.track.pos_cov_m2.copy()))
-            self.last_track = est.track
-        return _JobOut(est, why=est.why)
-
-    def _job(self, batch: Any, state: Any, hold: str | None, plan: bool) -> _JobOut:
-        """Worker: localise → track → predict → plan for one tick."""
-        out = self._estimate_only(batch)
-        if not plan:
-            return out
-        if hold is not None:
-            out.why = hold
-            return out
-        if not self.window or state is None:
-            out.why = (f"no fix yet ({out.est.why})" if out.est.why else "no fix yet") \
-                if not self.window else "a drone's position is unknown"
-            return out
-        p = self.mission.planner
-        fixes = np.array([w[0] for w in self.window])
-        cov = np.array([w[1] for w in self.window])
-        out.mode = str(self.predictor.mode_of(fixes, self.tick_s, cov_m2=cov))
-        samples = self.predictor.predict_samples(fixes, self.tick_s, p.horizon, p.samples,
-                                                 self.rng, cov_m2=cov)
-        t0 = time.perf_counter()
-        out.result = self.planner.plan(state, samples, self.rng)
-        out.plan_ms = (time.perf_counter() - t0) * 1e3
-        return out
-
-    def _plan_state(self, t_s: float) -> Any | None:
-        pos = self.ingest.positions_at(t_s)[:, 0, :2]
-        vel = np.zeros((self.m, 2))
-        for i, s in enumerate(self.sysids):
-            st = self.hub.state(s)
-            if not np.all(np.isfinite(pos[i])):
-                pos[i] = self._reported_xy(i)
-            if not np.all(np.isfinite(pos[i])) and self.has_cmd[i]:
-                pos[i] = self._carrot(t_s)[0][i]
-            v = np.array([st.ve_mps, st.vn_mps])
-            vel[i] = v if np.all(np.isfinite(v)) else 0.0
-        if not np.all(np.isfinite(pos)):
-            return None
-        return self._swarm_state(pos_m=pos, vel_mps=vel, alive=self.alive.copy(),
-                                 altitude_m=self.altitude_m.copy())
-
+    # ------------------------------------------------------------------ ticks
     def _apply(self, t_s: float, pending: _Pending) -> None:
         """The worker finished a tick: write its row, vet its plan and fly it (or hold)."""
-        try:
-            out: _JobOut = pending.future.result()
-        except GcsLocError as exc:
-            self.view.say(f"tick at {pending.t_end_s:.0f} s failed ({exc}): holding")
-            self._hold_all(t_s)
-            out = _JobOut(TickEstimate(pending.batch, None, False, None, str(exc)))
-            out.why = None
-        row = self._row(out.est, pending.t_end_s, out.mode, out.plan_ms)
+        sol: TickSolution = pending.future.result()  # the solver keeps GcsLocErrors inside
+        true = self.truth(pending.t_end_s) if self.truth is not None else None
+        row = self.core.record(sol, true, self.ingest.positions_at(pending.t_end_s)[:, 0, :2])
         t_s = max(t_s, self.clock.now_s())
-        if out.result is not None:
-            result = out.result
-            self.acc.add_plan_ms(out.plan_ms)
-            if result.fallback:
-                self.view.say(f"planner fallback: {result.fallback}")
-            prev = np.where(self.has_cmd[:, None], self._carrot(t_s)[0], pending.state.pos_m)
+        here = self._here_m(t_s)
+        if pending.state is not None:
             alive = self.alive & np.asarray(pending.state.alive, bool)
-            step, reasons = self.guard.vet(prev, result.next_pos_m, alive)
-            if reasons:
-                self.view.say("refusing the plan (" + "; ".join(reasons) + "): holding")
-                self.holds += 1
-            for i in range(self.m):
-                if alive[i]:
-                    self._command(i, t_s, prev[i], step[i])
-                else:
-                    self._hold(i, t_s)
-        elif out.why is not None:
-            self.view.say(f"{out.why}: the swarm holds")
-            self._hold_all(t_s)
+            start = np.asarray(pending.state.pos_m)
+        else:
+            alive, start = self.alive.copy(), here
+        decision = self.core.apply(sol, here, t_s, alive, start)
+        if decision.fallback:
+            self.view.say(f"planner fallback: {decision.fallback}")
+        if decision.reasons:
+            self.view.say("refusing the plan (" + "; ".join(decision.reasons) + "): holding")
+        if decision.action == "hold" and decision.why is not None:
+            self.view.say(f"{decision.why}: the swarm holds")
         self._stream(t_s)  # the new step goes out at once, before the outputs are written
         self._write_row(row)
 
-    def _hold_all(self, t_s: float) -> None:
-        self.holds += 1
-        for i in range(self.m):
-            self._hold(i, t_s)
-
-    # ------------------------------------------------------------------ ticks
     def _cut(self, t_start: float, t_end: float, record: bool) -> Any:
         """Cut a tick's batch (main thread: the ingest is not shared) and its flight figures."""
         batch = self.ingest.close_tick(t_start, t_end)
@@ -431,22 +316,8 @@ class MissionRunner:
                 pos = self.ingest.positions_at(grid)
                 speeds = [np.hypot(r[:, 4], r[:, 5])
                           for r in self.ingest.reports_between(lo, t_end)]
-                self.acc.add_flight(pos, np.concatenate(speeds))
+                self.core.add_flight(pos, np.concatenate(speeds))
         return batch
-
-    def _row(self, est: TickEstimate, t_end: float, mode: str, plan_ms: float) -> TrackRow:
-        nan2 = np.full(2, np.nan)
-        true = np.asarray(self.truth(t_end), float) if self.truth is not None else nan2
-        if est.track is not None:
-            pos, vel = est.track.pos_m, est.track.vel_mps
-        else:
-            pos, vel = nan2, nan2
-        ref = true if np.all(np.isfinite(true)) else pos
-        crlb = self.pipeline.crlb_rmse_m(est.batch, ref) if np.all(np.isfinite(ref)) else math.nan
-        uav = self.ingest.positions_at(t_end)[:, 0, :2]
-        row = TrackRow(t_end, pos.copy(), vel.copy(), true, crlb, mode, plan_ms, uav)
-        self.acc.add_tick(row.err_m, crlb, est.track is not None)
-        return row
 
     def _write_row(self, row: TrackRow) -> None:
         self.outputs.write_row(row)
@@ -465,6 +336,26 @@ class MissionRunner:
         return any(self.alive[i] and self.hub.state(s).time_boot_ms < t_s * 1000.0
                    for i, s in enumerate(self.sysids))
 
+    def _plan_state(self, t_s: float) -> SwarmState | None:
+        """Where the swarm is at ``t_s`` (the planner's start), None when a position is unknown."""
+        pos = self.ingest.positions_at(t_s)[:, 0, :2]
+        vel = np.zeros((self.m, 2))
+        carrot = None
+        for i, s in enumerate(self.sysids):
+            st = self.hub.state(s)
+            if not np.all(np.isfinite(pos[i])):
+                pos[i] = self._reported_xy(i)
+            if not np.all(np.isfinite(pos[i])) and self.core.pursuit.has_cmd[i]:
+                if carrot is None:
+                    carrot = self.core.carrot(self._here_m(t_s), t_s)[0]
+                pos[i] = carrot[i]
+            v = np.array([st.ve_mps, st.vn_mps])
+            vel[i] = v if np.all(np.isfinite(v)) else 0.0
+        if not np.all(np.isfinite(pos)):
+            return None
+        return SwarmState(pos_m=pos, vel_mps=vel, alive=self.alive.copy(),
+                          altitude_m=self.altitude_m.copy())
+
     def _submit(self, t_start: float, t_end: float, plan: bool) -> _Pending:
         batch = self._cut(t_start, t_end, record=True)
         live = int(self.alive.sum())
@@ -473,14 +364,15 @@ class MissionRunner:
         if live < need:
             hold = f"only {live} of {self.m} drones are live and a fix needs {need}"
             self.view.say(f"{hold}: the swarm holds")
-            self._hold_all(t_end)
+            t_now = self.clock.now_s()
+            self.core.hold_all(self._here_m(t_now), t_now)
         if plan and self.clock.now_s() > t_end + self.tick_s:
             # more than a tick behind vehicle time: estimate only, keep flying the last step
             plan = False
             self.plans_skipped += 1
         state = self._plan_state(t_end) if plan and hold is None else None
-        fut = self._executor.submit(self._job, batch, state, hold, plan)
-        return _Pending(t_end, batch, state, fut)
+        fut = self._executor.submit(self.core.solve, TickInput(batch, plan, state, hold))
+        return _Pending(t_end, state, fut)
 
     def _catch_up(self, upto_s: float | None) -> None:
         """Estimate (no rows) the ticks since the first RSS arrived, so that the track starts
@@ -509,8 +401,13 @@ class MissionRunner:
                 if now < t_close or (self._lagging(t_close) and now < t_close + LAG_LIMIT_S):
                     return
             batch = self._cut(self._t_catch, self._t_catch + tick, False)
-            self._executor.submit(self._estimate_only, batch)
+            fut = self._executor.submit(self.core.solve, TickInput(batch))
+            fut.add_done_callback(self._absorb)
             self._t_catch += tick
+
+    def _absorb(self, fut: Future) -> None:
+        if fut.exception() is None:
+            self.core.absorb(fut.result())
 
     def _pump_preflight(self) -> None:
         self._pump()
@@ -520,8 +417,9 @@ class MissionRunner:
         tick = self.tick_s
         t_now = self.clock.now_s()
         self.t_mission_start_s = t_now
+        here = self._here_m(t_now)
         for i in range(self.m):
-            self._hold(i, t_now)
+            self.core.hold(i, here, t_now)
         t_start = math.floor(t_now / tick) * tick
         self._catch_up(t_start)
         pending: _Pending | None = None
@@ -546,33 +444,9 @@ class MissionRunner:
     # ------------------------------------------------------------------ run
     def summary(self, status: str, error: str | None = None) -> dict[str, Any]:
         """The ``summary.json`` object as of now."""
-        c = dict(self.hub.counters)
-        fin: dict[str, Any] = {"x_m": None, "y_m": None, "lat_deg": None, "lon_deg": None}
-        if self.last_track is not None:
-            x, y = (float(v) for v in self.last_track.pos_m)
-            lat, lon, _ = self.frame.to_geodetic(x, y, 0.0)
-            fin = {"x_m": x, "y_m": y, "lat_deg": float(lat), "lon_deg": float(lon)}
-        out: dict[str, Any] = {
-            "mission": self.mission.name,
-            "ticks": self.ticks_done,
-            "duration_s": self.ticks_done * self.tick_s,
-            "vehicles": self.m,
-            "vehicles_lost": len(self.lost_ever),
-        }
-        out.update(self.acc.figures())
-        out.update({
-            "messages_rx": int(c.get("messages_rx", 0)),
-            "messages_bad": int(c.get("messages_bad", 0)),
-            "messages_foreign": int(c.get("messages_foreign", 0)),
-            "origin": {"lat_deg": self.mission.origin.lat_deg,
-                       "lon_deg": self.mission.origin.lon_deg,
-                       "alt_m": self.mission.origin.alt_m},
-            "final_estimate": fin,
-            "status": status,
-        })
-        if error is not None:
-            out["error"] = error
-        return out
+        return self.core.summary(status, mission=self.mission.name, frame=self.frame,
+                                 vehicles_lost=len(self.lost_ever),
+                                 counters=dict(self.hub.counters), error=error)
 
     def run(self) -> RunResult:
         """Fly the mission; always ends with RTL for every drone and a final summary.
@@ -585,7 +459,7 @@ class MissionRunner:
         """
         err: BaseException | None = None
         status = "failed"
-        if not self.warmed:
+        if self._warm_up is not None:
             self._executor.submit(self._warm_up)
         try:
             run_preflight(self.hub, self.mission, self.clock, self._pump_preflight,

@@ -2,7 +2,7 @@
 
 Same mission (five drones, a still emitter 1.5 km away, ten 30 s ticks, a light planner so that
 the service's planning latency stays small against the tick at speedup 60), flown by
-:func:`gcs_loc.service.commands.sim_mission` for three seeds and by
+:func:`gcs_loc.service.session.sim_mission` for three seeds and by
 :func:`gcs_loc.experiments.lockstep.fly_lockstep` for five. A coarse band on medians over runs,
 not an identity (the noise streams and the start differ): both must converge (the error of the
 last three ticks well below that of the first three), their final errors must agree within a
@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from gcs_loc.assembly import build_planner
 from gcs_loc.experiments.lockstep import fly_lockstep
 from gcs_loc.mission import load_mission
-from gcs_loc.planning import build_planner
 from gcs_loc.prediction import build_predictor
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -49,7 +49,7 @@ def _first_last(err) -> tuple[float, float]:
 
 
 def test_lockstep_agrees_with_gcs_loc_sim(tmp_path):
-    from gcs_loc.service.commands import sim_mission
+    from gcs_loc.service.session import sim_mission
 
     mission = _mission(tmp_path)
     sim_first, sim_last, sim_path = [], [], []

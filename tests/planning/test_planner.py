@@ -8,10 +8,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from planning_helpers import make_mission, target_samples
 
+from gcs_loc.assembly import build_planner
 from gcs_loc.errors import PlanningError
 from gcs_loc.mission import load_mission
 from gcs_loc.mission.models import Obstacle
-from gcs_loc.planning import PlanResult, SwarmState, build_planner, check_positions
+from gcs_loc.planning import PlanResult, SwarmState, check_positions
 from gcs_loc.planning.constraints import ConstraintArrays, comm_violation, motion_violations
 from gcs_loc.planning.mpc import shift_warm_start
 

@@ -116,9 +116,9 @@ def test_cnn_ensemble_leaves_the_first_cnn_and_the_grus_as_without_it():
 
 def test_members_trained_in_parallel_are_those_trained_one_after_the_other():
     """Worker processes (``gcs-loc train``'s default, ``--jobs``) change nothing."""
+    from gcs_loc.cli.train import train_members_parallel
     from gcs_loc.prediction.nn import single_thread
     from gcs_loc.prediction.training import SIZES, train_members
-    from gcs_loc.train import train_members_parallel
 
     seen: list[tuple[int, int]] = []
     with single_thread():  # as gcs-loc train and its workers (float sums depend on threads)

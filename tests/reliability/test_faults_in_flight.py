@@ -9,8 +9,8 @@ import math
 import pytest
 
 from gcs_loc.mission import load_mission
-from gcs_loc.service.commands import sim_mission
 from gcs_loc.service.live import NullView
+from gcs_loc.service.session import sim_mission
 
 from .flights import constraint_problems, fault_cases, small_mission
 

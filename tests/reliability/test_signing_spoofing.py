@@ -20,8 +20,8 @@ from gcs_loc.link import LinkHub, VehicleSpec
 from gcs_loc.link.codec import mavlink2
 from gcs_loc.link.tlog import read_tlog
 from gcs_loc.mission import load_mission
-from gcs_loc.service.commands import _signing_key, sim_mission
 from gcs_loc.service.live import NullView
+from gcs_loc.service.session import _signing_key, sim_mission
 
 from .flights import constraint_problems, small_mission
 

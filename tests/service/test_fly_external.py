@@ -15,9 +15,9 @@ import yaml
 from gcs_loc.cli import main
 from gcs_loc.errors import VehicleTimeout
 from gcs_loc.mission import load_mission
-from gcs_loc.service.commands import fly_mission
 from gcs_loc.service.preflight import PreflightSettings
 from gcs_loc.service.runner import RunnerSettings
+from gcs_loc.service.session import fly_mission
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -1,4 +1,4 @@
-"""Output folder contract (DESIGN.md §5) and the summary's figures."""
+"""Output folder contract (docs/contracts.md §5) and the summary's figures."""
 
 from __future__ import annotations
 

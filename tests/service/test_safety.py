@@ -14,10 +14,10 @@ from gcs_loc.estimation import (
     TickBatch,
 )
 from gcs_loc.geo import LocalFrame
+from gcs_loc.guidance.safety import SetpointGuard, closing_pairs
 from gcs_loc.mission import Constraints
 from gcs_loc.planning import check_positions
 from gcs_loc.rss import LogDistanceRssModel
-from gcs_loc.service.safety import SetpointGuard, closing_pairs
 
 
 def test_crossing_paths_are_refused_even_when_the_end_points_are_far_apart() -> None:

@@ -14,8 +14,8 @@ import yaml
 from gcs_loc.cli import main
 from gcs_loc.link.tlog import read_tlog
 from gcs_loc.mission import load_mission
-from gcs_loc.service.commands import sim_mission
 from gcs_loc.service.live import NullView
+from gcs_loc.service.session import sim_mission
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -106,7 +106,7 @@ def build_method(mission, method: str) -> tuple[Any, Any]:
                                         mission.planner.horizon,
                                         ideal_radius_m(alt, mission.emitter.alpha))
         return CurrentEstimatePredictor(), planner
-    from gcs_loc.planning import build_planner
+    from gcs_loc.assembly import build_planner
     from gcs_loc.prediction import build_predictor
 
     return build_predictor(mission.predictor), build_planner(mission)

@@ -1,4 +1,4 @@
-"""``gcs-loc`` command line (``DESIGN.md`` §4, contract).
+"""``gcs-loc`` command line (``docs/contracts.md`` §4, contract).
 
 Exit codes: 0 success, 2 bad input, 3 a drone could not be reached or refused, 1 anything else.
 Errors are printed as one sentence on stderr; ``--debug`` shows the traceback.
@@ -126,10 +126,10 @@ def _start_crlb_line(mission) -> str:  # type: ignore[no-untyped-def]
     """sqrt(trace CRLB) of the start geometry at the scenario's emitter start (or 1 km east)."""
     import numpy as np
 
-    from gcs_loc.rss import LogDistanceRssModel
+    from gcs_loc.assembly import rss_model_of
 
     em = mission.emitter
-    model = LogDistanceRssModel(em.p0_for_model_dbm, em.gamma, em.alpha, em.sigma0_db)
+    model = rss_model_of(mission)
     uav = np.array([[v.start_x_m, v.start_y_m, v.altitude_m] for v in mission.vehicles])
     if mission.scenario is not None:
         tgt = np.array([mission.scenario.emitter_start.x_m, mission.scenario.emitter_start.y_m])
@@ -154,11 +154,11 @@ def _lazy(module: str, func: str) -> Callable[[argparse.Namespace], int]:
 
 HANDLERS: dict[str, Callable[[argparse.Namespace], int]] = {
     "validate": _cmd_validate,
-    "fly": _lazy("gcs_loc.service.commands", "cmd_fly"),
-    "sim": _lazy("gcs_loc.service.commands", "cmd_sim"),
-    "replay": _lazy("gcs_loc.service.commands", "cmd_replay"),
-    "train": _lazy("gcs_loc.train", "cmd_train"),
-    "experiment": _lazy("gcs_loc.experiments.commands", "cmd_experiment"),
+    "fly": _lazy("gcs_loc.cli.run", "cmd_fly"),
+    "sim": _lazy("gcs_loc.cli.run", "cmd_sim"),
+    "replay": _lazy("gcs_loc.cli.run", "cmd_replay"),
+    "train": _lazy("gcs_loc.cli.train", "cmd_train"),
+    "experiment": _lazy("gcs_loc.cli.experiment", "cmd_experiment"),
 }
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs_loc.service.safety import closing_pairs
+from gcs_loc.guidance.safety import closing_pairs
 
 __all__ = ["PursuitCommander"]
 
@@ -23,7 +23,7 @@ class PursuitCommander:
     capped at ``speed_fraction · vmax``. The setpoint never moves back and never runs ahead of
     the segment's pace (×1.25), so a reported position that jumps (a GPS glitch) cannot drag it
     away and make the drone sprint. Drones about to come within the separation (+5 m) of another
-    stop where they are (:func:`gcs_loc.service.safety.closing_pairs`).
+    stop where they are (:func:`gcs_loc.guidance.safety.closing_pairs`).
 
     Parameters
     ----------

@@ -1,0 +1,167 @@
+"""The composition root: a :class:`gcs_loc.mission.Mission` in, the pipeline's parts out.
+
+Every stage takes its own parameters (an RSS model, a :class:`~gcs_loc.planning.cost.CostSpec`,
+:class:`~gcs_loc.service.tick.TickSettings`, ...); only this module reads a whole mission, so the
+live service, the replay and the lockstep experiments are wired the same way::
+
+    Mission ─► rss_model_of ─► LogDistanceRssModel
+            ├► build_estimation ─► EstimationPipeline (ML localiser + CV Kalman tracker)
+            ├► build_predictor (mission.predictor)
+            ├► cost_spec_of ─► build_planner ─► MpcSwarmPlanner
+            ├► build_solver ─► TickSolver (estimation + predictor + planner + window + rng)
+            └► build_core ─► TickCore (solver + SetpointGuard + PursuitCommander + summary)
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from gcs_loc.estimation import (
+    ConstantVelocityKalmanTracker,
+    EstimationPipeline,
+    InterpolatingRssIngest,
+    MaximumLikelihoodLocaliser,
+)
+from gcs_loc.mission import Mission
+from gcs_loc.rss import LogDistanceRssModel
+
+__all__ = [
+    "rss_model_of",
+    "cost_spec_of",
+    "build_planner",
+    "build_estimation",
+    "tick_settings_of",
+    "build_solver",
+    "build_core",
+    "start_of",
+]
+
+
+def rss_model_of(mission: Mission) -> LogDistanceRssModel:
+    """The mission's path-loss model (p0 is the guess when it is ``unknown``)."""
+    em = mission.emitter
+    return LogDistanceRssModel(em.p0_for_model_dbm, em.gamma, em.alpha, em.sigma0_db)
+
+
+def cost_spec_of(mission: Mission) -> Any:
+    """The planner's objective and constraints (:class:`gcs_loc.planning.cost.CostSpec`).
+
+    Uses ``emitter`` (RSS model, known or unknown p0), ``planner`` (tick, decay),
+    ``sim.rss_rate_hz`` (RSS samples per tick: the information scale of the objective) and
+    ``constraints``.
+    """
+    from gcs_loc.planning.constraints import ConstraintArrays
+    from gcs_loc.planning.cost import CostSpec
+
+    p = mission.planner
+    return CostSpec(
+        model=rss_model_of(mission),
+        unknown_p0=bool(mission.emitter.unknown_p0),
+        n_per_tick=max(1.0, float(p.tick_s * mission.sim.rss_rate_hz)),
+        decay=float(p.decay),
+        dt_s=float(p.tick_s),
+        constraints=ConstraintArrays.from_mission(mission.constraints),
+    )
+
+
+def build_planner(mission: Mission, *, fast: bool = True, warm_start: bool = True,
+                  parallel: bool | None = None) -> Any:
+    """The planner a mission asks for (:class:`gcs_loc.planning.MpcSwarmPlanner`).
+
+    Parameters
+    ----------
+    mission : Mission
+        ``planner`` (tick, horizon, decay, optimiser and its settings) and what
+        :func:`cost_spec_of` reads.
+    fast : bool
+        Numba kernel (default) or the float64 reference objective.
+    warm_start : bool
+        MPC warm start from the previous tick's plan.
+    parallel : bool or None
+        Run the cost kernel on numba's threads (``True``) or on the calling thread (``False``;
+        ``None``, the default, is serial: the safe choice on a machine shared with other work).
+    """
+    from gcs_loc.planning import MpcSwarmPlanner
+    from gcs_loc.planning.optimizers import build_optimizer
+
+    p = mission.planner
+    opt = build_optimizer(p.optimizer, p.particles, p.iterations, p.groups, p.t_m, p.t_h, p.t_g)
+    return MpcSwarmPlanner(cost_spec_of(mission), opt, p.horizon, fast=fast,
+                           warm_start=warm_start, parallel=parallel)
+
+
+def build_estimation(mission: Mission, ingest: InterpolatingRssIngest | None = None
+                     ) -> EstimationPipeline:
+    """Localiser (robust ML) → tracker (CV Kalman) with the mission's RSS model."""
+    model = rss_model_of(mission)
+    unknown = bool(mission.emitter.unknown_p0)
+    return EstimationPipeline(ingest, MaximumLikelihoodLocaliser(model, unknown),
+                              ConstantVelocityKalmanTracker(), model, unknown)
+
+
+def tick_settings_of(mission: Mission) -> Any:
+    """:class:`gcs_loc.service.tick.TickSettings` of the mission."""
+    from gcs_loc.service.tick import TickSettings
+
+    p = mission.planner
+    return TickSettings(tick_s=float(p.tick_s), horizon=int(p.horizon), samples=int(p.samples),
+                        window=int(mission.predictor.window))
+
+
+def start_of(mission: Mission) -> tuple[np.ndarray, np.ndarray]:
+    """(M, 2) start points and (M,) altitudes of the mission's drones, m."""
+    start = np.array([[v.start_x_m, v.start_y_m] for v in mission.vehicles], dtype=np.float64)
+    alt = np.array([v.altitude_m for v in mission.vehicles], dtype=np.float64)
+    return start, alt
+
+
+def build_solver(mission: Mission, rng: np.random.Generator | None = None,
+                 stages: tuple[Any, Any] | None = None, warm: bool = False) -> Any:
+    """The numeric tick of the mission (:class:`gcs_loc.service.tick.TickSolver`).
+
+    Parameters
+    ----------
+    mission : Mission
+    rng : numpy.random.Generator, optional
+        The ground station's stream (predictor samples and planner); default seeded by
+        ``planner.seed``.
+    stages : (predictor, planner), optional
+        Built here from the mission when not given.
+    warm : bool
+        Run the predictor and planner once on a made-up tick first.
+    """
+    from gcs_loc.prediction import build_predictor
+    from gcs_loc.service.tick import TickSolver
+
+    predictor, planner = stages if stages is not None else (
+        build_predictor(mission.predictor), build_planner(mission))
+    solver = TickSolver(build_estimation(mission), predictor, planner, tick_settings_of(mission),
+                        rng if rng is not None else np.random.default_rng(mission.planner.seed))
+    if warm:
+        solver.warm_up(*start_of(mission))
+    return solver
+
+
+def build_core(mission: Mission, solver: Any, pursuit_settings: Any) -> Any:
+    """The per-tick rules (:class:`gcs_loc.service.tick.TickCore`) around ``solver``.
+
+    Parameters
+    ----------
+    mission : Mission
+    solver : TickSolver or ProcessTickSolver
+    pursuit_settings : gcs_loc.service.runner.RunnerSettings
+        ``speed_fraction``, ``feedforward_fraction``, ``vehicle_kp_per_s``, ``stream_period_s``.
+    """
+    from gcs_loc.guidance import PursuitCommander, SetpointGuard
+    from gcs_loc.planning import check_positions
+    from gcs_loc.service.tick import TickCore
+
+    c = mission.constraints
+    m = len(mission.vehicles)
+    tick_s = float(mission.planner.tick_s)
+    crlb = build_estimation(mission).crlb_rmse_m
+    return TickCore(solver, m, c, SetpointGuard(c, check_positions),
+                    PursuitCommander(m, tick_s, c.vmax_mps, c.min_separation_m, pursuit_settings),
+                    crlb, tick_s)

@@ -1,0 +1,104 @@
+"""Command handlers of ``gcs-loc fly``, ``gcs-loc sim`` and ``gcs-loc replay``.
+
+Each returns the exit code (0 completed, 130 aborted by the operator) or raises a
+:mod:`gcs_loc.errors` exception, which the command line prints as one sentence.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from gcs_loc.mission import load_mission
+from gcs_loc.service.live import NullView, PrintView, RichLiveView
+from gcs_loc.service.outputs import default_out_dir
+from gcs_loc.service.runner import RunResult
+from gcs_loc.service.session import EXIT_ABORTED, fly_mission, sim_mission
+
+__all__ = ["cmd_fly", "cmd_sim", "cmd_replay"]
+
+
+def _view(quiet: bool, title: str) -> Any:
+    if quiet:
+        return NullView()
+    if sys.stderr.isatty():
+        return RichLiveView(title)
+    return PrintView()
+
+
+def _exit_code(result: RunResult) -> int:
+    if result.status == "failed" and result.error is not None:
+        raise result.error
+    return EXIT_ABORTED if result.status == "aborted" else 0
+
+
+def cmd_fly(args: argparse.Namespace) -> int:
+    """``gcs-loc fly MISSION.yaml [--out DIR] [--quiet]``."""
+    mission = load_mission(args.mission)
+    out = args.out if args.out is not None else default_out_dir(mission.name)
+    result = fly_mission(mission, out, _view(args.quiet, f"gcs-loc fly {mission.name}"))
+    _report(result, out, args.quiet)
+    return _exit_code(result)
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    """``gcs-loc sim MISSION.yaml [--out DIR] [--speedup X] [--seed N] [--quiet]``."""
+    mission = load_mission(args.mission)
+    out = args.out if args.out is not None else default_out_dir(mission.name)
+    result = sim_mission(mission, out, args.speedup, args.seed,
+                         _view(args.quiet, f"gcs-loc sim {mission.name}"))
+    _report(result, out, args.quiet)
+    return _exit_code(result)
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """``gcs-loc replay LOG.tlog [--mission M.yaml] [--out DIR] [--tick-s S] [--plan]``."""
+    from gcs_loc.service.replay import replay_log
+
+    mission = load_mission(args.mission) if args.mission is not None else None
+    out = args.out
+    if out is None:
+        out = default_out_dir(f"{mission.name if mission else Path(args.log).stem}-replay")
+    planning = None
+    if args.plan:
+        from gcs_loc.assembly import build_planner
+        from gcs_loc.prediction import build_predictor
+
+        if mission is None:
+            from gcs_loc.service.replay import default_mission, read_log
+
+            # the planner needs a mission: the one a replay without a mission uses
+            content = read_log(Path(args.log))
+            if not content.rss_sysids:
+                return cmd_replay(argparse.Namespace(**{**vars(args), "plan": False}))
+            mission = default_mission(content, Path(args.log), args.tick_s)
+        planning = (build_predictor(mission.predictor), build_planner(mission))
+    view = NullView() if args.quiet else PrintView()
+    summary = replay_log(Path(args.log), mission, out, args.tick_s, args.plan, view, planning)
+    if not args.quiet:
+        fin = summary["final_estimate"]
+        where = (f"({fin['x_m']:.0f}, {fin['y_m']:.0f}) m" if fin["x_m"] is not None
+                 else "no fix")
+        print(f"replayed {summary['ticks']} ticks of {args.log}: final estimate {where}; "
+              f"outputs in {out}")
+    return 0
+
+
+def _report(result: RunResult, out: Path, quiet: bool) -> None:
+    if quiet:
+        return
+    s = result.summary
+
+    def f(v: Any, unit: str) -> str:
+        return f"{v:.1f} {unit}" if isinstance(v, float | int) else "—"
+
+    print(
+        f"{s['mission']}: {s['status']} after {s['ticks']} ticks; rmse {f(s['rmse_m'], 'm')}, "
+        f"final error {f(s['final_error_m'], 'm')}, bound {f(s['crlb_rmse_m'], 'm')}; "
+        f"min separation {f(s['min_separation_m'], 'm')}, max speed "
+        f"{f(s['max_speed_mps'], 'm/s')}; outputs in {out}"
+    )
+
+

@@ -1,0 +1,425 @@
+"""The one tick core: what every scheduler (live, replay, lockstep) does with a closed tick.
+
+::
+
+    scheduler                          TickSolver (numeric; may run in a worker process)
+    ─────────                          ──────────
+    cut the tick's batch  ─TickInput─► estimate → fix window → mode → samples → plan
+                          ◄─TickSolution─
+    TickCore.record(solution, truth, uav)  → TrackRow + summary figures
+    TickCore.apply(solution, here, t)      → vet (SetpointGuard) → pursuit segments (or hold)
+    TickCore.carrot(here, t)               → the setpoints to stream
+
+:class:`gcs_loc.service.runner.MissionRunner` (live threads), :func:`gcs_loc.service.replay.replay_log`
+(a recorded log) and :func:`gcs_loc.experiments.lockstep.fly_lockstep` (simulated steps) only
+cut ticks, schedule them and feed this core, so experiments fly exactly as the service does by
+construction (``tests/service/test_tick_core.py`` flies the runner and the lockstep loop on one
+simulated world and compares their ticks).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from gcs_loc.errors import GcsLocError
+from gcs_loc.estimation import EstimationPipeline, TickBatch, TickEstimate
+from gcs_loc.estimation.base import TrackEstimate
+from gcs_loc.geo import LocalFrame
+from gcs_loc.guidance import PursuitCommander, SetpointGuard
+from gcs_loc.mission import Constraints
+from gcs_loc.planning import PlanResult, SwarmState
+from gcs_loc.planning.base import SwarmPlanner
+from gcs_loc.prediction.base import MotionPredictor
+from gcs_loc.service.metrics import SummaryAccumulator
+from gcs_loc.service.outputs import TrackRow
+
+__all__ = [
+    "TickSettings",
+    "TickInput",
+    "TickSolution",
+    "TickSolver",
+    "Decision",
+    "TickCore",
+]
+
+
+@dataclass(frozen=True)
+class TickSettings:
+    """What the numeric tick needs of the mission.
+
+    Attributes
+    ----------
+    tick_s : float
+        Planning tick, vehicle seconds (the fixes' spacing for the predictor).
+    horizon : int
+        H, steps the predictor and the planner look ahead.
+    samples : int
+        K, predicted emitter positions per horizon step.
+    window : int
+        Track positions kept as the predictor's window of fixes.
+    """
+
+    tick_s: float
+    horizon: int
+    samples: int
+    window: int
+
+
+@dataclass(frozen=True)
+class TickInput:
+    """A closed tick as its scheduler hands it over.
+
+    Attributes
+    ----------
+    batch : TickBatch
+        The tick's aligned samples.
+    plan : bool
+        Whether this tick is to be planned (False: estimate only — the last tick, a tick the
+        scheduler is too late for, or a pre-mission tick).
+    state : SwarmState or None
+        Where the swarm is, for the planner (None: a drone's position is unknown).
+    hold : str or None
+        Why the swarm must hold instead of planning (e.g. too few live drones).
+    """
+
+    batch: TickBatch
+    plan: bool = False
+    state: SwarmState | None = None
+    hold: str | None = None
+
+
+@dataclass
+class TickSolution:
+    """What the numeric tick made of a :class:`TickInput`.
+
+    Attributes
+    ----------
+    est : TickEstimate
+        Localisation and track (``est.track`` None before the first usable fix).
+    planned : bool
+        The input asked for a plan.
+    mode : str
+        The predictor's motion mode of the fix window ("" when not planned).
+    result : PlanResult or None
+        The plan (None: not planned, or planning was impossible — ``why`` says why).
+    why : str or None
+        Why a planned tick has no plan, as a sentence.
+    est_ms, predict_ms, plan_ms : float
+        Wall milliseconds of estimation, prediction and planning (NaN when not run).
+    """
+
+    est: TickEstimate
+    planned: bool = False
+    mode: str = ""
+    result: PlanResult | None = None
+    why: str | None = None
+    est_ms: float = math.nan
+    predict_ms: float = math.nan
+    plan_ms: float = math.nan
+
+
+class TickSolver:
+    """The numeric tick: estimate → fix window → mode → samples → plan.
+
+    Holds the estimation state (tracker), the window of the last ``settings.window`` track
+    positions with their covariances, the planner's warm start and the generator; nothing here
+    touches a link, a clock (other than timing the work) or a thread, so it may run in a worker
+    process (:class:`gcs_loc.service.worker.ProcessTickSolver`).
+
+    Parameters
+    ----------
+    pipeline : EstimationPipeline
+    predictor : MotionPredictor
+    planner : SwarmPlanner
+    settings : TickSettings
+    rng : numpy.random.Generator
+        The predictor's samples and the planner, one stream as in the service.
+    """
+
+    def __init__(self, pipeline: EstimationPipeline, predictor: MotionPredictor,
+                 planner: SwarmPlanner, settings: TickSettings, rng: np.random.Generator) -> None:
+        self.pipeline = pipeline
+        self.predictor = predictor
+        self.planner = planner
+        self.settings = settings
+        self.rng = rng
+        self.window: deque[tuple[NDArray, NDArray]] = deque(maxlen=int(settings.window))
+
+    def warm_up(self, start_m: ArrayLike, altitude_m: ArrayLike) -> None:
+        """Run the predictor and planner once on a made-up tick (JIT compilation, caches), then
+        make the planner forget it, so that the first real tick is not late.
+
+        Parameters
+        ----------
+        start_m : array_like, shape (M, 2)
+            The drones' start points, m.
+        altitude_m : array_like, shape (M,)
+        """
+        rng = np.random.default_rng(0)
+        start = np.asarray(start_m, dtype=np.float64)
+        target = start.mean(axis=0) + np.array([1000.0, 500.0])
+        # a full window, so that the predictor's own path runs (with fewer fixes the nn
+        # predictor falls back to the CV filter and torch's first call would land on the
+        # first real tick)
+        n_fix = max(3, int(self.settings.window))
+        fixes = target + np.arange(n_fix)[:, None] * np.array([10.0, 0.0])
+        s = self.settings
+        try:
+            samples = self.predictor.predict_samples(
+                fixes, float(s.tick_s), s.horizon, s.samples, rng,
+                cov_m2=np.tile(np.eye(2) * 1e4, (n_fix, 1, 1)))
+            state = SwarmState(pos_m=start, vel_mps=np.zeros_like(start),
+                               alive=np.ones(len(start), bool),
+                               altitude_m=np.asarray(altitude_m, dtype=np.float64))
+            self.planner.plan(state, samples, rng)
+        finally:
+            self.planner.reset()
+
+    def solve(self, inp: TickInput) -> TickSolution:
+        """One tick. A :class:`gcs_loc.errors.GcsLocError` of estimation or planning does not
+        escape: the solution then has no track (estimation) or no plan (``why`` says why)."""
+        t0 = time.perf_counter()
+        try:
+            est = self.pipeline.estimate(inp.batch)
+        except GcsLocError as exc:
+            est = TickEstimate(inp.batch, None, False, None, f"estimation failed ({exc})")
+        sol = TickSolution(est, planned=bool(inp.plan),
+                           est_ms=(time.perf_counter() - t0) * 1e3)
+        if est.track is not None:
+            self.window.append((est.track.pos_m.copy(), est.track.pos_cov_m2.copy()))
+        if not inp.plan:
+            return sol
+        if inp.hold is not None:
+            sol.why = inp.hold
+        elif not self.window:
+            sol.why = f"no fix yet ({est.why})" if est.why else "no fix yet"
+        elif inp.state is None:
+            sol.why = "a drone's position is unknown"
+        else:
+            self._plan(inp.state, sol)
+        return sol
+
+    def _plan(self, state: SwarmState, sol: TickSolution) -> None:
+        s = self.settings
+        tick_s = float(s.tick_s)
+        fixes = np.array([w[0] for w in self.window])
+        cov = np.array([w[1] for w in self.window])
+        try:
+            t1 = time.perf_counter()
+            sol.mode = str(self.predictor.mode_of(fixes, tick_s, cov_m2=cov))
+            samples = self.predictor.predict_samples(fixes, tick_s, s.horizon, s.samples,
+                                                     self.rng, cov_m2=cov)
+            t2 = time.perf_counter()
+            sol.predict_ms = (t2 - t1) * 1e3
+            sol.result = self.planner.plan(state, samples, self.rng)
+            sol.plan_ms = (time.perf_counter() - t2) * 1e3
+        except GcsLocError as exc:
+            sol.result = None
+            sol.why = f"no plan ({exc})"
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What :meth:`TickCore.apply` did with a solution.
+
+    Attributes
+    ----------
+    action : str
+        ``"plan"`` (the vetted step is flown), ``"hold"`` (every drone holds) or ``"keep"``
+        (not a planned tick: the drones keep flying their last step).
+    reasons : list of str
+        Why the guard refused (part of) the plan; those drones hold.
+    fallback : str or None
+        The planner's fallback sentence, if it fell back.
+    why : str or None
+        Why the swarm holds.
+    """
+
+    action: str
+    reasons: list[str] = field(default_factory=list)
+    fallback: str | None = None
+    why: str | None = None
+
+
+class TickCore:
+    """The per-tick rules every scheduler shares: rows and summary figures, vetting, pursuit.
+
+    Parameters
+    ----------
+    solver : TickSolver or ProcessTickSolver
+        ``solve(TickInput) -> TickSolution`` (thread-safe to call from one worker at a time).
+    m : int
+        Number of drones.
+    constraints : gcs_loc.mission.Constraints
+        The guard's and the summary's constraints.
+    guard : SetpointGuard
+    pursuit : PursuitCommander
+    crlb_rmse_m : callable
+        ``crlb_rmse_m(batch, target_m) -> float``, sqrt(tr CRLB) of a batch's flown geometry
+        (:meth:`gcs_loc.estimation.EstimationPipeline.crlb_rmse_m`).
+    tick_s : float
+    """
+
+    def __init__(self, solver: Any, m: int, constraints: Constraints, guard: SetpointGuard,
+                 pursuit: PursuitCommander, crlb_rmse_m: Any, tick_s: float) -> None:
+        self.solver = solver
+        self.m = int(m)
+        self.guard = guard
+        self.pursuit = pursuit
+        self.crlb_rmse_m = crlb_rmse_m
+        self.tick_s = float(tick_s)
+        self.acc = SummaryAccumulator(constraints, self.m)
+        self.last_track: TrackEstimate | None = None
+        self.holds = 0
+
+    # ------------------------------------------------------------------ numeric tick
+    def solve(self, inp: TickInput) -> TickSolution:
+        """The numeric tick (on whatever thread or process the solver runs)."""
+        return self.solver.solve(inp)
+
+    def absorb(self, sol: TickSolution) -> None:
+        """Take note of a solution that makes no row (a pre-mission tick)."""
+        if sol.est.track is not None:
+            self.last_track = sol.est.track
+
+    # ------------------------------------------------------------------ rows
+    def record(self, sol: TickSolution, true_m: ArrayLike | None, uav_m: ArrayLike) -> TrackRow:
+        """The tick's ``track.csv`` row, added to the summary figures.
+
+        Parameters
+        ----------
+        sol : TickSolution
+        true_m : array_like, shape (2,), or None
+            The emitter's truth at the tick's end (sim and lockstep); None or NaN: unknown,
+            and the row's CRLB is evaluated at the estimate instead.
+        uav_m : array_like, shape (M, 2)
+            The drones' positions at the tick's end.
+        """
+        self.absorb(sol)
+        nan2 = np.full(2, np.nan)
+        true = nan2 if true_m is None else np.asarray(true_m, dtype=np.float64).reshape(2)
+        track = sol.est.track
+        pos, vel = (track.pos_m, track.vel_mps) if track is not None else (nan2, nan2)
+        ref = true if np.all(np.isfinite(true)) else pos
+        batch = sol.est.batch
+        crlb = float(self.crlb_rmse_m(batch, ref)) if np.all(np.isfinite(ref)) else math.nan
+        row = TrackRow(float(batch.t_end_s), np.array(pos, dtype=np.float64),
+                       np.array(vel, dtype=np.float64), true, crlb, sol.mode, sol.plan_ms,
+                       np.asarray(uav_m, dtype=np.float64)[:, :2].copy())
+        self.acc.add_tick(row.err_m, crlb, track is not None)
+        if sol.result is not None:
+            self.acc.add_plan_ms(sol.plan_ms)
+        return row
+
+    def add_flight(self, pos_m: ArrayLike, speeds_mps: ArrayLike) -> None:
+        """Flown positions (M, T, 2|3) and speeds of a tick, for the summary figures."""
+        self.acc.add_flight(pos_m, speeds_mps)
+
+    # ------------------------------------------------------------------ guidance
+    def carrot(self, here_m: NDArray, t_s: float) -> tuple[NDArray, NDArray]:
+        """(M, 2) setpoints and (M, 2) feed-forward velocities for drones at ``here_m``."""
+        return self.pursuit.carrot(here_m, t_s)
+
+    def hold(self, i: int, here_m: NDArray, t_s: float) -> None:
+        """Drone ``i`` holds where its setpoint is now (or at ``here_m[i]`` without one)."""
+        where = self.carrot(here_m, t_s)[0][i] if self.pursuit.has_cmd[i] else here_m[i]
+        if np.all(np.isfinite(where)):
+            self.pursuit.command(i, t_s, where, where)
+
+    def hold_all(self, here_m: NDArray, t_s: float) -> None:
+        """Every drone holds (counted in ``holds``)."""
+        self.holds += 1
+        carrot = self.carrot(here_m, t_s)[0]
+        for i in range(self.m):
+            where = carrot[i] if self.pursuit.has_cmd[i] else here_m[i]
+            if np.all(np.isfinite(where)):
+                self.pursuit.command(i, t_s, where, where)
+
+    def apply(self, sol: TickSolution, here_m: NDArray, t_s: float, alive: ArrayLike,
+              plan_pos_m: NDArray) -> Decision:
+        """Fly a solution from ``t_s``: its vetted step, or a hold.
+
+        Parameters
+        ----------
+        sol : TickSolution
+        here_m : ndarray, shape (M, 2)
+            Where the drones are now (NaN where unknown).
+        t_s : float
+            Now, vehicle seconds.
+        alive : array_like of bool, shape (M,)
+            Drones that may fly the plan (the others hold).
+        plan_pos_m : ndarray, shape (M, 2)
+            Where the plan started from (a drone's step starts there when it has no setpoint).
+        """
+        if sol.result is None:
+            if not sol.planned:
+                return Decision("keep")
+            self.hold_all(here_m, t_s)
+            return Decision("hold", why=sol.why)
+        carrot = self.carrot(here_m, t_s)[0]
+        prev = np.where(self.pursuit.has_cmd[:, None], carrot, plan_pos_m)
+        ok = np.asarray(alive, dtype=bool)
+        step, reasons = self.guard.vet(prev, sol.result.next_pos_m, ok)
+        if reasons:
+            self.holds += 1
+        for i in range(self.m):
+            if ok[i]:
+                self.pursuit.command(i, t_s, prev[i], step[i])
+            else:
+                where = carrot[i] if self.pursuit.has_cmd[i] else here_m[i]
+                if np.all(np.isfinite(where)):
+                    self.pursuit.command(i, t_s, where, where)
+        return Decision("plan", reasons=list(reasons), fallback=sol.result.fallback)
+
+    # ------------------------------------------------------------------ summary
+    def summary(self, status: str, *, mission: str, frame: LocalFrame, vehicles_lost: int,
+                counters: Mapping[str, int], error: str | None = None) -> dict[str, Any]:
+        """The ``summary.json`` object as of now (``docs/contracts.md`` §5).
+
+        Parameters
+        ----------
+        status : str
+            ``running``, ``completed``, ``aborted`` or ``failed``.
+        mission : str
+            The mission's name.
+        frame : LocalFrame
+            The mission's local frame (origin, and the final estimate in lat/lon).
+        vehicles_lost : int
+        counters : mapping
+            ``messages_rx``, ``messages_bad``, ``messages_foreign``.
+        error : str, optional
+        """
+        fin: dict[str, Any] = {"x_m": None, "y_m": None, "lat_deg": None, "lon_deg": None}
+        if self.last_track is not None:
+            x, y = (float(v) for v in self.last_track.pos_m)
+            lat, lon, _ = frame.to_geodetic(x, y, 0.0)
+            fin = {"x_m": x, "y_m": y, "lat_deg": float(lat), "lon_deg": float(lon)}
+        ticks = self.acc.ticks
+        out: dict[str, Any] = {
+            "mission": mission,
+            "ticks": ticks,
+            "duration_s": ticks * self.tick_s,
+            "vehicles": self.m,
+            "vehicles_lost": int(vehicles_lost),
+        }
+        out.update(self.acc.figures())
+        out.update({
+            "messages_rx": int(counters.get("messages_rx", 0)),
+            "messages_bad": int(counters.get("messages_bad", 0)),
+            "messages_foreign": int(counters.get("messages_foreign", 0)),
+            "origin": {"lat_deg": frame.lat0_deg, "lon_deg": frame.lon0_deg,
+                       "alt_m": frame.alt0_m},
+            "final_estimate": fin,
+            "status": status,
+        })
+        if error is not None:
+            out["error"] = error
+        return out
