@@ -25,8 +25,8 @@ Semantics kept from ArduCopter (documented differences in ``docs/sitl.md``):
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -34,8 +34,8 @@ from sitl_sim.geo import EnuFrame
 from sitl_sim.params import ParamStore
 from sitl_sim.physics import IDLE, POS, VEL, PointMassSwarmModel
 
-__all__ = ["CopterAutopilot", "MissionItem", "MODES", "STABILIZE", "AUTO", "GUIDED", "LOITER",
-           "RTL", "LAND"]
+__all__ = ["CopterAutopilot", "AutopilotEvents", "MissionItem", "MODES", "STABILIZE", "AUTO",
+           "GUIDED", "LOITER", "RTL", "LAND"]
 
 STABILIZE, AUTO, GUIDED, LOITER, RTL, LAND = 0, 3, 4, 5, 6, 9
 MODES = {STABILIZE: "STABILIZE", AUTO: "AUTO", GUIDED: "GUIDED", LOITER: "LOITER", RTL: "RTL",
@@ -53,6 +53,18 @@ DO_CHANGE_SPEED = 178
 RELATIVE_FRAMES = (3, 6, 10, 11)     # relative / terrain altitude (flat ground: the same)
 AMSL_FRAMES = (0, 5)
 GROUND_M = 0.05
+
+
+class AutopilotEvents(Protocol):
+    """Where an autopilot reports what it does on its own (the vehicle's MAVLink endpoint)."""
+
+    def on_autopilot_event(self, kind: str, data: dict) -> None:
+        """``"mission_item_reached"`` (``seq=``) or ``"statustext"`` (``text=``)."""
+
+
+class _NoEvents:
+    def on_autopilot_event(self, kind: str, data: dict) -> None:
+        pass
 
 
 @dataclass
@@ -87,20 +99,23 @@ class CopterAutopilot:
     params : ParamStore
     vmax_cap_mps, amax_cap_mps2 : float
         Airframe limits; WPNAV_SPEED / WPNAV_ACCEL cannot exceed them.
-    on_event : callable(str, dict)
-        Called on ``"mission_item_reached"`` (seq=) and ``"statustext"`` (text=).
+
+    Attributes
+    ----------
+    events : AutopilotEvents
+        Told of ``"mission_item_reached"`` (seq=) and ``"statustext"`` (text=); none until the
+        vehicle's endpoint, built on this autopilot, is attached (``autopilot.events = ep``).
     """
 
     def __init__(self, i: int, model: PointMassSwarmModel, frame: EnuFrame, params: ParamStore,
-                 vmax_cap_mps: float, amax_cap_mps2: float,
-                 on_event: Callable[[str, dict], None]):
+                 vmax_cap_mps: float, amax_cap_mps2: float):
         self.i = i
         self.model = model
         self.frame = frame
         self.params = params
         self.vmax_cap_mps = vmax_cap_mps
         self.amax_cap_mps2 = amax_cap_mps2
-        self.on_event = on_event
+        self.events: AutopilotEvents = _NoEvents()
         self.mode = STABILIZE
         self.armed = False
         self.home_m = model.pos_m[i].copy()
@@ -381,7 +396,7 @@ class CopterAutopilot:
             self._hold()
 
     def _item_done(self) -> None:
-        self.on_event("mission_item_reached", {"seq": self.mission_seq})
+        self.events.on_autopilot_event("mission_item_reached", {"seq": self.mission_seq})
         self.mission_seq += 1
         self._start_item()
 
@@ -427,8 +442,9 @@ class CopterAutopilot:
                 was_auto = self.mode == AUTO
                 self._disarm()
                 if was_auto:
-                    self.on_event("mission_item_reached", {"seq": self.mission_seq})
-                self.on_event("statustext", {"text": "Landed, disarmed"})
+                    self.events.on_autopilot_event("mission_item_reached",
+                                                   {"seq": self.mission_seq})
+                self.events.on_autopilot_event("statustext", {"text": "Landed, disarmed"})
             return
         if self.mode == AUTO and self.armed and 0 < self.mission_seq < len(self.mission):
             it = self.mission[self.mission_seq]
@@ -451,7 +467,7 @@ class CopterAutopilot:
         if self.battery_empty() and self.mode != LAND:
             self.failsafe = True
             self.set_mode(LAND)
-            self.on_event("statustext", {"text": "Battery failsafe: LAND"})
+            self.events.on_autopilot_event("statustext", {"text": "Battery failsafe: LAND"})
             return
         fs = int(self.params["FS_GCS_ENABLE"])
         if fs and gcs_silent_s is not None and gcs_silent_s > self.params["FS_GCS_TIMEOUT"]:
@@ -459,6 +475,6 @@ class CopterAutopilot:
                 return
             self.failsafe = True
             self.set_mode(LAND if fs == 5 else RTL)
-            self.on_event("statustext", {"text": "GCS Failsafe"})
+            self.events.on_autopilot_event("statustext", {"text": "GCS Failsafe"})
         elif gcs_silent_s is not None and gcs_silent_s <= self.params["FS_GCS_TIMEOUT"]:
             self.failsafe = False

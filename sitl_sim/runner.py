@@ -25,16 +25,13 @@ import numpy as np
 from gcs_loc.rss import LogDistanceRssModel
 from sitl_sim.autopilot import CopterAutopilot
 from sitl_sim.config import SwarmConfig
-from sitl_sim.endpoint import (
-    DEFAULT_INTERVALS_S,
-    HEARTBEAT,
-    SIM_TIME_STREAMS,
-    MavlinkVehicleEndpoint,
-)
+from sitl_sim.endpoint import MavlinkVehicleEndpoint
 from sitl_sim.errors import SitlRuntimeError
 from sitl_sim.geo import EnuFrame
 from sitl_sim.params import ParamStore
 from sitl_sim.physics import PointMassSwarmModel
+from sitl_sim.services.streams import DEFAULT_INTERVALS_S, SIM_TIME_STREAMS
+from sitl_sim.services.telemetry import HEARTBEAT
 from sitl_sim.truth import TruthCsvWriter
 
 __all__ = ["SwarmWorld", "RealtimeSwarmRunner", "VehicleSnapshot"]
@@ -101,12 +98,11 @@ class SwarmWorld:
                                  "WPNAV_SPEED_UP": v.climb_rate_mps * 100,
                                  "WPNAV_SPEED_DN": v.descent_rate_mps * 100,
                                  "BATT_CAPACITY": round(v.battery_mah)})
-            holder: list[MavlinkVehicleEndpoint] = []
             ap = CopterAutopilot(i, self.model, self.frame, params, v.max_speed_mps,
-                                 v.max_accel_mps2, lambda k, d, h=holder: h[0].on_autopilot_event(k, d))
+                                 v.max_accel_mps2)
             ep = MavlinkVehicleEndpoint(i, v.sysid, self, ap, params, cfg.key_for(v),
                                         lambda buf, i=i: self.transmit(i, buf))
-            holder.append(ep)
+            ap.events = ep                      # the endpoint reports the autopilot's events
             self.autopilots.append(ap)
             self.endpoints.append(ep)
         out = cfg.udp_out_addr
@@ -155,11 +151,11 @@ class SwarmWorld:
 
     def schedule_stream(self, i: int, mid: int) -> None:
         """(Re)start stream ``mid`` of vehicle ``i`` after an interval change."""
-        ep = self.endpoints[i]
-        iv = ep.intervals_s.get(mid)
+        st = self.endpoints[i].streams
+        iv = st.intervals_s.get(mid)
         if iv is not None:
             iv = self.effective_interval_s(mid, iv)
-            self._push(self.t_s + iv, "stream", i, mid, ep.stream_gen[mid])
+            self._push(self.t_s + iv, "stream", i, mid, st.stream_gen[mid])
 
     def transfer_started(self, i: int) -> None:
         self.transfers.add(i)
@@ -179,9 +175,10 @@ class SwarmWorld:
             due, _, kind, i, mid, gen = heapq.heappop(ev)
             if kind == "stream":
                 ep = self.endpoints[i]
-                if gen != ep.stream_gen[mid]:
+                st = ep.streams
+                if gen != st.stream_gen[mid]:
                     continue
-                iv = ep.intervals_s.get(mid)
+                iv = st.intervals_s.get(mid)
                 if iv is None:
                     continue
                 ep.emit(mid)
@@ -198,7 +195,7 @@ class SwarmWorld:
 
     def _heartbeat(self, i: int) -> None:
         ep, ap = self.endpoints[i], self.autopilots[i]
-        last = ep.gcs_last_heartbeat_wall
+        last = ep.telemetry.gcs_last_heartbeat_wall
         ap.t_s = self.t_s
         ap.check_failsafes(None if last is None else self.wall_now() - last)
         ep.emit(HEARTBEAT)
@@ -212,8 +209,7 @@ class SwarmWorld:
                 rss[i] += f.rss_outlier_db
         ms = self.time_boot_ms
         for i, ep in enumerate(self.endpoints):
-            if ep.gcs_addr is not None:
-                ep.send(ep.tx.named_value_float_encode(ms, self.rss_name, float(rss[i])))
+            ep.telemetry.send_rss(ms, self.rss_name, float(rss[i]))
         self.stats["rss_epochs"] += 1
         if self.truth is not None:
             segs = self.scenario.segments
@@ -255,7 +251,7 @@ class SwarmWorld:
     def transmit(self, i: int, buf: bytes) -> None:
         """Send one datagram of vehicle ``i`` through its faults."""
         f = self.faults[i]
-        addr = self.endpoints[i].gcs_addr
+        addr = self.endpoints[i].link.gcs_addr
         if addr is None or f.silent_at(self.t_s):
             self.stats["tx_dropped"] += 1
             return

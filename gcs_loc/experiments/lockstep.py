@@ -9,18 +9,18 @@ station's side runs the same objects as ``gcs-loc sim`` (:class:`gcs_loc.estimat
 with the ML localiser and the CV Kalman tracker, the mission's predictor and planner,
 :class:`gcs_loc.guidance.safety.SetpointGuard`, :class:`gcs_loc.service.metrics.SummaryAccumulator`).
 
-It mirrors :class:`gcs_loc.service.runner.MissionRunner` tick for tick (``docs/RESULTS.md``, "Method"):
+Every tick goes through the service's own tick core (:mod:`gcs_loc.service.tick`, built by
+:func:`gcs_loc.assembly.build_core`), so experiments fly exactly as the service does by
+construction; this module only steps the world and schedules the ticks as the runner does
+(``tests/service/test_tick_core.py`` flies the runner over a :class:`gcs_loc.link.fake.FakeLink`
+on this world and gets the same ticks):
 
-* the tick ``[t0, t1)`` is closed ``close_grace_s`` after ``t1``; its samples are localised, the track
-  updated and reported at ``t1``; the window of the last ``predictor.window`` track positions (with
-  their covariances) goes to ``mode_of`` and ``predict_samples``; the planner plans from the
-  drones' positions at ``t1`` and their velocities at the close;
-* the plan is vetted by the guard and flown from the next setpoint stream on (``stream_period_s``
-  later), each drone by pure pursuit along the commanded segment at the pace of a tick
-  (``min(dist / tick, speed_fraction * vmax)``, part of it as feed-forward), with setpoints
-  streamed every ``stream_period_s`` and the service's runtime separation stop;
-* the last tick is estimated but not planned; a tick whose estimation or planning raises a
-  :class:`gcs_loc.errors.GcsLocError` makes the swarm hold, as the service does.
+* the tick ``[t0, t1)`` is closed ``close_grace_s`` after ``t1`` and handed to the core with the
+  drones' positions at ``t1`` and their velocities at the close; the last tick is estimated
+  but not planned;
+* the solution is applied from the next setpoint stream on (``stream_period_s`` later): the
+  core vets it and flies it by pure pursuit, or holds; setpoints are streamed every
+  ``stream_period_s``.
 
 What differs from the wire: planning takes no simulated time (the service keeps streaming the old
 step while the planner thinks), the ground station knows each drone's position exactly at each
@@ -124,6 +124,14 @@ class LockstepWorld:
 
     def vel_xy(self) -> NDArray[np.float64]:
         return self.model.vel_mps[:, :2].copy()
+
+    def positions_m(self) -> NDArray[np.float64]:
+        """(M, 3) true east/north/up positions, m."""
+        return self.model.pos_m.copy()
+
+    def velocities_mps(self) -> NDArray[np.float64]:
+        """(M, 3) true east/north/up velocities, m/s."""
+        return self.model.vel_mps.copy()
 
     def set_targets(self, pos_m: NDArray, vel_mps: NDArray) -> None:
         """A guided setpoint for every drone: position (M, 2) at its altitude, feed-forward."""

@@ -1,0 +1,139 @@
+"""The one tick core: the live runner, the lockstep experiments and a worker process agree.
+
+* The runner (:class:`MissionRunner`, pre-flight, vehicle-time scheduling, ingest with
+  position interpolation, setpoint streaming) flown over a :class:`FakeLink` on a lockstep world
+  gives the same ticks as :func:`fly_lockstep` on an identical world with the same seeds:
+  same modes, the same plans flown (drone positions within 0.5 m: the plans follow the
+  estimates' millimetre differences continuously), estimates within 1e-3 of
+  their CRLB (the link reports positions in WGS-84 degrees, which the runner converts back,
+  the lockstep loop knows them exactly; the ML fit's convergence tolerance does the rest).
+* :class:`ProcessTickSolver` gives the same solutions as the in-process :class:`TickSolver`.
+* The replay's offline plan of a log uses the same solver (``test_replay.py`` covers its rows).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs_loc.assembly import build_core, build_planner, build_solver
+from gcs_loc.estimation import TickBatch
+from gcs_loc.experiments.lockstep import LockstepSettings, LockstepWorld, fly_lockstep
+from gcs_loc.geo import LocalFrame
+from gcs_loc.link.fake import FakeLink
+from gcs_loc.link.protocol import VehicleLink
+from gcs_loc.mission import load_mission
+from gcs_loc.planning import SwarmState
+from gcs_loc.prediction import build_predictor
+from gcs_loc.service.clock import HubVehicleClock
+from gcs_loc.service.outputs import RunOutputs
+from gcs_loc.service.runner import MissionRunner
+from gcs_loc.service.tick import TickInput
+
+SMALL = Path(__file__).resolve().parents[1] / "experiments" / "small.yaml"
+
+
+def _fly_runner_on_fake(mission, seeds, tmp_path, ticks):
+    """MissionRunner over a FakeLink whose world is the lockstep world of ``seeds``."""
+    rss_ss, gcs_ss = seeds.spawn(2)
+    settings = LockstepSettings()
+    world = LockstepWorld(mission, np.random.default_rng(rss_ss), settings)
+    frame = LocalFrame(mission.origin.lat_deg, mission.origin.lon_deg, mission.origin.alt_m)
+    link = FakeLink(world, frame, [v.sysid for v in mission.vehicles],
+                    rss_period_s=1.0 / mission.sim.rss_rate_hz)
+    solver = build_solver(mission, rng=np.random.default_rng(gcs_ss),
+                          stages=(build_predictor(mission.predictor), build_planner(mission)),
+                          warm=True)
+    core = build_core(mission, solver, settings.runner)
+    outputs = RunOutputs(tmp_path, len(mission.vehicles))
+    flown = mission.model_copy(update={"duration_s": ticks * mission.planner.tick_s})
+    runner = MissionRunner(flown, link, core, outputs,
+                           HubVehicleClock(link, [v.sysid for v in mission.vehicles]),
+                           truth=world.truth, settings=settings.runner, inline=True)
+    result = runner.run()
+    outputs.close()
+    return result, link, runner
+
+
+def test_fake_link_is_a_vehicle_link() -> None:
+    mission = load_mission(SMALL)
+    world = LockstepWorld(mission, np.random.default_rng(0))
+    frame = LocalFrame(mission.origin.lat_deg, mission.origin.lon_deg, mission.origin.alt_m)
+    assert isinstance(FakeLink(world, frame, [v.sysid for v in mission.vehicles]), VehicleLink)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2])
+def test_runner_on_a_fake_link_flies_the_lockstep_ticks(seed, tmp_path) -> None:
+    mission = load_mission(SMALL)
+    ticks = 6
+    seeds = np.random.SeedSequence([7, seed])
+    rec = fly_lockstep(mission, build_predictor(mission.predictor), build_planner(mission),
+                       seeds, ticks=ticks)
+    result, link, runner = _fly_runner_on_fake(mission, np.random.SeedSequence([7, seed]),
+                                               tmp_path, ticks)
+    assert result.status == "completed", result.error
+    track = np.genfromtxt(tmp_path / "track.csv", delimiter=",", names=True, dtype=None,
+                          encoding="utf-8")
+    assert len(track) == ticks == len(rec["t_s"])
+    np.testing.assert_allclose(track["t_s"], rec["t_s"])
+    # estimates agree to the ML fit's convergence: a flat likelihood stops its refinement
+    # within ~1e-4 of its CRLB of the answer; 1e-3 of it (≥ 5 cm) is the bound checked
+    tol_m = np.maximum(1e-3 * np.asarray(rec["crlb_rmse_m"]), 0.05)
+    assert np.all(np.abs(track["est_x_m"] - rec["est_x_m"]) <= tol_m)
+    assert np.all(np.abs(track["est_y_m"] - rec["est_y_m"]) <= tol_m)
+    np.testing.assert_allclose(track["true_x_m"], rec["true_x_m"], atol=1e-3)  # csv: mm
+    modes = [str(m) if str(m) not in ("", "nan") else "" for m in track["mode"]]
+    assert modes == rec["mode"]
+    # the drones flew the same plans: their positions at each tick's end agree
+    uav = np.array(rec["uav_m"])
+    for i in range(len(mission.vehicles)):
+        np.testing.assert_allclose(track[f"uav{i + 1}_x_m"], uav[:, i, 0], atol=0.5)
+        np.testing.assert_allclose(track[f"uav{i + 1}_y_m"], uav[:, i, 1], atol=0.5)
+    assert result.summary["rmse_m"] == pytest.approx(rec["rmse_m"], rel=1e-3)
+    assert runner.holds == rec["holds"]
+    # the runner ended the flight as a flight ends: every drone told to RTL
+    assert sorted(s for c, s in link.commands if c == "rtl") == [v.sysid for v in
+                                                                  mission.vehicles]
+
+
+@pytest.mark.integration
+def test_a_worker_process_solves_exactly_as_in_process() -> None:
+    from gcs_loc.service.worker import ProcessTickSolver
+
+    mission = load_mission(SMALL)
+    world = LockstepWorld(mission, np.random.default_rng(3))
+    local = build_solver(mission, rng=np.random.default_rng(11), warm=True)
+    batches = []
+    m = len(mission.vehicles)
+    sysids = np.array([v.sysid for v in mission.vehicles])
+    for tick in range(4):
+        rss, pos, t = [], [], []
+        for _k in range(60):
+            for _ in range(10):
+                world.step()
+            r, p = world.rss()
+            rss.append(r)
+            pos.append(p)
+            t.append(np.full(m, world.t_s))
+        batches.append(TickBatch(60.0 * tick, 60.0 * (tick + 1), np.tile(sysids, 60),
+                                 np.concatenate(t), np.concatenate(rss), np.concatenate(pos)))
+    state = SwarmState(world.pos_xy(), np.zeros((m, 2)), np.ones(m, bool), world.altitude_m)
+    planned = 0
+    with ProcessTickSolver(mission, seed=11, warm=True) as remote:
+        remote.wait_ready()
+        for b in batches:
+            inp = TickInput(b, plan=True, state=state)
+            a, r = local.solve(inp), remote.solve(inp)
+            assert (a.est.track is None) == (r.est.track is None)
+            if a.est.track is not None:
+                np.testing.assert_array_equal(a.est.track.pos_m, r.est.track.pos_m)
+            assert a.mode == r.mode and a.why == r.why
+            if a.result is not None:
+                planned += 1
+                np.testing.assert_array_equal(a.result.next_pos_m, r.result.next_pos_m)
+            else:
+                assert r.result is None
+    assert planned >= 2  # the comparison covered plans, not only estimates
