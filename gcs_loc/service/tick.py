@@ -328,20 +328,23 @@ class TickCore:
         """(M, 2) setpoints and (M, 2) feed-forward velocities for drones at ``here_m``."""
         return self.pursuit.carrot(here_m, t_s)
 
-    def hold(self, i: int, here_m: NDArray, t_s: float) -> None:
-        """Drone ``i`` holds where its setpoint is now (or at ``here_m[i]`` without one)."""
-        where = self.carrot(here_m, t_s)[0][i] if self.pursuit.has_cmd[i] else here_m[i]
+    def _hold_at(self, i: int, carrot_m: NDArray, here_m: NDArray, t_s: float) -> None:
+        """Drone ``i`` holds at its setpoint ``carrot_m[i]`` (at ``here_m[i]`` without one)."""
+        where = carrot_m[i] if self.pursuit.has_cmd[i] else here_m[i]
         if np.all(np.isfinite(where)):
             self.pursuit.command(i, t_s, where, where)
+
+    def hold(self, i: int, here_m: NDArray, t_s: float) -> None:
+        """Drone ``i`` holds where its setpoint is now (or at ``here_m[i]`` without one)."""
+        carrot = self.carrot(here_m, t_s)[0] if self.pursuit.has_cmd[i] else here_m
+        self._hold_at(i, carrot, here_m, t_s)
 
     def hold_all(self, here_m: NDArray, t_s: float) -> None:
         """Every drone holds (counted in ``holds``)."""
         self.holds += 1
         carrot = self.carrot(here_m, t_s)[0]
         for i in range(self.m):
-            where = carrot[i] if self.pursuit.has_cmd[i] else here_m[i]
-            if np.all(np.isfinite(where)):
-                self.pursuit.command(i, t_s, where, where)
+            self._hold_at(i, carrot, here_m, t_s)
 
     def apply(self, sol: TickSolution, here_m: NDArray, t_s: float, alive: ArrayLike,
               plan_pos_m: NDArray) -> Decision:
@@ -374,9 +377,7 @@ class TickCore:
             if ok[i]:
                 self.pursuit.command(i, t_s, prev[i], step[i])
             else:
-                where = carrot[i] if self.pursuit.has_cmd[i] else here_m[i]
-                if np.all(np.isfinite(where)):
-                    self.pursuit.command(i, t_s, where, where)
+                self._hold_at(i, carrot, here_m, t_s)
         return Decision("plan", reasons=list(reasons), fallback=sol.result.fallback)
 
     # ------------------------------------------------------------------ summary
