@@ -1,5 +1,5 @@
-"""Per-tick maximum-likelihood localisation through :func:`gcs_loc.rss.locate`, robust to RSS
-outliers.
+"""Per-tick maximum-likelihood localisation through :func:`gcs_loc.rss.locate` (global) and
+:func:`gcs_loc.rss.locate.locate_near` (from a given start), robust to RSS outliers.
 
 Robustness (``outlier_sigma``, default 4): a Gaussian likelihood lets a few +20 dB samples pull
 a fix by hundreds of metres, or even prefer a far, flat mode. After each fit the standardised
@@ -10,21 +10,19 @@ the capped objective ``½ Σ min(e_i², k²) + ln v_i`` over every sample
 (:func:`gcs_loc.rss.locate.capped_nll`), which is then ``Fix.nll``. Clean data are almost
 untouched (Gaussian noise: ``P(|e| > 4) = 6·10⁻⁵``, under one sample of a 1,200-sample tick).
 At most a quarter of a tick's samples are set aside (beyond that the data, not a few samples,
-disagree with the model). ``Fix.extra["rejected"]`` counts the samples set aside.
+disagree with the model). ``Fix.extra["rejected"]`` counts the samples set aside. The trimming
+and the refinement are those of :func:`gcs_loc.rss.locate.refine`, for both kinds of fix.
 """
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import least_squares
+from numpy.typing import ArrayLike
 
 from gcs_loc.errors import EstimationError
 from gcs_loc.estimation.base import TickBatch
-from gcs_loc.rss import Fix, LogDistanceRssModel, locate, slant_geometry
-from gcs_loc.rss.locate import MAX_REJECT_FRACTION, MAX_TRIM_ROUNDS, capped_nll
+from gcs_loc.rss import Fix, LogDistanceRssModel, locate
+from gcs_loc.rss.locate import locate_near
 
 __all__ = ["MaximumLikelihoodLocaliser"]
 
@@ -60,33 +58,6 @@ class MaximumLikelihoodLocaliser:
         self.outlier_sigma = outlier_sigma
         self.min_samples = 4 if self.unknown_p0 else 3
 
-    def _theta(self, fix: Fix) -> NDArray[np.float64]:
-        return np.append(fix.pos_m, fix.p0_dbm)[None, : 3 if self.unknown_p0 else 2]
-
-    def _robust_near(self, batch: TickBatch, start_m: NDArray, p0_dbm: float) -> Fix:
-        """:meth:`_refine` from the start, then refits without the samples that stand out
-        (the trimming of :func:`gcs_loc.rss.locate`, here from one start)."""
-        fix = self._refine(batch, start_m, p0_dbm)
-        k = self.outlier_sigma
-        if k is None:
-            return fix
-        keep = np.ones(batch.n, bool)
-        floor_n = max(self.min_samples, int(np.ceil((1.0 - MAX_REJECT_FRACTION) * batch.n)))
-        for _ in range(MAX_TRIM_ROUNDS):
-            _, e = capped_nll(self.model, batch.rss_dbm, batch.uav_m, self._theta(fix),
-                              self.unknown_p0, k)
-            new = np.isfinite(e[0]) & (np.abs(e[0]) <= k)
-            if np.array_equal(new, keep) or int(new.sum()) < floor_n:
-                break
-            keep = new
-            fix = self._refine(dataclasses.replace(
-                batch, sysid=batch.sysid[keep], t_s=batch.t_s[keep], rss_dbm=batch.rss_dbm[keep],
-                uav_m=batch.uav_m[keep]), fix.pos_m, fix.p0_dbm)
-        cost, _ = capped_nll(self.model, batch.rss_dbm, batch.uav_m, self._theta(fix),
-                             self.unknown_p0, k)
-        return dataclasses.replace(fix, nll=float(cost[0]), n_samples=batch.n,
-                                   extra={**fix.extra, "rejected": int(batch.n - keep.sum())})
-
     def localise(self, batch: TickBatch) -> Fix:
         """Fix of one tick's batch; raises ``EstimationError`` when it has too few samples.
 
@@ -107,49 +78,29 @@ class MaximumLikelihoodLocaliser:
 
         With the drones far from the emitter the likelihood has several modes (a ring, mirror
         images); the global search of :meth:`localise` may pick one that the track rules out.
-        This refines from the given start instead (Gauss-Newton / trust region on the exact
-        negative log-likelihood written as a sum of squares), so the caller can choose.
+        This refines from the given start instead (:func:`gcs_loc.rss.locate.locate_near`:
+        the Levenberg–Marquardt refinement and outlier trimming of :meth:`localise`'s fix, from
+        one start), so the caller can choose.
 
         Parameters
         ----------
         batch : TickBatch
         start_m : array_like, shape (2,)
+            East, north start, metres.
         p0_dbm : float, optional
-            Start for p0 when it is estimated (default: the model's).
+            Start for p0 when it is estimated, dBm (default: the model's).
+
+        Returns
+        -------
+        Fix
+            As :meth:`localise`'s (``nll`` on the same objective, so the two compare).
         """
         if batch.n < self.min_samples:
             raise EstimationError(
                 f"a fix needs at least {self.min_samples} aligned RSS samples in the tick, "
                 f"got {batch.n}"
             )
-        return self._robust_near(batch, np.asarray(start_m, dtype=np.float64).reshape(2),
-                                 self.model.p0_dbm if p0_dbm is None else float(p0_dbm))
-
-    def _refine(self, batch: TickBatch, start_m: NDArray, p0_dbm: float) -> Fix:
-        """Trust-region refinement of the exact NLL from ``start_m`` (and ``p0_dbm``)."""
-        m = self.model
-        rss, uav = batch.rss_dbm, batch.uav_m
-        unknown = self.unknown_p0
-
-        def residuals(theta: NDArray) -> NDArray:
-            d, _ = slant_geometry(uav, theta[:2])
-            p0 = theta[2] if unknown else m.p0_dbm
-            sig = np.sqrt(m.var_db2(d))
-            e = (rss - p0 + m.kappa * np.log(d)) / sig
-            return np.concatenate([e, np.sqrt(np.maximum(m.alpha * np.log(d), 0.0))])
-
-        x0 = np.asarray(start_m, dtype=np.float64).reshape(2)
-        if unknown:
-            x0 = np.append(x0, p0_dbm)
-        res = least_squares(residuals, x0, method="trf", x_scale="jac", max_nfev=200)
-        if not np.all(np.isfinite(res.x)):
-            raise EstimationError("the local refinement of the fix diverged")
-        pos = np.asarray(res.x[:2], dtype=np.float64)
-        p0 = float(res.x[2]) if unknown else m.p0_dbm
-        fit = LogDistanceRssModel(p0, m.gamma, m.alpha, m.sigma0_db)
-        d, _ = slant_geometry(uav, pos)
-        var = m.var_db2(d)
-        mu = p0 - 10.0 * m.gamma * np.log10(d)
-        nll = float(0.5 * np.sum((rss - mu) ** 2 / var + np.log(var)))
-        return Fix(pos_m=pos, cov_m2=fit.crlb(uav, pos, unknown_p0=unknown), p0_dbm=p0,
-                   nll=nll, n_samples=int(batch.n), p0_estimated=unknown)
+        start = np.append(np.asarray(start_m, dtype=np.float64).reshape(2),
+                          self.model.p0_dbm if p0_dbm is None else float(p0_dbm))
+        return locate_near(batch.rss_dbm, batch.uav_m, self.model, start[None],
+                           unknown_p0=self.unknown_p0, outlier_sigma=self.outlier_sigma)

@@ -6,10 +6,11 @@ The negative log-likelihood of the model in :mod:`gcs_loc.rss.model` is, up to a
 
 and since ``d_i ≥ 1`` every term of ``α ln d_i`` is ≥ 0, so the exact NLL is a sum of squares of
 the residuals ``[e_i, sqrt(α ln d_i)]``. It is minimised as a least-squares problem
-— here a Levenberg–Marquardt iteration with the analytic Jacobian, batched over starts — from
-the best few local minima of a coarse grid, so a single bad
-initial guess cannot trap it. With unknown p0 the grid profiles p0 out in closed form (it enters
-the mean linearly) and the refinement estimates (x, y, p0) jointly.
+— a Levenberg–Marquardt iteration with the analytic Jacobian, batched over starts
+(:func:`refine`, which also trims outliers) — from given starts (:func:`locate_near`, e.g. a
+track's prediction) or from the best few local minima of a coarse grid (:func:`locate`), so a
+single bad initial guess cannot trap it. With unknown p0 the grid profiles p0 out in closed form
+(it enters the mean linearly) and the refinement estimates (x, y, p0) jointly.
 """
 
 from __future__ import annotations
@@ -22,13 +23,13 @@ from numpy.typing import ArrayLike, NDArray
 from gcs_loc.errors import EstimationError
 from gcs_loc.rss.model import D_MIN_M, LogDistanceRssModel, slant_geometry
 
-__all__ = ["Fix", "locate", "capped_nll"]
+__all__ = ["Fix", "Refits", "locate", "locate_near", "refine", "capped_nll"]
 
 GRID_N = 61
 N_STARTS = 6
 #: samples are grouped for the start grid in cells of this fraction of its spacing
 GROUP_CELL_OF_GRID = 0.25
-#: robust fits (``outlier_sigma``): refits after setting outliers aside, at most
+#: robust fits (``outlier_sigma``, :func:`refine`): refits after setting outliers aside, at most
 MAX_TRIM_ROUNDS = 3
 #: ... and never more than this share of the samples set aside
 MAX_REJECT_FRACTION = 0.25
@@ -115,6 +116,32 @@ def _grid_nll(
     return nll, p0
 
 
+def _finite_samples(
+    rss_dbm: ArrayLike, uav_m: ArrayLike, unknown_p0: bool, who: str
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The finite samples of ``rss_dbm`` (N,) dBm and ``uav_m`` (N, 2|3) m, checked for shape
+    and number (≥ 4 with unknown p0, else ≥ 3); raises :class:`EstimationError` otherwise."""
+    rss = np.asarray(rss_dbm, dtype=np.float64).reshape(-1)
+    uav = np.asarray(uav_m, dtype=np.float64)
+    if uav.ndim != 2 or uav.shape[0] != rss.shape[0] or uav.shape[1] not in (2, 3):
+        raise EstimationError(
+            f"{who} needs rss (N,) and uav positions (N, 2|3); got {rss.shape} and {uav.shape}"
+        )
+    ok = np.isfinite(rss) & np.all(np.isfinite(uav), axis=1)
+    rss, uav = rss[ok], uav[ok]
+    need = _min_samples(unknown_p0)
+    if rss.size < need:
+        raise EstimationError(
+            f"a fix needs at least {need} finite RSS samples, got {rss.size}"
+        )
+    return rss, uav
+
+
+def _min_samples(unknown_p0: bool) -> int:
+    """Samples a fix needs: one more than the unknowns (x, y[, p0])."""
+    return 4 if unknown_p0 else 3
+
+
 def locate(
     rss_dbm: ArrayLike,
     uav_m: ArrayLike,
@@ -125,6 +152,8 @@ def locate(
     outlier_sigma: float | None = None,
 ) -> Fix:
     """Maximum-likelihood emitter position from RSS samples, optionally robust to outliers.
+
+    A coarse grid search for starts, then :func:`locate_near` from the best few of them.
 
     Parameters
     ----------
@@ -142,8 +171,8 @@ def locate(
         Half-width of the start grid around the drones' centroid. Default: from the ranges the
         RSS implies (known p0) or 5× the drones' spread, at least 3 km (unknown p0).
     outlier_sigma : float, optional
-        Robust fit (:func:`_trimmed_refits`): samples whose standardised residual exceeds this
-        are set aside and each start refitted; the fix minimises the capped objective
+        Robust fit (:func:`refine`): samples whose standardised residual exceeds this are set
+        aside and each start refitted; the fix minimises the capped objective
         (:func:`capped_nll`), which is then ``Fix.nll``, and ``Fix.extra["rejected"]`` counts
         the samples set aside. None: the plain Gaussian ML fit.
 
@@ -156,19 +185,7 @@ def locate(
     EstimationError
         Too few finite samples, or inconsistent shapes.
     """
-    rss = np.asarray(rss_dbm, dtype=np.float64).reshape(-1)
-    uav = np.asarray(uav_m, dtype=np.float64)
-    if uav.ndim != 2 or uav.shape[0] != rss.shape[0] or uav.shape[1] not in (2, 3):
-        raise EstimationError(
-            f"locate needs rss (N,) and uav positions (N, 2|3); got {rss.shape} and {uav.shape}"
-        )
-    ok = np.isfinite(rss) & np.all(np.isfinite(uav), axis=1)
-    rss, uav = rss[ok], uav[ok]
-    need = 4 if unknown_p0 else 3
-    if rss.size < need:
-        raise EstimationError(
-            f"a fix needs at least {need} finite RSS samples, got {rss.size}"
-        )
+    rss, uav = _finite_samples(rss_dbm, uav_m, unknown_p0, "locate")
 
     centre = uav[:, :2].mean(axis=0)
     spread = float(np.max(np.linalg.norm(uav[:, :2] - centre, axis=1)))
@@ -203,83 +220,217 @@ def locate(
     cand = np.flatnonzero(is_min)
     if cand.size == 0:
         cand = np.argsort(nll_grid)[:1]
-    starts = [int(i) for i in cand[np.argsort(nll_grid[cand])][:N_STARTS]]
-
+    starts = cand[np.argsort(nll_grid[cand])][:N_STARTS]
     thetas = grid[starts]
     if unknown_p0:
         thetas = np.column_stack([thetas, p0_grid[starts]])
-    theta, cost = _levenberg_marquardt(model, rss, uav, thetas, unknown_p0)
-    finite = np.isfinite(cost) & np.all(np.isfinite(theta), axis=1)
-    if not np.any(finite):  # every refinement failed: keep the best grid point
-        theta, cost = thetas, nll_grid[starts]
-        finite = np.ones(len(starts), bool)
-    rejected = np.zeros(len(theta), dtype=np.int64)
-    if outlier_sigma is not None:
-        theta, cost, rejected = _trimmed_refits(model, rss, uav, theta, unknown_p0,
-                                                float(outlier_sigma))
-        finite = np.isfinite(cost) & np.all(np.isfinite(theta), axis=1)
-    k = int(np.argmin(np.where(finite, cost, np.inf)))
+    return locate_near(rss, uav, model, thetas, unknown_p0=unknown_p0,
+                       outlier_sigma=outlier_sigma)
 
-    theta = theta[k]
-    pos = np.asarray(theta[:2], dtype=np.float64)
-    p0 = float(theta[2]) if unknown_p0 else model.p0_dbm
+
+def locate_near(
+    rss_dbm: ArrayLike,
+    uav_m: ArrayLike,
+    model: LogDistanceRssModel,
+    start_theta: ArrayLike,
+    unknown_p0: bool = False,
+    outlier_sigma: float | None = None,
+) -> Fix:
+    """The fix of :func:`refine` from given starts: the best of the local optima reached.
+
+    :func:`locate` calls this from the starts of its grid search; a tracker's caller from the
+    track's prediction (the likelihood's mode next to it, when the likelihood has several).
+
+    Parameters
+    ----------
+    rss_dbm : array_like, shape (N,)
+        RSS samples, dBm. Non-finite samples are dropped.
+    uav_m : array_like, shape (N, 2|3)
+        The receiving drone's position at each sample (east, north[, altitude]), metres.
+    model : LogDistanceRssModel
+    start_theta : array_like, shape (S, 2|3) or (2|3,)
+        Starts: east, north (m)[, p0 (dBm)]. With ``unknown_p0`` and two columns p0 starts at
+        ``model.p0_dbm``; with a known p0 a third column is ignored.
+    unknown_p0 : bool
+        Estimate p0 jointly (needs ≥ 4 samples) instead of using ``model.p0_dbm`` (needs ≥ 3).
+    outlier_sigma : float, optional
+        The robust fit of :func:`refine`; None: the plain Gaussian ML fit.
+
+    Returns
+    -------
+    Fix
+        ``cov_m2`` is the CRLB at the fix of the samples it used (all of them without
+        ``outlier_sigma``); ``nll`` the objective :func:`refine` minimised (Gaussian NLL, or
+        the capped one); ``n_samples`` counts every finite sample, and with ``outlier_sigma``
+        ``extra["rejected"]`` those set aside.
+
+    Raises
+    ------
+    EstimationError
+        Too few finite samples, inconsistent shapes, or no start reached a finite objective.
+    """
+    rss, uav = _finite_samples(rss_dbm, uav_m, unknown_p0, "locate_near")
+    fits = refine(rss, uav, model, start_theta, unknown_p0=unknown_p0,
+                  outlier_sigma=outlier_sigma)
+    finite = np.isfinite(fits.objective) & np.all(np.isfinite(fits.theta), axis=1)
+    if not np.any(finite):
+        raise EstimationError("every refinement of the fix diverged")
+    k = int(np.argmin(np.where(finite, fits.objective, np.inf)))
+    pos = np.asarray(fits.theta[k, :2], dtype=np.float64)
+    p0 = float(fits.theta[k, 2]) if unknown_p0 else model.p0_dbm
     fit_model = LogDistanceRssModel(p0, model.gamma, model.alpha, model.sigma0_db)
-    cov = fit_model.crlb(uav, pos, unknown_p0=unknown_p0)
-    d_fit, _ = slant_geometry(uav, pos)
-    nll = (float(cost[k]) if outlier_sigma is not None
-           else float(_nll(model, rss, d_fit, p0)))
+    used = fits.keep[k]
     return Fix(
         pos_m=pos,
-        cov_m2=cov,
+        cov_m2=fit_model.crlb(uav[used], pos, unknown_p0=unknown_p0),
         p0_dbm=p0,
-        nll=nll,
+        nll=float(fits.objective[k]),
         n_samples=int(rss.size),
         p0_estimated=unknown_p0,
-        extra={"rejected": int(rejected[k])} if outlier_sigma is not None else {},
+        extra={"rejected": int(rss.size - used.sum())} if outlier_sigma is not None else {},
     )
+
+
+@dataclass(frozen=True)
+class Refits:
+    """Local optima of :func:`refine`, one per start.
+
+    Attributes
+    ----------
+    theta : ndarray, shape (S, 2|3)
+        East, north (m)[, p0 (dBm) with unknown p0] reached from each start.
+    objective : ndarray, shape (S,)
+        Over every sample: the Gaussian NLL (without ``outlier_sigma``) or the capped one
+        (:func:`capped_nll`), both without the constant term (``Fix.nll``).
+    keep : ndarray of bool, shape (S, N)
+        The samples each fit used (all True without ``outlier_sigma``).
+    """
+
+    theta: NDArray[np.float64]
+    objective: NDArray[np.float64]
+    keep: NDArray[np.bool_]
+
+
+def refine(
+    rss_dbm: ArrayLike,
+    uav_m: ArrayLike,
+    model: LogDistanceRssModel,
+    start_theta: ArrayLike,
+    unknown_p0: bool = False,
+    outlier_sigma: float | None = None,
+) -> Refits:
+    """Refine the exact ML fit from S starts at once, optionally trimming outliers.
+
+    Each start is refined by Levenberg–Marquardt (analytic Jacobian, batched over starts) on the
+    exact negative log-likelihood as a sum of squares (module docstring). With
+    ``outlier_sigma`` = k each fit then sets aside the samples with ``|e_i| > k``, ``e_i =
+    (r_i − μ(d_i)) / σ(d_i)``, and is refitted on the rest, until its set no longer changes
+    (at most :data:`MAX_TRIM_ROUNDS` refits); a set that would leave fewer than
+    ``1 − MAX_REJECT_FRACTION`` of the samples (or fewer than a fix needs) is not taken — the
+    data, not a few samples, disagree with the model — and that fit keeps its previous set.
+
+    This is a hard-redescending M-estimator (0/1 weights, iteratively trimmed ML). Its fits are
+    scored on the *capped* objective over every sample (:func:`capped_nll`): with outliers the
+    Gaussian likelihood can prefer a far, flat mode (a huge distance makes σ(d) swallow the
+    outliers) that the capped one rejects.
+
+    Parameters
+    ----------
+    rss_dbm : array_like, shape (N,)
+        RSS samples, dBm; all finite (:func:`locate_near` drops the others).
+    uav_m : array_like, shape (N, 2|3)
+        The receiving drone's position at each sample (east, north[, altitude]), metres; finite.
+    model : LogDistanceRssModel
+    start_theta : array_like, shape (S, 2|3) or (2|3,)
+        Starts: east, north (m)[, p0 (dBm)]. With ``unknown_p0`` and two columns p0 starts at
+        ``model.p0_dbm``; with a known p0 a third column is ignored.
+    unknown_p0 : bool
+        Estimate p0 jointly with the position.
+    outlier_sigma : float, optional
+        k, the standardised residual beyond which a sample is set aside (> 0); None: the plain
+        Gaussian ML fit.
+
+    Returns
+    -------
+    Refits
+        θ (S, 2|3), objective (S,), keep (S, N).
+
+    Raises
+    ------
+    EstimationError
+        Inconsistent shapes or non-finite samples.
+    ValueError
+        ``outlier_sigma`` not > 0.
+    """
+    rss = np.asarray(rss_dbm, dtype=np.float64).reshape(-1)
+    uav = np.asarray(uav_m, dtype=np.float64)
+    if uav.ndim != 2 or uav.shape[0] != rss.shape[0] or uav.shape[1] not in (2, 3):
+        raise EstimationError(
+            f"refine needs rss (N,) and uav positions (N, 2|3); got {rss.shape} and {uav.shape}"
+        )
+    if not (np.all(np.isfinite(rss)) and np.all(np.isfinite(uav))):
+        raise EstimationError("refine needs finite samples (locate_near drops the others)")
+    if outlier_sigma is not None and not outlier_sigma > 0:
+        raise ValueError(f"outlier_sigma must be > 0 or None, got {outlier_sigma}")
+    theta = np.atleast_2d(np.asarray(start_theta, dtype=np.float64))
+    if theta.ndim != 2 or theta.shape[1] not in (2, 3):
+        raise EstimationError(f"start_theta must be (S, 2|3), got {theta.shape}")
+    theta = theta[:, :2] if not unknown_p0 else (
+        theta if theta.shape[1] == 3 else np.column_stack([theta, np.full(len(theta),
+                                                                          model.p0_dbm)]))
+    n = rss.size
+    theta, _ = _levenberg_marquardt(model, rss, uav, theta, unknown_p0)
+    keep = np.ones((len(theta), n), dtype=bool)
+    if outlier_sigma is None:
+        objective, _ = capped_nll(model, rss, uav, theta, unknown_p0, np.inf)
+        return Refits(theta, objective, keep)
+    k = float(outlier_sigma)
+    floor_n = max(_min_samples(unknown_p0), int(np.ceil((1.0 - MAX_REJECT_FRACTION) * n)))
+    for _ in range(MAX_TRIM_ROUNDS):
+        _, e = capped_nll(model, rss, uav, theta, unknown_p0, k)
+        new = np.isfinite(e) & (np.abs(e) <= k)
+        change = (new.sum(axis=1) >= floor_n) & np.any(new != keep, axis=1)
+        if not np.any(change):
+            break
+        keep[change] = new[change]
+        theta[change], _ = _levenberg_marquardt(model, rss, uav, theta[change], unknown_p0,
+                                                keep=keep[change].astype(np.float64))
+    objective, _ = capped_nll(model, rss, uav, theta, unknown_p0, k)
+    return Refits(theta, objective, keep)
 
 
 def capped_nll(
     model: LogDistanceRssModel, rss: NDArray, uav: NDArray, theta: NDArray, unknown_p0: bool,
     outlier_sigma: float,
 ) -> tuple[NDArray, NDArray]:
-    """The robust objective of S parameter sets (S, 2|3) on every sample, and the standardised
-    residuals: ``½ Σ_i min(e_i², k²) + ln v_i``, ``e_i = (r_i − μ(d_i)) / σ(d_i)``, k =
-    ``outlier_sigma``. Returns (objective (S,), e (S, N))."""
+    """The robust objective of S parameter sets on every sample, and the standardised residuals.
+
+    ``½ Σ_i min(e_i², k²) + ln v_i``, ``e_i = (r_i − μ(d_i)) / σ(d_i)``, k = ``outlier_sigma``
+    (``inf``: the Gaussian NLL).
+
+    Parameters
+    ----------
+    model : LogDistanceRssModel
+    rss : ndarray, shape (N,)
+        RSS samples, dBm.
+    uav : ndarray, shape (N, 2|3)
+        Drone positions, metres.
+    theta : ndarray, shape (S, 2|3)
+        East, north (m)[, p0 (dBm) when ``unknown_p0``].
+    unknown_p0 : bool
+    outlier_sigma : float
+        k, the cap of ``|e|``.
+
+    Returns
+    -------
+    objective : ndarray, shape (S,)
+    e : ndarray, shape (S, N)
+    """
     d, _ = slant_geometry(uav[None], theta[:, :2])
     p0 = theta[:, 2:3] if unknown_p0 else model.p0_dbm
     var = model.var_db2(d)
     e = (rss - (p0 - 10.0 * model.gamma * np.log10(d))) / np.sqrt(var)
     return 0.5 * np.sum(np.minimum(e * e, outlier_sigma**2) + np.log(var), axis=-1), e
-
-
-def _trimmed_refits(
-    model: LogDistanceRssModel, rss: NDArray, uav: NDArray, theta: NDArray, unknown_p0: bool,
-    outlier_sigma: float,
-) -> tuple[NDArray, NDArray, NDArray]:
-    """From each refined start: set aside the samples with ``|e| > outlier_sigma`` and refit,
-    until the set no longer changes (at most :data:`MAX_TRIM_ROUNDS`), never setting aside more
-    than :data:`MAX_REJECT_FRACTION`. Returns (θ (S, n), capped objective (S,), rejected (S,)).
-
-    A hard-redescending M-estimator (0/1 weights, iteratively trimmed ML). Every start is
-    trimmed and the starts are compared on the *capped* objective over every sample
-    (:func:`capped_nll`): with outliers the Gaussian likelihood can prefer a far, flat mode (a
-    huge distance makes σ(d) swallow the outliers) that the capped one rejects.
-    """
-    n = rss.size
-    floor_n = int(np.ceil((1.0 - MAX_REJECT_FRACTION) * n))
-    keep = np.ones((len(theta), n))
-    for _ in range(MAX_TRIM_ROUNDS):
-        _, e = capped_nll(model, rss, uav, theta, unknown_p0, outlier_sigma)
-        new = (np.isfinite(e) & (np.abs(e) <= outlier_sigma)).astype(np.float64)
-        too_many = new.sum(axis=1) < floor_n
-        new[too_many] = keep[too_many]  # the data disagree with the model: keep that set
-        if np.array_equal(new, keep):
-            break
-        keep = new
-        theta, _ = _levenberg_marquardt(model, rss, uav, theta, unknown_p0, keep=keep)
-    cost, _ = capped_nll(model, rss, uav, theta, unknown_p0, outlier_sigma)
-    return theta, cost, (n - keep.sum(axis=1)).astype(np.int64)
 
 
 def _residuals_and_jacobian(
