@@ -14,7 +14,7 @@ live service, the replay and the lockstep experiments are wired the same way::
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -26,6 +26,12 @@ from gcs_loc.estimation import (
 )
 from gcs_loc.mission import Mission
 from gcs_loc.rss import LogDistanceRssModel
+
+if TYPE_CHECKING:  # the stages are imported where they are built (torch, numba load late)
+    from gcs_loc.planning import MpcSwarmPlanner
+    from gcs_loc.planning.cost import CostSpec
+    from gcs_loc.service.runner import RunnerSettings
+    from gcs_loc.service.tick import Solver, TickCore, TickSettings, TickSolver
 
 __all__ = [
     "rss_model_of",
@@ -45,7 +51,7 @@ def rss_model_of(mission: Mission) -> LogDistanceRssModel:
     return LogDistanceRssModel(em.p0_for_model_dbm, em.gamma, em.alpha, em.sigma0_db)
 
 
-def cost_spec_of(mission: Mission) -> Any:
+def cost_spec_of(mission: Mission) -> CostSpec:
     """The planner's objective and constraints (:class:`gcs_loc.planning.cost.CostSpec`).
 
     Uses ``emitter`` (RSS model, known or unknown p0), ``planner`` (tick, decay),
@@ -67,7 +73,7 @@ def cost_spec_of(mission: Mission) -> Any:
 
 
 def build_planner(mission: Mission, *, fast: bool = True, warm_start: bool = True,
-                  parallel: bool | None = None) -> Any:
+                  parallel: bool | None = None) -> MpcSwarmPlanner:
     """The planner a mission asks for (:class:`gcs_loc.planning.MpcSwarmPlanner`).
 
     Parameters
@@ -101,7 +107,7 @@ def build_estimation(mission: Mission, ingest: InterpolatingRssIngest | None = N
                               ConstantVelocityKalmanTracker(), model, unknown)
 
 
-def tick_settings_of(mission: Mission) -> Any:
+def tick_settings_of(mission: Mission) -> TickSettings:
     """:class:`gcs_loc.service.tick.TickSettings` of the mission."""
     from gcs_loc.service.tick import TickSettings
 
@@ -118,7 +124,7 @@ def start_of(mission: Mission) -> tuple[np.ndarray, np.ndarray]:
 
 
 def build_solver(mission: Mission, rng: np.random.Generator | None = None,
-                 stages: tuple[Any, Any] | None = None, warm: bool = False) -> Any:
+                 stages: tuple[Any, Any] | None = None, warm: bool = False) -> TickSolver:
     """The numeric tick of the mission (:class:`gcs_loc.service.tick.TickSolver`).
 
     Parameters
@@ -144,7 +150,7 @@ def build_solver(mission: Mission, rng: np.random.Generator | None = None,
     return solver
 
 
-def build_core(mission: Mission, solver: Any, pursuit_settings: Any) -> Any:
+def build_core(mission: Mission, solver: Solver, pursuit_settings: RunnerSettings) -> TickCore:
     """The per-tick rules (:class:`gcs_loc.service.tick.TickCore`) around ``solver``.
 
     Parameters

@@ -22,9 +22,9 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -45,6 +45,7 @@ __all__ = [
     "TickSettings",
     "TickInput",
     "TickSolution",
+    "Solver",
     "TickSolver",
     "Decision",
     "TickCore",
@@ -124,6 +125,13 @@ class TickSolution:
     est_ms: float = math.nan
     predict_ms: float = math.nan
     plan_ms: float = math.nan
+
+
+class Solver(Protocol):
+    """The numeric tick's seam: :class:`TickSolver` here, or
+    :class:`gcs_loc.service.worker.ProcessTickSolver` in a worker process."""
+
+    def solve(self, inp: TickInput) -> TickSolution: ...
 
 
 class TickSolver:
@@ -254,8 +262,8 @@ class TickCore:
 
     Parameters
     ----------
-    solver : TickSolver or ProcessTickSolver
-        ``solve(TickInput) -> TickSolution`` (thread-safe to call from one worker at a time).
+    solver : Solver
+        ``solve(TickInput) -> TickSolution`` (called from one worker thread at a time).
     m : int
         Number of drones.
     constraints : gcs_loc.mission.Constraints
@@ -268,8 +276,9 @@ class TickCore:
     tick_s : float
     """
 
-    def __init__(self, solver: Any, m: int, constraints: Constraints, guard: SetpointGuard,
-                 pursuit: PursuitCommander, crlb_rmse_m: Any, tick_s: float) -> None:
+    def __init__(self, solver: Solver, m: int, constraints: Constraints, guard: SetpointGuard,
+                 pursuit: PursuitCommander, crlb_rmse_m: Callable[[TickBatch, NDArray], float],
+                 tick_s: float) -> None:
         self.solver = solver
         self.m = int(m)
         self.guard = guard

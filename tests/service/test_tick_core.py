@@ -137,3 +137,25 @@ def test_a_worker_process_solves_exactly_as_in_process() -> None:
             else:
                 assert r.result is None
     assert planned >= 2  # the comparison covered plans, not only estimates
+
+
+def test_a_refused_mode_change_stops_the_fake_flight_before_any_tick(tmp_path) -> None:
+    """The fake link's seam in a service unit test: a drone that refuses GUIDED ends the
+    pre-flight with CommandRejected naming it; no tick is flown, every drone is sent home."""
+    from gcs_loc.errors import CommandRejected
+
+    mission = load_mission(SMALL)
+    world = LockstepWorld(mission, np.random.default_rng(0))
+    frame = LocalFrame(mission.origin.lat_deg, mission.origin.lon_deg, mission.origin.alt_m)
+    sysids = [v.sysid for v in mission.vehicles]
+    link = FakeLink(world, frame, sysids, refuse={sysids[1]: {"mode"}})
+    solver = build_solver(mission, stages=(None, None))  # never asked to plan here
+    core = build_core(mission, solver, LockstepSettings().runner)
+    outputs = RunOutputs(tmp_path, len(sysids))
+    result = MissionRunner(mission, link, core, outputs, HubVehicleClock(link, sysids),
+                           inline=True).run()
+    outputs.close()
+    assert result.status == "failed" and isinstance(result.error, CommandRejected)
+    assert result.error.sysid == sysids[1]
+    assert result.summary["ticks"] == 0 and world.t_s == 0.0
+    assert sorted(s for c, s in link.commands if c == "rtl") == sysids
