@@ -1,10 +1,11 @@
 # gcs-loc: the two quick-start commands are `make demo` and `make test`.
+# `make unit-fast`: the unit tests only (no `integration`/`slow` marks), under 2 min on 2 cores.
 PY ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 BIN := $(VENV)/bin
 export NUMBA_NUM_THREADS ?= 2
 
-.PHONY: demo test lint unit bench soak clean
+.PHONY: demo test lint unit unit-fast bench soak clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -26,6 +27,9 @@ lint: $(VENV)/.stamp-dev
 
 unit: $(VENV)/.stamp-dev
 	$(BIN)/pytest -q
+
+unit-fast: $(VENV)/.stamp-dev
+	$(BIN)/pytest -q -m "not integration and not slow"
 
 test: lint unit
 

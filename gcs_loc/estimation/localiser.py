@@ -103,4 +103,5 @@ class MaximumLikelihoodLocaliser:
         start = np.append(np.asarray(start_m, dtype=np.float64).reshape(2),
                           self.model.p0_dbm if p0_dbm is None else float(p0_dbm))
         return locate_near(batch.rss_dbm, batch.uav_m, self.model, start[None],
-                           unknown_p0=self.unknown_p0, outlier_sigma=self.outlier_sigma)
+                           unknown_p0=self.unknown_p0, outlier_sigma=self.outlier_sigma,
+                           method="trf")

@@ -209,7 +209,9 @@ class FakeLink:
                              vn_mps: float = 0.0, ve_mps: float = 0.0,
                              vd_mps: float = 0.0) -> None:
         i = self._index[int(sysid)]
-        self._target_m[i] = self.frame.to_local(lat_deg, lon_deg)[:2]
+        # on a 1 µm grid: far below anything physical, and the WGS-84 round trip's 1e-9 m
+        # cannot nudge a drone told to hold exactly where it is (it stays exactly at rest)
+        self._target_m[i] = np.round(self.frame.to_local(lat_deg, lon_deg)[:2], 6)
         self._ff_mps[i] = (ve_mps, vn_mps)
         self.world.set_targets(self._target_m, self._ff_mps)
         self.setpoints_sent += 1

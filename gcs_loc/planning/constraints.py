@@ -124,10 +124,8 @@ def motion_step(v_mps: ArrayLike, u: ArrayLike, c: ConstraintArrays) -> NDArray[
     v = np.asarray(v_mps, dtype=np.float64)
     uu = np.clip(np.asarray(u, dtype=np.float64), -1.0, 1.0)
     speed = np.hypot(v[..., 0], v[..., 1])
-    # at rest (below V_EPS_MPS, as for the turn limit) the heading is 0, as in the kernel:
-    # atan2(-0, -0) = -π would flip the turn, and a hovering drone's velocity noise would
-    # rotate the control parametrisation
-    theta = np.where(speed > V_EPS_MPS, np.arctan2(v[..., 1], v[..., 0]), 0.0)
+    # at rest the heading is 0 (as in the kernel): atan2(-0, -0) = -π would flip the turn
+    theta = np.where(speed > 0.0, np.arctan2(v[..., 1], v[..., 0]), 0.0)
     delta = uu[..., 0] * turn_limit_rad(speed, c)
     cd = np.cos(delta)
     disc = np.sqrt(np.maximum(c.dvmax_mps**2 - (speed * np.sin(delta)) ** 2, 0.0))

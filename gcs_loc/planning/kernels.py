@@ -87,9 +87,7 @@ def _motion_scalar(vx, vy, u0, u1, vmax, vmin, dv, dhead):
     u0 = min(max(u0, -1.0), 1.0)
     u1 = min(max(u1, -1.0), 1.0)
     speed = math.sqrt(vx * vx + vy * vy)
-    # below V_EPS_MPS a drone has no heading (as for the turn limit): heading 0, so velocity
-    # noise of a hovering drone cannot rotate the control parametrisation
-    if speed > V_EPS_MPS:
+    if speed > 0.0:
         ct = vx / speed
         st = vy / speed
     else:

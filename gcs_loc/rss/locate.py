@@ -235,6 +235,7 @@ def locate_near(
     start_theta: ArrayLike,
     unknown_p0: bool = False,
     outlier_sigma: float | None = None,
+    method: str = "lm",
 ) -> Fix:
     """The fix of :func:`refine` from given starts: the best of the local optima reached.
 
@@ -255,6 +256,8 @@ def locate_near(
         Estimate p0 jointly (needs ≥ 4 samples) instead of using ``model.p0_dbm`` (needs ≥ 3).
     outlier_sigma : float, optional
         The robust fit of :func:`refine`; None: the plain Gaussian ML fit.
+    method : {"lm", "trf"}
+        The refiner (:func:`refine`).
 
     Returns
     -------
@@ -271,7 +274,7 @@ def locate_near(
     """
     rss, uav = _finite_samples(rss_dbm, uav_m, unknown_p0, "locate_near")
     fits = refine(rss, uav, model, start_theta, unknown_p0=unknown_p0,
-                  outlier_sigma=outlier_sigma)
+                  outlier_sigma=outlier_sigma, method=method)
     finite = np.isfinite(fits.objective) & np.all(np.isfinite(fits.theta), axis=1)
     if not np.any(finite):
         raise EstimationError("every refinement of the fix diverged")
@@ -318,11 +321,16 @@ def refine(
     start_theta: ArrayLike,
     unknown_p0: bool = False,
     outlier_sigma: float | None = None,
+    method: str = "lm",
 ) -> Refits:
     """Refine the exact ML fit from S starts at once, optionally trimming outliers.
 
-    Each start is refined by Levenberg–Marquardt (analytic Jacobian, batched over starts) on the
-    exact negative log-likelihood as a sum of squares (module docstring). With
+    Each start is refined on the exact negative log-likelihood as a sum of squares (module
+    docstring), with the analytic Jacobian, by ``method``: ``"lm"``, Levenberg–Marquardt
+    batched over the starts (fast for the many starts of :func:`locate`), or ``"trf"``, scipy's
+    trust-region reflective solver start by start, which keeps descending along the flat
+    valleys of a far emitter's likelihood where the LM's stopping rule gives up early (the
+    refinement from a track's prediction needs that: ``tests/service/test_tracker.py``). With
     ``outlier_sigma`` = k each fit then sets aside the samples with ``|e_i| > k``, ``e_i =
     (r_i − μ(d_i)) / σ(d_i)``, and is refitted on the rest, until its set no longer changes
     (at most :data:`MAX_TRIM_ROUNDS` refits); a set that would leave fewer than
@@ -349,6 +357,8 @@ def refine(
     outlier_sigma : float, optional
         k, the standardised residual beyond which a sample is set aside (> 0); None: the plain
         Gaussian ML fit.
+    method : {"lm", "trf"}
+        The refiner (above).
 
     Returns
     -------
@@ -372,6 +382,9 @@ def refine(
         raise EstimationError("refine needs finite samples (locate_near drops the others)")
     if outlier_sigma is not None and not outlier_sigma > 0:
         raise ValueError(f"outlier_sigma must be > 0 or None, got {outlier_sigma}")
+    solve = {"lm": _levenberg_marquardt, "trf": _trust_region}.get(method)
+    if solve is None:
+        raise ValueError(f"method must be 'lm' or 'trf', got {method!r}")
     theta = np.atleast_2d(np.asarray(start_theta, dtype=np.float64))
     if theta.ndim != 2 or theta.shape[1] not in (2, 3):
         raise EstimationError(f"start_theta must be (S, 2|3), got {theta.shape}")
@@ -379,7 +392,7 @@ def refine(
         theta if theta.shape[1] == 3 else np.column_stack([theta, np.full(len(theta),
                                                                           model.p0_dbm)]))
     n = rss.size
-    theta, _ = _levenberg_marquardt(model, rss, uav, theta, unknown_p0)
+    theta, _ = solve(model, rss, uav, theta, unknown_p0)
     keep = np.ones((len(theta), n), dtype=bool)
     if outlier_sigma is None:
         objective, _ = capped_nll(model, rss, uav, theta, unknown_p0, np.inf)
@@ -393,8 +406,8 @@ def refine(
         if not np.any(change):
             break
         keep[change] = new[change]
-        theta[change], _ = _levenberg_marquardt(model, rss, uav, theta[change], unknown_p0,
-                                                keep=keep[change].astype(np.float64))
+        theta[change], _ = solve(model, rss, uav, theta[change], unknown_p0,
+                                 keep=keep[change].astype(np.float64))
     objective, _ = capped_nll(model, rss, uav, theta, unknown_p0, k)
     return Refits(theta, objective, keep)
 
@@ -459,6 +472,35 @@ def _residuals_and_jacobian(
         r = r * k2
         jac = jac * k2[..., None]
     return r, jac
+
+
+def _trust_region(
+    model: LogDistanceRssModel,
+    rss: NDArray,
+    uav: NDArray,
+    theta0: NDArray,
+    unknown_p0: bool,
+    keep: NDArray | None = None,
+) -> tuple[NDArray, NDArray]:
+    """Minimise ½‖r(θ)‖² from every row of ``theta0`` (S, n), one row after the other, by
+    scipy's trust-region reflective least squares; returns (θ (S, n), cost (S,))."""
+    from scipy.optimize import least_squares
+
+    theta = theta0.astype(np.float64).copy()
+    cost = np.empty(len(theta))
+    for j in range(len(theta)):
+        kj = None if keep is None else keep[j:j + 1]
+
+        def fun(x: NDArray, kj: NDArray | None = kj) -> NDArray:
+            return _residuals_and_jacobian(model, rss, uav, x[None], unknown_p0, kj)[0][0]
+
+        def jac(x: NDArray, kj: NDArray | None = kj) -> NDArray:
+            return _residuals_and_jacobian(model, rss, uav, x[None], unknown_p0, kj)[1][0]
+
+        res = least_squares(fun, theta[j], jac=jac, method="trf", x_scale="jac", max_nfev=200)
+        theta[j] = res.x
+        cost[j] = res.cost if np.all(np.isfinite(res.x)) else np.inf
+    return theta, cost
 
 
 def _levenberg_marquardt(

@@ -16,12 +16,15 @@ import csv
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 
 from gcs_loc.assembly import build_planner
 from gcs_loc.experiments.lockstep import fly_lockstep
 from gcs_loc.mission import load_mission
 from gcs_loc.prediction import build_predictor
+
+pytestmark = pytest.mark.integration
 
 ROOT = Path(__file__).resolve().parents[2]
 

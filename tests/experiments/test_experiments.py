@@ -54,6 +54,7 @@ def test_every_definition_is_registered():
         get_experiment("fig99")
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("engine", ["local", "ray"])
 @pytest.mark.parametrize("name", NAMES)
 def test_outputs_and_summary_contract(experiment_outputs, engine, name):
@@ -88,6 +89,7 @@ def test_outputs_and_summary_contract(experiment_outputs, engine, name):
         assert s["time_per_point_s"] > 0
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("name", NAMES)
 def test_engines_give_identical_numbers(experiment_outputs, name):
     a = experiment_outputs["local"][name].summary
@@ -101,6 +103,7 @@ def test_engines_give_identical_numbers(experiment_outputs, name):
         assert _without_timing(ra) == _without_timing(rb), str(rel)
 
 
+@pytest.mark.integration
 def test_tables_reuse_the_runs_of_fig13_and_fig14(experiment_outputs):
     for engine in ("local", "ray"):
         rep = experiment_outputs[engine]["tables"]
@@ -110,6 +113,7 @@ def test_tables_reuse_the_runs_of_fig13_and_fig14(experiment_outputs):
         assert t["rmse_mean_m"] == f["rmse_mean_m"]
 
 
+@pytest.mark.integration
 def test_resume_skips_finished_runs_and_redoes_missing_ones(experiment_outputs, local_engine):
     rep = experiment_outputs["local"]["fig13"]
     again = run_experiment("fig13", runs=RUNS, out_dir=rep.out_dir, engine=local_engine,
@@ -152,6 +156,7 @@ def test_cli_refuses_bad_arguments(capsys):
     assert main(["experiment", "fig10", "--address", "auto"]) == 2
 
 
+@pytest.mark.integration
 def test_a_crashed_run_is_counted_and_left_out(experiment_outputs, tmp_path):
     rep = experiment_outputs["local"]["fig13"]
     exp = get_experiment("fig13")

@@ -13,7 +13,7 @@ from gcs_loc.errors import CommandRejected, VehicleError, VehicleTimeout
 from gcs_loc.link import LinkHub, VehicleSpec
 from gcs_loc.link.base import SETPOINT_TYPE_MASK
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
 
 def _free_udp_port() -> int:

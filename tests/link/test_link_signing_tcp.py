@@ -12,7 +12,7 @@ from gcs_loc.errors import VehicleTimeout
 from gcs_loc.link import LinkHub, VehicleSpec
 from gcs_loc.link.codec import make_codec
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 KEY = bytes(range(1, 33))
 
 

@@ -9,7 +9,7 @@ from gcs_loc.link import LinkHub, VehicleSpec
 from gcs_loc.link.tlog import read_tlog
 
 sitl_sim = pytest.importorskip("sitl_sim")
-pytestmark = pytest.mark.timeout(90)
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
 KEY = bytes(range(100, 132))
 
 

@@ -81,6 +81,7 @@ def test_writer_round_trip_timestamps_link_ids_and_mavutil(tmp_path):
     assert np.allclose([ts for _, ts in got], times, atol=4e-6, rtol=0)
 
 
+@pytest.mark.integration
 def test_hub_tlog_holds_every_frame_in_and_out_with_wall_clock_times(tmp_path):
     path = tmp_path / "telemetry.tlog"
     t_start = time.time()
@@ -129,6 +130,7 @@ def test_hub_tlog_holds_every_frame_in_and_out_with_wall_clock_times(tmp_path):
         assert "HEARTBEAT" in lines[0] and "SET_POSITION_TARGET_GLOBAL_INT" in out.stdout
 
 
+@pytest.mark.slow
 @needs_real
 def test_real_qgc_ardusub_log_reads_to_the_end_like_mavutil():
     recs = list(read_tlog(ARDUSUB))
@@ -147,6 +149,7 @@ def test_real_qgc_ardusub_log_reads_to_the_end_like_mavutil():
     assert {1, 100, 194} <= comps
 
 
+@pytest.mark.slow
 @needs_real
 def test_real_dronekit_log_mavlink1_with_bad_crc_frames_and_a_truncated_tail():
     recs = list(read_tlog(DRONEKIT))

@@ -127,6 +127,7 @@ def test_schema_is_json(capsys):
     assert "planner" in schema["properties"]
 
 
+@pytest.mark.integration
 def test_console_script_errors_are_one_line(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: x\n")

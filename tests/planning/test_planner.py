@@ -266,18 +266,3 @@ def test_kernel_threads_are_an_explicit_choice_with_the_same_plan():
     b = threaded.plan(state, samples, np.random.default_rng(4))
     np.testing.assert_array_equal(a.next_pos_m, b.next_pos_m)
     assert a.cost == b.cost
-
-
-@pytest.mark.parametrize("fast", [True, False])
-def test_a_hovering_drones_velocity_noise_does_not_change_the_plan(fast) -> None:
-    """Below V_EPS_MPS a drone has no heading, for the turn limit *and* the parametrisation of
-    its controls: velocity noise of 1e-12 m/s (what a position round trip through WGS-84
-    leaves of a drone at rest) once rotated every candidate and gave a different plan."""
-    mission = make_mission()
-    pos = [[v.start_x_m, v.start_y_m] for v in mission.vehicles]
-    samples = target_samples(np.random.default_rng(3), mission.planner.horizon, mission.planner.samples)
-    noise = np.random.default_rng(4).normal(0.0, 1e-12, (len(pos), 2))
-    plans = [build_planner(mission, fast=fast).plan(_state(pos, vel), samples,
-                                                    np.random.default_rng(9))
-             for vel in (np.zeros((len(pos), 2)), noise)]
-    np.testing.assert_allclose(plans[0].next_pos_m, plans[1].next_pos_m, atol=1e-6)

@@ -133,6 +133,7 @@ def test_the_covariance_cnn_round_trips_and_a_missing_or_stray_one_is_refused(ti
         NetConfig(cnn_cov=2)
 
 
+@pytest.mark.slow
 def test_training_the_covariance_cnn_leaves_the_other_networks_as_without_it():
     with_cov, without = train_tiny12_pair(6, cnn_cov=0)
     assert with_cov.cfg.cnn_cov == 1

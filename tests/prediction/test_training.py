@@ -13,6 +13,8 @@ from gcs_loc.prediction.store import load_weights
 
 from .helpers import assert_same_networks, train_tiny12_pair
 
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
@@ -114,6 +116,7 @@ def test_cnn_ensemble_leaves_the_first_cnn_and_the_grus_as_without_it():
     assert one.meta["val_mode_accuracy_per_cnn"] == [one.meta["val_mode_accuracy"]]
 
 
+@pytest.mark.integration
 def test_members_trained_in_parallel_are_those_trained_one_after_the_other():
     """Worker processes (``gcs-loc train``'s default, ``--jobs``) change nothing."""
     from gcs_loc.cli.train import train_members_parallel

@@ -14,6 +14,8 @@ from gcs_loc.service.session import sim_mission
 
 from .flights import constraint_problems, fault_cases, small_mission
 
+pytestmark = pytest.mark.integration
+
 CASES = fault_cases()
 
 

@@ -64,6 +64,7 @@ def _assert_nothing_garbage_reaches_the_estimate(reg: VehicleRegistry) -> int:
     return int(batch.rss_dbm.size)
 
 
+@pytest.mark.slow
 def test_100k_mutated_frames_through_the_parser_and_registry() -> None:
     """The hub's receive path (codec.parse_buffer -> BAD_DATA count or registry.ingest), in-process."""
     rng = np.random.default_rng(20260101)
@@ -84,6 +85,7 @@ def test_100k_mutated_frames_through_the_parser_and_registry() -> None:
     _assert_nothing_garbage_reaches_the_estimate(reg)
 
 
+@pytest.mark.integration
 def test_100k_fuzzed_datagrams_to_a_live_hub_over_udp(tmp_path: Path) -> None:
     rng = np.random.default_rng(7)
     frames = mutate(rng, _corpus(rng), 100_000)

@@ -29,6 +29,7 @@ def _rows(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
+@pytest.mark.integration
 def test_kill_9_mid_mission_loses_nothing_already_finished(tmp_path: Path) -> None:
     mpath = small_mission(tmp_path, 300.0)
     out = tmp_path / "run"
@@ -96,6 +97,7 @@ def _unwritable_outs(tmp_path: Path) -> list[tuple[str, Path]]:
     return outs
 
 
+@pytest.mark.integration
 def test_an_unwritable_out_is_reported_before_take_off(tmp_path: Path, capsys) -> None:
     from sitl_sim import SwarmConfig, VehicleConfig, start_swarm
 
@@ -115,7 +117,7 @@ def test_an_unwritable_out_is_reported_before_take_off(tmp_path: Path, capsys) -
                 assert swarm.counters(i)["rx_packets"] == 0, (what, swarm.counters(i))
 
 
-@pytest.mark.parametrize("cmd", ["sim", "replay"])
+@pytest.mark.parametrize("cmd", [pytest.param("sim", marks=pytest.mark.integration), "replay"])
 def test_sim_and_replay_refuse_an_unwritable_out_in_one_sentence(tmp_path, capsys, cmd) -> None:
     mpath = small_mission(tmp_path, 60.0)
     a_file = tmp_path / "a_file"
@@ -136,6 +138,7 @@ def test_sim_and_replay_refuse_an_unwritable_out_in_one_sentence(tmp_path, capsy
     assert code in (1, 2) and len(err.splitlines()) == 1 and "Traceback" not in err, err
 
 
+@pytest.mark.integration
 def test_ctrl_c_at_a_terminal_returns_every_drone_and_exits_130(tmp_path: Path) -> None:
     """Ctrl-C reaches the terminal's whole process group: gcs-loc *and* the swarm process it
     started. The swarm must survive it (it ignores SIGINT) so that gcs-loc can command and

@@ -83,6 +83,7 @@ class KeylessAttacker:
         self._sock.close()
 
 
+@pytest.mark.integration
 def test_signed_mission_is_flown_while_a_keyless_attacker_floods_the_vehicles(
         tmp_path: Path) -> None:
     import sitl_sim
@@ -123,6 +124,7 @@ def test_signed_mission_is_flown_while_a_keyless_attacker_floods_the_vehicles(
     assert sent > 500
 
 
+@pytest.mark.integration
 def test_spoofed_rss_and_positions_never_reach_the_ground_station() -> None:
     from sitl_sim import SwarmConfig, VehicleConfig, start_swarm
 

@@ -19,6 +19,7 @@ UAV = np.column_stack(
 )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("unknown_p0", [False, True], ids=["known-p0", "unknown-p0"])
 def test_rmse_reaches_the_crlb(unknown_p0):
     rng = np.random.default_rng(2024)

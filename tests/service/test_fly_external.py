@@ -31,6 +31,7 @@ def _mission(tmp_path: Path, n: int, duration_s: float, name: str = "mission.yam
     return d
 
 
+@pytest.mark.integration
 def test_fly_against_an_externally_started_sitl_sim(tmp_path) -> None:
     d = _mission(tmp_path, 3, 90.0)
     err_log = open(tmp_path / "sitl-sim.err", "w")  # noqa: SIM115 - closed below
@@ -73,6 +74,7 @@ def test_fly_against_an_externally_started_sitl_sim(tmp_path) -> None:
     assert (out / "telemetry.tlog").stat().st_size > 10_000
 
 
+@pytest.mark.integration
 def test_fly_without_drones_fails_naming_the_silent_ones(tmp_path) -> None:
     _mission(tmp_path, 2, 60.0)
     mission = load_mission(tmp_path / "mission.yaml")

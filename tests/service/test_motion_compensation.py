@@ -4,6 +4,7 @@ of a moving emitter (by the track's velocity) before the tick's fit."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from gcs_loc.estimation import ConstantVelocityKalmanTracker
 from gcs_loc.estimation.base import TickBatch
@@ -57,6 +58,7 @@ def _fix_nees(compensate_max_mps: float | None, vel_mps: np.ndarray = VEL,
     return np.array(nees), compensated
 
 
+@pytest.mark.slow
 def test_compensated_fixes_of_a_chased_emitter_are_calibrated():
     """Chasing a moving emitter, the static-emitter fit is over-confident (its CRLB understates
     its error); moved into the emitter's frame the fixes match their CRLB (a calibrated 2-D

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 
 from gcs_loc.estimation import (
     ConstantVelocityKalmanTracker,
@@ -95,6 +96,7 @@ def test_pipeline_keeps_the_track_on_its_mode_of_the_ring() -> None:
     assert max(errs) < 500.0
 
 
+@pytest.mark.slow
 def test_rss_outliers_are_set_aside_by_the_robust_fit() -> None:
     """10 % of samples +20 dB: the plain Gaussian fit is pulled far off, the trimmed fit is not,
     and on clean data the two agree (it sets aside ~nothing)."""

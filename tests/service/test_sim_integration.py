@@ -17,6 +17,8 @@ from gcs_loc.mission import load_mission
 from gcs_loc.service.live import NullView
 from gcs_loc.service.session import sim_mission
 
+pytestmark = pytest.mark.integration
+
 ROOT = Path(__file__).resolve().parents[2]
 
 

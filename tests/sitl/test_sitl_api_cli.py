@@ -51,6 +51,7 @@ def _free_base(n: int) -> int:
     raise RuntimeError("no free ports")
 
 
+@pytest.mark.integration
 def test_ports_follow_base_plus_ten_i_and_sysids():
     base = _free_base(3)
     cfg = SwarmConfig(vehicles=[VehicleConfig(sysid=i + 1) for i in range(3)], base_port=base,
@@ -68,6 +69,7 @@ def test_ports_follow_base_plus_ten_i_and_sysids():
         assert sw.ports[0] == base
 
 
+@pytest.mark.integration
 def test_free_ports_clock_truth_and_csv(tmp_path):
     path = tmp_path / "truth.csv"
     cfg = SwarmConfig(vehicles=[VehicleConfig(sysid=1, start_x_m=0.0),
@@ -139,6 +141,7 @@ def _cli(*args: str) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+@pytest.mark.integration
 def test_cli_runs_for_a_sim_duration_and_stops_on_sigterm():
     p = _cli("--vehicles", "3", "--base-port", "0", "--speedup", "50", "--duration-s", "20",
              "--mission", str(ROOT / "missions" / "quick.yaml"))
@@ -176,6 +179,7 @@ def test_cli_fault_flags_build_per_vehicle_faults():
     assert [v.start_x_m for v in cfg.vehicles] == [0.0, 10.0, 20.0]
 
 
+@pytest.mark.integration
 def test_udp_out_streams_without_being_asked():
     """QGroundControl style: the GCS listens, the vehicles send first."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs:

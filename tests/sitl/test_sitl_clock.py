@@ -5,9 +5,12 @@ from __future__ import annotations
 import socket
 import time
 
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from sitl_sim import SwarmConfig, VehicleConfig, start_swarm
+
+pytestmark = pytest.mark.integration
 
 
 def test_twenty_vehicles_at_speedup_60_keep_the_clock():

@@ -7,8 +7,11 @@ import struct
 
 import numpy as np
 import pymap3d
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 from sitl_client import MavTestClient
+
+pytestmark = pytest.mark.integration
 
 ACCEPTED, DENIED, UNSUPPORTED = (mav2.MAV_RESULT_ACCEPTED, mav2.MAV_RESULT_DENIED,
                                  mav2.MAV_RESULT_UNSUPPORTED)

@@ -14,6 +14,8 @@ from sitl_client import MavTestClient
 from gcs_loc.rss import LogDistanceRssModel
 from sitl_sim import FaultConfig, RfConfig, Scenario, SwarmConfig, VehicleConfig, start_swarm
 
+pytestmark = pytest.mark.integration
+
 ORIGIN = (47.397742, 8.545594, 488.0)
 
 

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import pymap3d
+import pytest
 
 from gcs_loc.link import LinkHub, VehicleSpec
 from sitl_sim import Scenario, SwarmConfig, VehicleConfig, start_swarm
+
+pytestmark = pytest.mark.integration
 
 ORIGIN = (47.397742, 8.545594, 488.0)
 KEY = bytes(range(32))

@@ -14,6 +14,8 @@ from mavsdk.plugins.telemetry import FlightMode
 
 from sitl_sim import SwarmConfig, VehicleConfig, start_swarm
 
+pytestmark = pytest.mark.integration
+
 ORIGIN = (47.397742, 8.545594, 488.0)
 
 

@@ -18,6 +18,8 @@ from sitl_sim import (
 )
 from sitl_sim.process import SwarmProcess
 
+pytestmark = pytest.mark.integration
+
 
 def _cfg(**kw) -> SwarmConfig:
     scenario = Scenario.from_dict({

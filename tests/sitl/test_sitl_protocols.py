@@ -10,6 +10,8 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 from sitl_client import MavTestClient
 
+pytestmark = pytest.mark.integration
+
 ORIGIN = (47.397742, 8.545594, 488.0)
 
 

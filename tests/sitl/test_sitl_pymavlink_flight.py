@@ -6,10 +6,13 @@ import math
 
 import numpy as np
 import pymap3d
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 from sitl_client import MavTestClient
 
 from gcs_loc.rss import LogDistanceRssModel
+
+pytestmark = pytest.mark.integration
 
 ORIGIN = (47.397742, 8.545594, 488.0)
 POS_VEL_MASK = 0x0DC0          # use position + velocity, ignore accel / yaw / yaw rate

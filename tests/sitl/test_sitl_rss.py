@@ -10,6 +10,8 @@ from sitl_client import MavTestClient
 from gcs_loc.rss import LogDistanceRssModel
 from sitl_sim import RfConfig, Scenario, SwarmConfig, VehicleConfig, start_swarm
 
+pytestmark = pytest.mark.integration
+
 RF = RfConfig(p0_dbm=25.0, gamma=2.2, alpha=1.0, sigma0_db=0.13, rss_name="RSS", rate_hz=10.0)
 
 

@@ -36,6 +36,7 @@ def _integrate(sc: Scenario, t_end_s: float, dt_s: float = 0.005) -> np.ndarray:
     return np.array(out)
 
 
+@pytest.mark.slow
 def test_paper_scenario_matches_fine_integration():
     with open(MISSIONS / "paper.yaml", encoding="utf-8") as f:
         sc = Scenario.from_dict(yaml.safe_load(f)["scenario"])

@@ -12,6 +12,8 @@ from sitl_client import MavTestClient
 
 from sitl_sim import SwarmConfig, VehicleConfig, start_swarm
 
+pytestmark = pytest.mark.integration
+
 KEY = bytes(range(32))
 OTHER = bytes(range(1, 33))
 
