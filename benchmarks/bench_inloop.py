@@ -8,8 +8,9 @@ One invocation measures, on the same machine one after the other:
 2. *in flight*: ``gcs-loc sim missions/paper.yaml --speedup 120`` end to end (the swarm in its
    own process, real UDP MAVLink on loopback), with the numeric tick in a worker process
    (``RunnerSettings.solver_process``, the default) and, for comparison, on a thread of the
-   service's own interpreter, which it shares with the link's MAVLink parsing — the summary's
-   ``plan_ms_median`` (every planned tick of the mission) and the wall seconds.
+   service's own interpreter, which it shares with the link's MAVLink parsing; each with the
+   swarm's process at the default lower priority (``sim_swarm_nice``) and at equal priority —
+   the summary's ``plan_ms_median`` (every planned tick of the mission) and the wall seconds.
 
 Goal: in-flight ``plan_ms_median`` ≤ 1.25 × isolated, and the paper mission ≤ 45 s wall.
 
@@ -55,13 +56,14 @@ def isolated_ms(ticks: int) -> float:
     return float(np.median(times) * 1e3)
 
 
-def in_flight(solver_process: bool, speedup: float) -> dict:
+def in_flight(solver_process: bool, nice: int, speedup: float) -> dict:
     """One paper mission over UDP against the SITL swarm."""
     mission = load_mission(MISSION)
     with tempfile.TemporaryDirectory() as out:
         t0 = time.perf_counter()
         result = sim_mission(mission, Path(out), speedup=speedup, view=NullView(),
-                             settings=RunnerSettings(solver_process=solver_process))
+                             settings=RunnerSettings(solver_process=solver_process,
+                                                     sim_swarm_nice=nice))
         wall = time.perf_counter() - t0
     s = result.summary
     return {"status": result.status, "wall_s": wall, "plan_ms_median": s["plan_ms_median"],
@@ -79,11 +81,15 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     load0 = os.getloadavg()[0]
     iso_before = isolated_ms(args.ticks)
-    variants = [("process", True)] + ([] if args.no_thread else [("thread", False)])
-    flights: dict[str, list[dict]] = {name: [] for name, _ in variants}
+    nice = RunnerSettings().sim_swarm_nice
+    variants = [(f"process, swarm nice {nice} (default)", True, nice)]
+    if not args.no_thread:
+        variants += [("process, swarm nice 0", True, 0),
+                     (f"thread, swarm nice {nice}", False, nice), ("thread, swarm nice 0", False, 0)]
+    flights: dict[str, list[dict]] = {name: [] for name, _, _ in variants}
     for _ in range(args.runs):
-        for name, proc in variants:
-            flights[name].append(in_flight(proc, args.speedup))
+        for name, proc, nv in variants:
+            flights[name].append(in_flight(proc, nv, args.speedup))
     iso_after = isolated_ms(args.ticks)
     iso = float(np.median([iso_before, iso_after]))
     rows = []
@@ -93,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
           f"flights (median of {args.ticks} ticks each)\n")
     print("| numeric tick | plan_ms median (runs) | x isolated | p95 ms | wall s | status |")
     print("|---|---|---|---|---|---|")
-    for name, _ in variants:
+    for name, _, _ in variants:
         fl = flights[name]
         med = float(np.median([f["plan_ms_median"] for f in fl]))
         wall = float(np.median([f["wall_s"] for f in fl]))

@@ -95,10 +95,13 @@ class SwarmProcess(StopsOnExit):
         Must be picklable (it is: dataclasses of numbers, strings, paths and bytes).
     start_timeout_s : float
         Wall seconds to wait for the child to bind its ports.
+    nice : int
+        Niceness added to the child (0: none; see :func:`start_swarm_process`).
     """
 
-    def __init__(self, cfg: SwarmConfig, start_timeout_s: float = 60.0):
+    def __init__(self, cfg: SwarmConfig, start_timeout_s: float = 60.0, nice: int = 0):
         self.cfg = cfg
+        self._nice = int(nice)
         self._scenario = cfg.effective_scenario
         self._start_timeout_s = float(start_timeout_s)
         self._proc: subprocess.Popen[bytes] | None = None
@@ -157,6 +160,9 @@ class SwarmProcess(StopsOnExit):
         self._proc = subprocess.Popen(
             [sys.executable, "-m", "sitl_sim._child"], stdin=subprocess.PIPE,
             stdout=subprocess.PIPE, env=env, start_new_session=False)
+        if self._nice > 0:
+            # lowering one's own child's priority needs no privilege
+            os.setpriority(os.PRIO_PROCESS, self._proc.pid, self._nice)
         assert self._proc.stdin is not None
         self._proc.stdin.write(len(blob).to_bytes(8, "big") + blob)
         self._proc.stdin.flush()
@@ -230,7 +236,8 @@ class SwarmProcess(StopsOnExit):
                         pass
 
 
-def start_swarm_process(cfg: SwarmConfig, start_timeout_s: float = 60.0) -> SwarmProcess:
+def start_swarm_process(cfg: SwarmConfig, start_timeout_s: float = 60.0,
+                        nice: int = 0) -> SwarmProcess:
     """Run the swarm of ``cfg`` in a child process; use it in ``with`` to stop it on exit.
 
     Parameters
@@ -238,10 +245,15 @@ def start_swarm_process(cfg: SwarmConfig, start_timeout_s: float = 60.0) -> Swar
     cfg : SwarmConfig
     start_timeout_s : float
         Wall seconds to wait for the child to bind its ports.
+    nice : int
+        Niceness added to the child. ``gcs-loc sim`` gives the simulated autopilots (which in
+        a real flight run on their own hardware) a lower priority than the ground station, so
+        that on a small machine the planner is not slowed by the simulator; the swarm catches
+        up after the planner's bursts (it re-bases its clock only beyond 0.5 s behind).
 
     Returns
     -------
     SwarmProcess
         Started; a context manager that stops it.
     """
-    return SwarmProcess(cfg, start_timeout_s).start()
+    return SwarmProcess(cfg, start_timeout_s, nice).start()

@@ -82,6 +82,9 @@ class RunnerSettings:
         Run the numeric tick in a worker process of its own
         (:class:`gcs_loc.service.worker.ProcessTickSolver`), away from the link's MAVLink
         parsing (``benchmarks/bench_inloop.py``); False: on a thread of this process.
+    sim_swarm_nice : int
+        ``gcs-loc sim`` only: niceness of the SITL swarm's process (the simulated autopilots
+        yield the CPU to the ground station's planner on a small machine; 0: equal priority).
     """
 
     stream_period_s: float = 1.0
@@ -94,6 +97,7 @@ class RunnerSettings:
     stall_timeout_s: float = 10.0
     preflight: PreflightSettings = field(default_factory=PreflightSettings)
     solver_process: bool = True
+    sim_swarm_nice: int = 10
 
 
 @dataclass
@@ -232,15 +236,15 @@ class MissionRunner:
     def _here_m(self, t_s: float) -> NDArray[np.float64]:
         """(M, 2) each drone's reported position, moved on to ``t_s`` with its reported
         velocity (the telemetry's age), NaN when unknown."""
-        out = np.full((self.m, 2), np.nan)
-        for i, s in enumerate(self.sysids):
-            st = self.hub.state(s)
-            xy = self.frame.to_local(st.lat_deg, st.lon_deg)[:2]
+        states = [self.hub.state(s) for s in self.sysids]
+        lat = np.array([st.lat_deg for st in states])
+        lon = np.array([st.lon_deg for st in states])
+        out = np.asarray(self.frame.to_local(lat, lon), dtype=np.float64).reshape(-1, 3)[:, :2]
+        for i, st in enumerate(states):  # one vectorised conversion for the whole swarm
             age = t_s - st.position_time_boot_ms / 1000.0 if st.position_time_boot_ms >= 0 else 0
             v = np.array([st.ve_mps, st.vn_mps])
             if np.all(np.isfinite(v)) and 0.0 < age < 2.0:
-                xy = xy + v * age
-            out[i] = xy
+                out[i] = out[i] + v * age
         return out
 
     def _stream(self, t_s: float) -> None:

@@ -3,6 +3,7 @@ against the built-in SITL swarm (the command handlers are in :mod:`gcs_loc.cli.r
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -176,7 +177,8 @@ def _fly_sim(mission: Mission, out_dir: Path, speedup: float | None, seed: int |
         raise InputError(f"the mission cannot be simulated: {exc}") from exc
     # the swarm in its own process, as a real SITL: sharing this one's GIL, at high speedups it
     # and the station starve each other (docs/sitl.md, "In a child process")
-    with (start_swarm or start_swarm_process)(cfg) as swarm:
+    default = functools.partial(start_swarm_process, nice=settings.sim_swarm_nice)
+    with (start_swarm or default)(cfg) as swarm:
         vehicles = [
             v.model_copy(update={"connection": f"udpout:127.0.0.1:{port}"})
             for v, port in zip(mission.vehicles, swarm.ports, strict=True)
