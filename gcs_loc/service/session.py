@@ -72,8 +72,9 @@ def fly_mission(
     """Connect to the mission's drones and fly it; the outputs go to ``out_dir``.
 
     ``solver`` is an already started (and warm) numeric tick (:func:`build_solver_for`), owned
-    by the caller; without one it is built here (warming up during the pre-flight) and closed
-    at the end.
+    by the caller; without one it is built here and closed at the end (a worker process is
+    waited for before anything is sent to a drone, so that a bad weights file or planner
+    setting fails the run before arming; an in-process solver warms up during the pre-flight).
     """
     from gcs_loc.link import LinkHub, VehicleSpec
 
@@ -82,6 +83,10 @@ def fly_mission(
     if own:
         solver = build_solver_for(mission, settings)
     try:
+        if own and not isinstance(solver, TickSolver):
+            # a bad weights file or an unusable planner stops us here, before any drone is
+            # armed (the worker builds and warms up while the pre-flight would run otherwise)
+            solver.wait_ready()
         warm = solver.warm_up if own and isinstance(solver, TickSolver) else None
         core = build_core(mission, solver, settings)
         outputs = RunOutputs(out_dir, len(mission.vehicles))

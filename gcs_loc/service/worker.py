@@ -15,6 +15,7 @@ mission ends) and exits when its pipe closes, so a parent that dies does not lea
 from __future__ import annotations
 
 import multiprocessing
+import pickle
 import signal
 import threading
 import traceback
@@ -43,7 +44,7 @@ def _serve(conn: Connection, mission: Mission, seed: int | None, warm: bool) -> 
         rng = np.random.default_rng(mission.planner.seed if seed is None else seed)
         solver = build_solver(mission, rng=rng, warm=warm)
     except BaseException as exc:  # noqa: BLE001 - reported to the parent, which raises it
-        conn.send(("error", _describe(exc)))
+        conn.send(("error", _portable(exc)))
         return
     conn.send(("ready", None))
     while True:
@@ -56,12 +57,20 @@ def _serve(conn: Connection, mission: Mission, seed: int | None, warm: bool) -> 
         try:
             conn.send(("ok", solver.solve(inp)))
         except BaseException as exc:  # noqa: BLE001 - reported to the parent, which raises it
-            conn.send(("error", _describe(exc)))
+            conn.send(("error", _portable(exc)))
 
 
-def _describe(exc: BaseException) -> str:
+def _portable(exc: BaseException) -> GcsLocError:
+    """``exc`` itself when it is one of ours and survives pickling (a bad weights file stays a
+    ``WeightsError``, exit 2), else a :class:`WorkerError` with its last traceback line."""
+    if isinstance(exc, GcsLocError):
+        try:
+            pickle.loads(pickle.dumps(exc))
+            return exc
+        except Exception:  # noqa: BLE001 - not picklable: described instead
+            pass
     last = traceback.format_exception_only(type(exc), exc)[-1].strip()
-    return f"the tick worker failed: {last}"
+    return WorkerError(f"the tick worker failed: {last}")
 
 
 class ProcessTickSolver:
@@ -98,8 +107,9 @@ class ProcessTickSolver:
 
         Raises
         ------
-        WorkerError
-            The child failed to build it, died, or took longer than ``timeout_s``.
+        GcsLocError
+            What the child failed with when building it (e.g. ``WeightsError``), or
+            :class:`WorkerError`: it died, or took longer than ``timeout_s``.
         """
         with self._lock:
             self._wait_ready_locked(timeout_s)
@@ -111,7 +121,7 @@ class ProcessTickSolver:
             raise WorkerError(f"the tick worker was not ready within {timeout_s:.0f} s")
         kind, payload = self._recv()
         if kind != "ready":
-            raise WorkerError(str(payload))
+            raise payload
         self._ready = True
 
     def _recv(self) -> tuple[str, Any]:
@@ -131,7 +141,7 @@ class ProcessTickSolver:
                     f"the tick worker died (exit code {self._proc.exitcode})") from exc
             kind, payload = self._recv()
         if kind != "ok":
-            raise WorkerError(str(payload))
+            raise payload
         return payload
 
     def close(self) -> None:

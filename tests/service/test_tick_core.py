@@ -159,3 +159,30 @@ def test_a_refused_mode_change_stops_the_fake_flight_before_any_tick(tmp_path) -
     assert result.error.sysid == sysids[1]
     assert result.summary["ticks"] == 0 and world.t_s == 0.0
     assert sorted(s for c, s in link.commands if c == "rtl") == sysids
+
+
+@pytest.mark.integration
+def test_a_bad_weights_file_fails_the_flight_before_any_drone_hears_from_us(tmp_path) -> None:
+    """The worker process builds the predictor: its WeightsError (exit 2) reaches the caller
+    as itself, before the link is opened (nothing sent, no tlog)."""
+    import socket
+
+    from gcs_loc.errors import WeightsError, exit_code_for
+    from gcs_loc.service.session import fly_mission
+
+    listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    listener.bind(("127.0.0.1", 0))
+    listener.settimeout(0.5)
+    port = listener.getsockname()[1]
+    mission = load_mission(SMALL)
+    mission = mission.model_copy(update={
+        "predictor": mission.predictor.model_copy(update={"weights": str(tmp_path / "no.pt")}),
+        "vehicles": [v.model_copy(update={"connection": f"udpout:127.0.0.1:{port}"})
+                     for v in mission.vehicles]})
+    with pytest.raises(WeightsError) as info:
+        fly_mission(mission, tmp_path / "run")
+    assert exit_code_for(info.value) == 2 and "no.pt" in str(info.value)
+    assert not (tmp_path / "run" / "telemetry.tlog").exists()
+    with pytest.raises(TimeoutError):
+        listener.recvfrom(2048)  # the vehicles' port never heard a frame
+    listener.close()
