@@ -10,6 +10,10 @@ differs.
 
 The child ignores SIGINT (Ctrl-C goes to the whole process group; the parent decides when the
 mission ends) and exits when its pipe closes, so a parent that dies does not leave it behind.
+It is *spawned* (a fresh interpreter, never a fork of a process with the link's threads), so a
+script that calls :func:`gcs_loc.service.session.fly_mission` or ``sim_mission`` must guard its
+top level with ``if __name__ == "__main__":``, as for any spawned multiprocessing child (the
+``gcs-loc`` command and the benchmarks do).
 """
 
 from __future__ import annotations
