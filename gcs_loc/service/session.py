@@ -84,9 +84,7 @@ def fly_mission(
         solver = build_solver_for(mission, settings)
     try:
         if own and not isinstance(solver, TickSolver):
-            # a bad weights file or an unusable planner stops us here, before any drone is
-            # armed (the worker builds and warms up while the pre-flight would run otherwise)
-            solver.wait_ready()
+            solver.wait_ready()  # a bad weights file stops the run here, before the link opens
         warm = solver.warm_up if own and isinstance(solver, TickSolver) else None
         core = build_core(mission, solver, settings)
         outputs = RunOutputs(out_dir, len(mission.vehicles))
@@ -133,11 +131,11 @@ def sim_mission(
     """
     # the numeric tick built and warmed before the swarm's clock starts running
     solver = build_solver_for(mission, settings)
-    if isinstance(solver, TickSolver):
-        solver.warm_up(*start_of(mission))
-    else:
-        solver.wait_ready()
     try:
+        if isinstance(solver, TickSolver):
+            solver.warm_up(*start_of(mission))
+        else:
+            solver.wait_ready()
         return _fly_sim(mission, out_dir, speedup, seed, view, settings, faults, start_swarm,
                         solver)
     finally:
