@@ -51,7 +51,10 @@ def _send(out: BinaryIO, kind: str, payload: Any) -> None:
 def child_main() -> int:  # pragma: no cover - runs in the child (``python -m sitl_sim._child``)
     """Child process: read the pickled config on stdin, run the swarm until stdin says stop or
     reaches EOF (the parent is gone); report on stdout, one JSON line per event."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # Ctrl-C and stop signals reach the whole process group / cgroup: the ground station must
+    # still be able to command and confirm its drones' return, so only stdin's EOF ends us
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_IGN)
     from sitl_sim.swarm import Swarm
 
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer

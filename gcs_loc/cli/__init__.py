@@ -168,9 +168,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         return HANDLERS[args.command](args)
-    except KeyboardInterrupt:
-        print("gcs-loc: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM/SIGHUP (gcs_loc.cli.run.StopSignal)
+        print(f"gcs-loc: {exc or 'interrupted'}", file=sys.stderr)
+        return 128 + int(getattr(exc, "signum", 2))
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
     except Exception as exc:  # noqa: BLE001 - the one place errors become exit codes

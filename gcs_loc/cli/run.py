@@ -7,7 +7,9 @@ Each returns the exit code (0 completed, 130 aborted by the operator) or raises 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -28,9 +30,32 @@ def _view(quiet: bool, title: str) -> Any:
     return PrintView()
 
 
+class StopSignal(KeyboardInterrupt):
+    """SIGTERM or SIGHUP (what systemd, docker, ``timeout`` and a closed terminal send): ends
+    a flight as Ctrl-C does — every drone is sent home, the summary says ``aborted`` — and the
+    command exits 128 + the signal's number (143, 129)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(f"stopped by {signal.Signals(signum).name}")
+        self.signum = int(signum)
+
+
+def _raise_stop(signum: int, _frame: object) -> None:
+    raise StopSignal(signum)
+
+
+def _stop_on_signals() -> None:
+    """SIGTERM and SIGHUP end the flight like Ctrl-C (main thread only, where handlers run)."""
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            signal.signal(sig, _raise_stop)
+
+
 def _exit_code(result: RunResult) -> int:
     if result.status == "failed" and result.error is not None:
         raise result.error
+    if result.status == "aborted" and isinstance(result.error, StopSignal):
+        return 128 + result.error.signum
     return EXIT_ABORTED if result.status == "aborted" else 0
 
 
@@ -38,6 +63,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     """``gcs-loc fly MISSION.yaml [--out DIR] [--quiet]``."""
     mission = load_mission(args.mission)
     out = args.out if args.out is not None else default_out_dir(mission.name)
+    _stop_on_signals()
     result = fly_mission(mission, out, _view(args.quiet, f"gcs-loc fly {mission.name}"))
     _report(result, out, args.quiet)
     return _exit_code(result)
@@ -47,6 +73,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     """``gcs-loc sim MISSION.yaml [--out DIR] [--speedup X] [--seed N] [--quiet]``."""
     mission = load_mission(args.mission)
     out = args.out if args.out is not None else default_out_dir(mission.name)
+    _stop_on_signals()
     result = sim_mission(mission, out, args.speedup, args.seed,
                          _view(args.quiet, f"gcs-loc sim {mission.name}"))
     _report(result, out, args.quiet)

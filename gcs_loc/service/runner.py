@@ -471,9 +471,10 @@ class MissionRunner:
             self._pump()
             self._mission_loop()
             status = "completed"
-        except KeyboardInterrupt as exc:
+        except KeyboardInterrupt as exc:  # Ctrl-C, or a stop signal (gcs_loc.cli.run)
             status, err = "aborted", exc
-            self.view.say("interrupted by the operator: returning every drone to launch")
+            why = str(exc) or "interrupted by the operator"
+            self.view.say(f"{why}: returning every drone to launch")
         except Exception as exc:  # noqa: BLE001 - any failure ends the mission safely
             status, err = "failed", exc
             self.view.say(f"mission failed: {exc}")

@@ -8,8 +8,8 @@ own interpreter, numba and torch), warms it up there, and answers :meth:`solve` 
 the same inputs give the same solutions as an in-process solver (tested), only the wall time
 differs.
 
-The child ignores SIGINT (Ctrl-C goes to the whole process group; the parent decides when the
-mission ends) and exits when its pipe closes, so a parent that dies does not leave it behind.
+The child ignores SIGINT, SIGTERM and SIGHUP (they reach a whole process group or cgroup; the
+parent decides when the mission ends) and exits when its pipe closes, so a parent that dies does not leave it behind.
 It is *spawned* (a fresh interpreter, never a fork of a process with the link's threads), so a
 script that calls :func:`gcs_loc.service.session.fly_mission` or ``sim_mission`` must guard its
 top level with ``if __name__ == "__main__":``, as for any spawned multiprocessing child (the
@@ -39,7 +39,10 @@ class WorkerError(GcsLocError):
 
 def _serve(conn: Connection, mission: Mission, seed: int | None, warm: bool) -> None:
     """The child: build the solver, say ready, answer one request after the other."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # Ctrl-C and stop signals reach a whole process group / cgroup: the parent ends the flight
+    # (and this child, by closing the pipe), never the signal
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_IGN)
     import numpy as np
 
     from gcs_loc.assembly import build_solver

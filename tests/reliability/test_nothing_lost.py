@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -168,3 +169,46 @@ def test_ctrl_c_at_a_terminal_returns_every_drone_and_exits_130(tmp_path: Path) 
     n = len(yaml.safe_load(mpath.read_text())["vehicles"])
     assert all(f"vehicle {i}: RTL confirmed" in text for i in range(1, n + 1)), text
     assert json.loads((out / "summary.json").read_text())["status"] == "aborted"
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
+def test_a_stop_signal_sends_every_drone_home_as_ctrl_c_does(tmp_path: Path, sig) -> None:
+    """SIGTERM (systemd, docker, ``timeout``) and SIGHUP (a closed terminal) to ``gcs-loc fly``
+    mid-mission: exit 128 + signal, summary ``aborted``, and — judged by the vehicles' own
+    state after gcs-loc has exited — every drone left in RTL, then landed and disarmed."""
+    from sitl_sim import SwarmConfig, VehicleConfig, start_swarm
+
+    cfg = SwarmConfig(vehicles=[VehicleConfig(sysid=i, start_x_m=60.0 * i) for i in range(1, 6)],
+                      speedup=20.0, base_port=0)
+    with start_swarm(cfg) as swarm:
+        mpath = _external_swarm_mission(tmp_path, list(swarm.ports))
+        out = tmp_path / "run"
+        proc = subprocess.Popen([*GCS_LOC, "fly", str(mpath), "--out", str(out)], cwd=ROOT,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        said: list[str] = []
+        try:
+            assert proc.stderr is not None
+            for line in proc.stderr:
+                said.append(line)
+                if line.startswith("tick 1/"):
+                    break
+            assert any(swarm.vehicle(i).armed for i in range(5)), "".join(said)
+            proc.send_signal(sig)  # to gcs-loc alone, as docker stop and timeout do
+            said.extend(proc.stderr)
+            assert proc.wait(60) == 128 + sig, "".join(said)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(10)
+            if proc.stderr is not None:
+                proc.stderr.close()
+        assert json.loads((out / "summary.json").read_text())["status"] == "aborted"
+        modes = [swarm.vehicle(i).custom_mode for i in range(5)]
+        assert all(m == 6 or not swarm.vehicle(i).armed for i, m in enumerate(modes)), modes
+        deadline = time.monotonic() + 60.0  # wall s; at 20x the return and landing take ~10 s
+        while time.monotonic() < deadline and any(swarm.vehicle(i).armed for i in range(5)):
+            time.sleep(0.2)
+        snaps = [swarm.vehicle(i) for i in range(5)]
+        assert not any(s.armed for s in snaps), snaps
+        assert all(s.pos_m[2] < 1.0 for s in snaps), snaps
