@@ -41,6 +41,10 @@ class StopSignal(KeyboardInterrupt):
 
 
 def _raise_stop(signum: int, _frame: object) -> None:
+    # the first stop signal ends the flight; later ones (systemd and docker repeat theirs, an
+    # impatient operator presses Ctrl-C) must not cut short the drones' return
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_IGN)
     raise StopSignal(signum)
 
 

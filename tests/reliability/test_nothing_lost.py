@@ -4,6 +4,7 @@ can replay; an output folder that cannot be written is reported before anything 
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -11,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -30,27 +32,45 @@ def _rows(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
+@contextlib.contextmanager
+def _gcs_loc(args: list[str], **popen: object) -> Iterator[subprocess.Popen[str]]:
+    """``gcs-loc ARGS`` as a subprocess whose stderr (the live view's lines) the test reads;
+    killed (its process group, with ``start_new_session``) if the test leaves it running."""
+    proc = subprocess.Popen([*GCS_LOC, *args], cwd=ROOT, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, **popen)
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            if popen.get("start_new_session"):
+                os.killpg(proc.pid, signal.SIGKILL)
+            else:
+                proc.kill()
+            proc.wait(10)
+        if proc.stderr is not None:
+            proc.stderr.close()
+
+
+def _read_until(proc: subprocess.Popen[str], prefix: str, said: list[str]) -> None:
+    """Blocking reads of ``proc``'s stderr lines into ``said`` up to one starting with
+    ``prefix`` (no polling)."""
+    assert proc.stderr is not None
+    for line in proc.stderr:
+        said.append(line)
+        if line.startswith(prefix):
+            return
+    raise AssertionError(f"no line starting with {prefix!r}:\n" + "".join(said))
+
+
 @pytest.mark.integration
 def test_kill_9_mid_mission_loses_nothing_already_finished(tmp_path: Path) -> None:
     mpath = small_mission(tmp_path, 300.0)
     out = tmp_path / "run"
-    proc = subprocess.Popen([*GCS_LOC, "sim", str(mpath), "--out", str(out), "--speedup", "30"],
-                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     said: list[str] = []
-    try:
-        assert proc.stderr is not None
-        for line in proc.stderr:  # blocking reads of the live view's lines, no polling
-            said.append(line)
-            if line.startswith("tick 4/"):
-                break
+    with _gcs_loc(["sim", str(mpath), "--out", str(out), "--speedup", "30"]) as proc:
+        _read_until(proc, "tick 4/", said)
         os.kill(proc.pid, signal.SIGKILL)
         assert proc.wait(30) == -signal.SIGKILL, "".join(said)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(10)
-        if proc.stderr is not None:
-            proc.stderr.close()
     # the tlog reads up to its last complete record: at most the torn last record is bad
     recs = list(read_tlog(out / "telemetry.tlog"))
     bad = [i for i, r in enumerate(recs) if r.bad]
@@ -146,25 +166,13 @@ def test_ctrl_c_at_a_terminal_returns_every_drone_and_exits_130(tmp_path: Path) 
     confirm RTL for every drone; the summary says ``aborted``; the exit code is 130."""
     mpath = small_mission(tmp_path, 600.0)
     out = tmp_path / "run"
-    proc = subprocess.Popen([*GCS_LOC, "sim", str(mpath), "--out", str(out), "--speedup", "30"],
-                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)  # its own group, as a terminal
     said: list[str] = []
-    try:
-        assert proc.stderr is not None
-        for line in proc.stderr:
-            said.append(line)
-            if line.startswith("tick 2/"):
-                break
+    with _gcs_loc(["sim", str(mpath), "--out", str(out), "--speedup", "30"],
+                  start_new_session=True) as proc:  # its own group, as a terminal
+        _read_until(proc, "tick 2/", said)
         os.killpg(proc.pid, signal.SIGINT)  # what the terminal does on Ctrl-C
         said.extend(proc.stderr)
         assert proc.wait(60) == 130, "".join(said)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(10)
-        if proc.stderr is not None:
-            proc.stderr.close()
     text = "".join(said)
     n = len(yaml.safe_load(mpath.read_text())["vehicles"])
     assert all(f"vehicle {i}: RTL confirmed" in text for i in range(1, n + 1)), text
@@ -172,11 +180,14 @@ def test_ctrl_c_at_a_terminal_returns_every_drone_and_exits_130(tmp_path: Path) 
 
 
 @pytest.mark.integration
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
-def test_a_stop_signal_sends_every_drone_home_as_ctrl_c_does(tmp_path: Path, sig) -> None:
+@pytest.mark.parametrize(("sig", "twice"), [(signal.SIGTERM, False), (signal.SIGHUP, False),
+                                           (signal.SIGTERM, True)],
+                         ids=["SIGTERM", "SIGHUP", "SIGTERM-during-the-return"])
+def test_a_stop_signal_sends_every_drone_home_as_ctrl_c_does(tmp_path: Path, sig, twice) -> None:
     """SIGTERM (systemd, docker, ``timeout``) and SIGHUP (a closed terminal) to ``gcs-loc fly``
     mid-mission: exit 128 + signal, summary ``aborted``, and — judged by the vehicles' own
-    state after gcs-loc has exited — every drone left in RTL, then landed and disarmed."""
+    state after gcs-loc has exited — every drone left in RTL, then landed and disarmed. A
+    second signal while the drones are being sent home does not cut that short."""
     from sitl_sim import SwarmConfig, VehicleConfig, start_swarm
 
     cfg = SwarmConfig(vehicles=[VehicleConfig(sysid=i, start_x_m=60.0 * i) for i in range(1, 6)],
@@ -184,25 +195,16 @@ def test_a_stop_signal_sends_every_drone_home_as_ctrl_c_does(tmp_path: Path, sig
     with start_swarm(cfg) as swarm:
         mpath = _external_swarm_mission(tmp_path, list(swarm.ports))
         out = tmp_path / "run"
-        proc = subprocess.Popen([*GCS_LOC, "fly", str(mpath), "--out", str(out)], cwd=ROOT,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         said: list[str] = []
-        try:
-            assert proc.stderr is not None
-            for line in proc.stderr:
-                said.append(line)
-                if line.startswith("tick 1/"):
-                    break
+        with _gcs_loc(["fly", str(mpath), "--out", str(out)]) as proc:
+            _read_until(proc, "tick 1/", said)
             assert any(swarm.vehicle(i).armed for i in range(5)), "".join(said)
             proc.send_signal(sig)  # to gcs-loc alone, as docker stop and timeout do
+            if twice:
+                _read_until(proc, "· stopped by", said)  # the return has begun
+                proc.send_signal(sig)
             said.extend(proc.stderr)
             assert proc.wait(60) == 128 + sig, "".join(said)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait(10)
-            if proc.stderr is not None:
-                proc.stderr.close()
         assert json.loads((out / "summary.json").read_text())["status"] == "aborted"
         modes = [swarm.vehicle(i).custom_mode for i in range(5)]
         assert all(m == 6 or not swarm.vehicle(i).armed for i, m in enumerate(modes)), modes
