@@ -5,7 +5,9 @@ Every stage takes its own parameters (an RSS model, a :class:`~gcs_loc.planning.
 live service, the replay and the lockstep experiments are wired the same way::
 
     Mission ─► rss_model_of ─► LogDistanceRssModel
-            ├► build_estimation ─► EstimationPipeline (ML localiser + CV Kalman tracker)
+            ├► build_estimator ─► RaoBlackwellParticleEstimator (estimator.method: particle)
+            │                  └► build_estimation ─► EstimationPipeline (ml-kalman: ML localiser
+            │                                         + CV Kalman tracker)
             ├► build_predictor (mission.predictor)
             ├► cost_spec_of ─► build_planner ─► MpcSwarmPlanner
             ├► build_solver ─► TickSolver (estimation + predictor + planner + window + rng)
@@ -24,6 +26,13 @@ from gcs_loc.estimation import (
     InterpolatingRssIngest,
     MaximumLikelihoodLocaliser,
 )
+from gcs_loc.estimation.base import Estimator
+from gcs_loc.estimation.particle import (
+    ChannelPrior,
+    ParticleSettings,
+    RaoBlackwellParticleEstimator,
+    Region,
+)
 from gcs_loc.mission import Mission
 from gcs_loc.rss import LogDistanceRssModel
 
@@ -38,6 +47,9 @@ __all__ = [
     "cost_spec_of",
     "build_planner",
     "build_estimation",
+    "build_estimator",
+    "region_of",
+    "channel_prior_of",
     "tick_settings_of",
     "build_solver",
     "build_core",
@@ -107,6 +119,53 @@ def build_estimation(mission: Mission, ingest: InterpolatingRssIngest | None = N
                               ConstantVelocityKalmanTracker(), model, unknown)
 
 
+def region_of(mission: Mission) -> Region:
+    """Where the emitter may be: ``estimator.region``, else the geofence, else a square of
+    ``estimator.region_margin_m`` around the drones' starts."""
+    est = mission.estimator
+    if est.region is not None:
+        return Region(est.region)
+    if mission.constraints.geofence is not None:
+        return Region(mission.constraints.geofence)
+    start, _ = start_of(mission)
+    margin = float(est.region_margin_m)
+    return Region.box(start.min(axis=0) - margin, start.max(axis=0) + margin)
+
+
+def channel_prior_of(mission: Mission) -> ChannelPrior:
+    """The particle filter's channel prior: the emitter section's values, with the unknowns
+    the mission names (``emitter.p0_dbm: unknown``, ``estimator.gamma``/``sigma: unknown``,
+    ``estimator.receiver_offset_sd_db``)."""
+    em, est = mission.emitter, mission.estimator
+    return ChannelPrior(
+        p0_dbm=float(em.p0_for_model_dbm),
+        p0_sd_db=float(est.p0_sd_db) if em.unknown_p0 else 0.0,
+        gamma=float(em.gamma), gamma_sd=float(est.gamma_sd) if est.gamma == "unknown" else 0.0,
+        alpha=float(em.alpha), sigma0_db=float(em.sigma0_db),
+        sigma_unknown=est.sigma == "unknown",
+        offset_sd_db=float(est.receiver_offset_sd_db))
+
+
+def build_estimator(mission: Mission, rng: np.random.Generator | None = None) -> Estimator:
+    """The estimator the mission asks for (``estimator.method``).
+
+    Parameters
+    ----------
+    mission : Mission
+    rng : numpy.random.Generator, optional
+        The particle filter's own stream (default seeded by ``estimator.seed``).
+    """
+    est = mission.estimator
+    if est.method == "ml-kalman":
+        return build_estimation(mission)
+    settings = ParticleSettings(n_particles=int(est.particles),
+                                accel_sd_mps2=float(est.accel_sd_mps2),
+                                vmax_mps=float(est.vmax_mps), n_eff_max=est.n_eff_max)
+    return RaoBlackwellParticleEstimator(
+        region_of(mission), channel_prior_of(mission), settings,
+        rng if rng is not None else np.random.default_rng(est.seed), rss_model_of(mission))
+
+
 def tick_settings_of(mission: Mission) -> TickSettings:
     """:class:`gcs_loc.service.tick.TickSettings` of the mission."""
     from gcs_loc.service.tick import TickSettings
@@ -124,7 +183,8 @@ def start_of(mission: Mission) -> tuple[np.ndarray, np.ndarray]:
 
 
 def build_solver(mission: Mission, rng: np.random.Generator | None = None,
-                 stages: tuple[Any, Any] | None = None, warm: bool = False) -> TickSolver:
+                 stages: tuple[Any, Any] | None = None, warm: bool = False,
+                 estimator_rng: np.random.Generator | None = None) -> TickSolver:
     """The numeric tick of the mission (:class:`gcs_loc.service.tick.TickSolver`).
 
     Parameters
@@ -137,14 +197,18 @@ def build_solver(mission: Mission, rng: np.random.Generator | None = None,
         Built here from the mission when not given.
     warm : bool
         Run the predictor and planner once on a made-up tick first.
+    estimator_rng : numpy.random.Generator, optional
+        The estimator's own stream (:func:`build_estimator`).
     """
     from gcs_loc.prediction import build_predictor
     from gcs_loc.service.tick import TickSolver
 
     predictor, planner = stages if stages is not None else (
         build_predictor(mission.predictor), build_planner(mission))
-    solver = TickSolver(build_estimation(mission), predictor, planner, tick_settings_of(mission),
-                        rng if rng is not None else np.random.default_rng(mission.planner.seed))
+    solver = TickSolver(build_estimator(mission, estimator_rng), predictor, planner,
+                        tick_settings_of(mission),
+                        rng if rng is not None else np.random.default_rng(mission.planner.seed),
+                        plan_on_posterior=mission.estimator.plan_on == "posterior")
     if warm:
         solver.warm_up(*start_of(mission))
     return solver
@@ -170,4 +234,5 @@ def build_core(mission: Mission, solver: Solver, pursuit_settings: RunnerSetting
     crlb = build_estimation(mission).crlb_rmse_m
     return TickCore(solver, m, c, SetpointGuard(c, check_positions),
                     PursuitCommander(m, tick_s, c.vmax_mps, c.min_separation_m, pursuit_settings),
-                    crlb, tick_s)
+                    crlb, tick_s, sysids=[v.sysid for v in mission.vehicles],
+                    estimator=mission.estimator.method)

@@ -1,6 +1,6 @@
 """Estimation stage: RSS ingest (time alignment), localisation per tick, target tracking."""
 
-from gcs_loc.estimation.base import Localiser, TickBatch, Tracker, TrackEstimate
+from gcs_loc.estimation.base import Estimator, Localiser, TickBatch, Tracker, TrackEstimate
 from gcs_loc.estimation.ingest import IngestCounters, InterpolatingRssIngest
 from gcs_loc.estimation.localiser import MaximumLikelihoodLocaliser
 from gcs_loc.estimation.pipeline import EstimationPipeline, TickEstimate
@@ -11,6 +11,7 @@ __all__ = [
     "TrackEstimate",
     "Localiser",
     "Tracker",
+    "Estimator",
     "InterpolatingRssIngest",
     "IngestCounters",
     "MaximumLikelihoodLocaliser",

@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from gcs_loc.rss import Fix
 
-__all__ = ["TickBatch", "TrackEstimate", "Localiser", "Tracker"]
+if TYPE_CHECKING:
+    from gcs_loc.estimation.pipeline import TickEstimate
+
+__all__ = ["TickBatch", "TrackEstimate", "Localiser", "Tracker", "Estimator"]
 
 
 @dataclass(frozen=True)
@@ -101,3 +104,15 @@ class Tracker(Protocol):
     def update(self, t_s: float, pos_m: NDArray, cov_m2: NDArray) -> bool: ...
 
     def estimate(self, t_s: float) -> TrackEstimate: ...
+
+
+class Estimator(Protocol):
+    """The estimation stage's seam: a closed tick's batch in, the tick's estimate out.
+
+    :class:`gcs_loc.estimation.EstimationPipeline` (ML fix + Kalman tracker) and
+    :class:`gcs_loc.estimation.particle.RaoBlackwellParticleEstimator` implement it.
+    """
+
+    def estimate(self, batch: TickBatch) -> TickEstimate: ...
+
+    def crlb_rmse_m(self, batch: TickBatch, target_m: NDArray) -> float: ...

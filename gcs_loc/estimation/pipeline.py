@@ -10,6 +10,7 @@ from numpy.typing import ArrayLike
 from gcs_loc.errors import EstimationError
 from gcs_loc.estimation.base import Localiser, TickBatch, Tracker, TrackEstimate
 from gcs_loc.estimation.ingest import InterpolatingRssIngest
+from gcs_loc.estimation.posterior import PosteriorSummary
 from gcs_loc.rss import Fix, LogDistanceRssModel
 
 __all__ = ["EstimationPipeline", "TickEstimate"]
@@ -31,6 +32,9 @@ class TickEstimate:
         The track at the tick's end (None before the first usable fix).
     why : str or None
         Why there is no fix, as a sentence.
+    posterior : PosteriorSummary or None
+        The Bayesian estimator's posterior at the tick's end (None from the ML + Kalman
+        pipeline).
     """
 
     batch: TickBatch
@@ -38,6 +42,7 @@ class TickEstimate:
     fix_used: bool
     track: TrackEstimate | None
     why: str | None = None
+    posterior: PosteriorSummary | None = None
 
 
 class EstimationPipeline:

@@ -183,21 +183,24 @@ def fly_lockstep(
     dict
         Per tick (lists of length T): ``t_s``, ``err_m`` (NaN before the first track),
         ``crlb_rmse_m``, ``mode``, ``est_x_m``, ``est_y_m``, ``true_x_m``, ``true_y_m``,
-        ``est_ms``, ``predict_ms``, ``plan_ms`` (NaN when not planned), ``uav_m`` (T, M, 2);
+        ``est_ms``, ``predict_ms``, ``plan_ms`` (NaN when not planned), ``uav_m`` (T, M, 2),
+        ``nees`` (eᵀ C⁻¹ e of the estimate's error under its covariance; ≤ 5.991 inside the
+        95 % ellipse), ``cep50_m``, ``n_modes``;
         and the service's summary figures (``rmse_m``, ``final_error_m``, ``crlb_rmse_m_mean``,
         ``min_separation_m``, ``max_speed_mps``, ``comm_connected_fraction``,
         ``obstacle_violations``, ``geofence_violations``), ``holds``, ``refused``,
         ``total_time_s`` (estimation + prediction + planning, wall seconds) and
         ``time_per_point_s``.
     """
-    rss_ss, gcs_ss = seeds.spawn(2)
+    rss_ss, gcs_ss, est_ss = seeds.spawn(3)  # the first two as before a third stream existed
     world = LockstepWorld(mission, np.random.default_rng(rss_ss), settings)
     n_ticks = int(ticks) if ticks is not None else mission.ticks
     m = len(mission.vehicles)
     sysids = np.array([v.sysid for v in mission.vehicles], dtype=np.int64)
     tick_s = float(mission.planner.tick_s)
     solver = build_solver(mission, rng=np.random.default_rng(gcs_ss),
-                          stages=(predictor, planner), warm=True)
+                          stages=(predictor, planner), warm=True,
+                          estimator_rng=np.random.default_rng(est_ss))
     core = build_core(mission, solver, settings.runner)
     alive = np.ones(m, dtype=bool)
 
@@ -213,7 +216,7 @@ def fly_lockstep(
 
     rows: dict[str, list] = {k: [] for k in (
         "t_s", "err_m", "crlb_rmse_m", "mode", "est_x_m", "est_y_m", "true_x_m", "true_y_m",
-        "est_ms", "predict_ms", "plan_ms", "uav_m")}
+        "est_ms", "predict_ms", "plan_ms", "uav_m", "nees", "cep50_m", "n_modes")}
     samples_t: list[float] = []
     samples_rss: list[NDArray] = []
     samples_pos: list[NDArray] = []
@@ -332,3 +335,15 @@ def _record(rows: dict[str, list], row: TrackRow, sol: TickSolution) -> None:
     rows["predict_ms"].append(float(sol.predict_ms))
     rows["plan_ms"].append(float(sol.plan_ms))
     rows["uav_m"].append(np.asarray(row.uav_m, dtype=np.float64).copy())
+    u = row.uncertainty
+    e = np.asarray(row.est_m, dtype=np.float64) - np.asarray(row.true_m, dtype=np.float64)
+    nees = math.nan
+    if "cov_xx_m2" in u and np.all(np.isfinite(e)):
+        cov = np.array([[u["cov_xx_m2"], u["cov_xy_m2"]], [u["cov_xy_m2"], u["cov_yy_m2"]]])
+        try:
+            nees = float(e @ np.linalg.solve(cov, e))
+        except np.linalg.LinAlgError:
+            nees = math.inf
+    rows["nees"].append(nees)
+    rows["cep50_m"].append(float(u.get("cep50_m", math.nan)))
+    rows["n_modes"].append(int(u.get("n_modes", 0)))

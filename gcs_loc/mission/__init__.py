@@ -4,6 +4,7 @@ from gcs_loc.mission.loader import load_mission, mission_schema, parse_mission
 from gcs_loc.mission.models import (
     Constraints,
     Emitter,
+    Estimator,
     Mission,
     Obstacle,
     Origin,
@@ -16,6 +17,6 @@ from gcs_loc.mission.models import (
 )
 
 __all__ = [
-    "Mission", "Origin", "Vehicle", "Emitter", "Planner", "Predictor", "Constraints", "Obstacle",
-    "Scenario", "Segment", "SimSettings", "load_mission", "parse_mission", "mission_schema",
+    "Mission", "Origin", "Vehicle", "Emitter", "Planner", "Predictor", "Estimator", "Constraints",
+    "Obstacle",    "Scenario", "Segment", "SimSettings", "load_mission", "parse_mission", "mission_schema",
 ]

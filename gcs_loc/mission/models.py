@@ -24,6 +24,7 @@ __all__ = [
     "Emitter",
     "Planner",
     "Predictor",
+    "Estimator",
     "Obstacle",
     "Constraints",
     "Scenario",
@@ -127,6 +128,39 @@ class Predictor(_Strict):
     window: Annotated[int, Field(ge=3, le=120)] = 6
 
 
+class Estimator(_Strict):
+    """The emitter estimator (``docs/estimation.md``).
+
+    ``particle`` (the default): a Rao-Blackwellised particle filter over position and velocity
+    that learns the channel — p0 when ``emitter.p0_dbm`` is ``unknown``, γ when ``gamma`` is
+    ``unknown`` (prior: ``emitter.gamma`` ± ``gamma_sd``), the noise scale when ``sigma`` is
+    ``unknown`` (around ``emitter.sigma0_db``), and a per-drone receiver offset when
+    ``receiver_offset_sd_db`` > 0. Its prior over position is uniform over ``region`` (a polygon,
+    m), else the geofence, else a square of ``region_margin_m`` around the drones' starts.
+    ``ml-kalman``: the per-tick robust ML fix fused by a constant-velocity Kalman filter (the
+    earlier estimator, a baseline).
+
+    ``plan_on``: ``posterior`` — the planner's target samples are the predictor's predicted
+    displacement applied to draws from the posterior (planning against the whole ring early on);
+    ``track`` — the predictor's samples alone (as with ``ml-kalman``).
+    """
+
+    method: Literal["particle", "ml-kalman"] = "particle"
+    particles: Annotated[int, Field(ge=100, le=1_000_000)] = 20000
+    gamma: Literal["known", "unknown"] = "known"
+    gamma_sd: Annotated[float, Field(gt=0, le=3, allow_inf_nan=False)] = 0.5
+    sigma: Literal["known", "unknown"] = "known"
+    p0_sd_db: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 20.0
+    receiver_offset_sd_db: Annotated[float, Field(ge=0, le=30, allow_inf_nan=False)] = 0.0
+    accel_sd_mps2: Annotated[float, Field(ge=0, le=20, allow_inf_nan=False)] = 0.003
+    vmax_mps: Annotated[float, Field(gt=0, le=300, allow_inf_nan=False)] = 15.0
+    n_eff_max: Annotated[float, Field(ge=1, le=1e6, allow_inf_nan=False)] | None = None
+    region: Annotated[list[tuple[Finite, Finite]], Field(min_length=3, max_length=10000)] | None = None
+    region_margin_m: Annotated[float, Field(gt=0, le=MAX_LOCAL_M, allow_inf_nan=False)] = 5000.0
+    plan_on: Literal["posterior", "track"] = "posterior"
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
+
+
 class Obstacle(_Strict):
     """A circular no-fly zone in the local frame."""
 
@@ -213,6 +247,7 @@ class Mission(_Strict):
     emitter: Emitter = Emitter()
     planner: Planner = Planner()
     predictor: Predictor = Predictor()
+    estimator: Estimator = Estimator()
     constraints: Constraints = Constraints()
     duration_s: Annotated[float, Field(gt=0, le=30 * 86400, allow_inf_nan=False)]
     scenario: Scenario | None = None

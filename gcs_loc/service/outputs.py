@@ -24,6 +24,7 @@ from gcs_loc.mission import Constraints
 
 __all__ = [
     "TRACK_COLUMNS",
+    "UNCERTAINTY_COLUMNS",
     "SUMMARY_KEYS",
     "TrackRow",
     "RunOutputs",
@@ -42,6 +43,13 @@ SUMMARY_KEYS = (
     "obstacle_violations", "geofence_violations", "plan_ms_median", "plan_ms_p95",
     "messages_rx", "messages_bad", "messages_foreign", "origin", "final_estimate", "status",
 )
+# Columns after the ``uav<i>_*`` ones (docs/contracts.md §5.3): the estimate's uncertainty and
+# the channel's estimates, then each drone's receiver offset (``uav<i>_offset_db``).
+UNCERTAINTY_COLUMNS = (
+    "cov_xx_m2", "cov_xy_m2", "cov_yy_m2", "ellipse95_semi_major_m", "ellipse95_semi_minor_m",
+    "ellipse95_orientation_deg", "cep50_m", "n_modes", "p0_dbm", "p0_sd_db", "gamma",
+    "gamma_sd", "sigma0_db",
+)
 
 
 def track_columns(n_vehicles: int) -> list[str]:
@@ -49,6 +57,8 @@ def track_columns(n_vehicles: int) -> list[str]:
     cols = list(TRACK_COLUMNS)
     for i in range(1, n_vehicles + 1):
         cols += [f"uav{i}_x_m", f"uav{i}_y_m"]
+    cols += list(UNCERTAINTY_COLUMNS)
+    cols += [f"uav{i}_offset_db" for i in range(1, n_vehicles + 1)]
     return cols
 
 
@@ -78,6 +88,10 @@ class TrackRow:
         Wall time of the tick's plan, ms (NaN when no plan was made).
     uav_m : ndarray, shape (M, 2)
         Drones' reported positions at the tick's end (NaN when unknown).
+    uncertainty : dict
+        The :data:`UNCERTAINTY_COLUMNS` values that are known (the rest are empty cells).
+    offsets_db : ndarray, shape (M,)
+        Each drone's estimated receiver offset, dB (NaN when not estimated).
     """
 
     t_s: float
@@ -88,6 +102,8 @@ class TrackRow:
     mode: str
     plan_ms: float
     uav_m: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2)))
+    uncertainty: dict[str, float] = field(default_factory=dict)
+    offsets_db: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
 
     @property
     def err_m(self) -> float:
@@ -99,14 +115,22 @@ class TrackRow:
             self.t_s, *self.est_m, *self.est_vel_mps, *self.true_m, self.err_m,
             self.crlb_rmse_m, self.mode, self.plan_ms,
         ]
-        for xy in np.asarray(self.uav_m, dtype=np.float64).reshape(-1, 2):
+        uav = np.asarray(self.uav_m, dtype=np.float64).reshape(-1, 2)
+        for xy in uav:
             vals += [xy[0], xy[1]]
+        vals += [self.uncertainty.get(c, math.nan) for c in UNCERTAINTY_COLUMNS]
+        offs = np.full(uav.shape[0], np.nan)
+        o = np.asarray(self.offsets_db, dtype=np.float64).reshape(-1)
+        offs[:min(o.size, offs.size)] = o[:offs.size]
+        vals += list(offs)
         return [_cell(v) for v in vals]
 
 
 def _cell(v: Any) -> str:
     if isinstance(v, str):
         return v
+    if isinstance(v, int | np.integer) and not isinstance(v, bool):
+        return str(int(v))
     f = float(v)
     if not math.isfinite(f):
         return ""

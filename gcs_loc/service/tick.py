@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gcs_loc.errors import GcsLocError
-from gcs_loc.estimation import EstimationPipeline, TickBatch, TickEstimate
+from gcs_loc.estimation import Estimator, TickBatch, TickEstimate
 from gcs_loc.estimation.base import TrackEstimate
 from gcs_loc.geo import LocalFrame
 from gcs_loc.guidance import PursuitCommander, SetpointGuard
@@ -49,6 +49,8 @@ __all__ = [
     "TickSolver",
     "Decision",
     "TickCore",
+    "uncertainty_of",
+    "final_uncertainty_of",
 ]
 
 
@@ -144,21 +146,30 @@ class TickSolver:
 
     Parameters
     ----------
-    pipeline : EstimationPipeline
+    pipeline : Estimator
+        The estimation stage (particle filter or ML + Kalman pipeline).
     predictor : MotionPredictor
     planner : SwarmPlanner
     settings : TickSettings
     rng : numpy.random.Generator
         The predictor's samples and the planner, one stream as in the service.
+    plan_on_posterior : bool
+        When the estimator can draw from its posterior (``sample_positions``), the planner's
+        target samples are the predictor's samples moved by posterior draws less the window's
+        last fix: ``samples[h, k] + (draw_k − fix_now)`` — the predictor gives the motion, the
+        posterior the uncertainty of where the emitter is now (the paper's §3.3 "frequency
+        instead of probability", taken literally: early on the swarm plans against the ring).
     """
 
-    def __init__(self, pipeline: EstimationPipeline, predictor: MotionPredictor,
-                 planner: SwarmPlanner, settings: TickSettings, rng: np.random.Generator) -> None:
+    def __init__(self, pipeline: Estimator, predictor: MotionPredictor,
+                 planner: SwarmPlanner, settings: TickSettings, rng: np.random.Generator,
+                 plan_on_posterior: bool = False) -> None:
         self.pipeline = pipeline
         self.predictor = predictor
         self.planner = planner
         self.settings = settings
         self.rng = rng
+        self.plan_on_posterior = bool(plan_on_posterior)
         self.window: deque[tuple[NDArray, NDArray]] = deque(maxlen=int(settings.window))
 
     def warm_up(self, start_m: ArrayLike, altitude_m: ArrayLike) -> None:
@@ -212,10 +223,10 @@ class TickSolver:
         elif inp.state is None:
             sol.why = "a drone's position is unknown"
         else:
-            self._plan(inp.state, sol)
+            self._plan(inp.state, sol, inp.batch.t_end_s)
         return sol
 
-    def _plan(self, state: SwarmState, sol: TickSolution) -> None:
+    def _plan(self, state: SwarmState, sol: TickSolution, t_s: float) -> None:
         s = self.settings
         tick_s = float(s.tick_s)
         fixes = np.array([w[0] for w in self.window])
@@ -225,6 +236,10 @@ class TickSolver:
             sol.mode = str(self.predictor.mode_of(fixes, tick_s, cov_m2=cov))
             samples = self.predictor.predict_samples(fixes, tick_s, s.horizon, s.samples,
                                                      self.rng, cov_m2=cov)
+            draw = getattr(self.pipeline, "sample_positions", None)
+            if self.plan_on_posterior and draw is not None:
+                spread = draw(t_s, samples.shape[1], self.rng) - fixes[-1]
+                samples = samples + spread[None, :, :]
             t2 = time.perf_counter()
             sol.predict_ms = (t2 - t1) * 1e3
             sol.result = self.planner.plan(state, samples, self.rng)
@@ -232,6 +247,63 @@ class TickSolver:
         except GcsLocError as exc:
             sol.result = None
             sol.why = f"no plan ({exc})"
+
+
+def _gaussian_cep50_m(cov_m2: NDArray) -> float:
+    """CEP50 of a 2-D Gaussian: 0.5887 (σ1 + σ2), within 3 % for σ2/σ1 ≥ 0.3 (Ignagni 2010)."""
+    vals = np.linalg.eigvalsh(0.5 * (cov_m2 + cov_m2.T))
+    return float(0.5887 * np.sum(np.sqrt(np.maximum(vals, 0.0))))
+
+
+def uncertainty_of(est: TickEstimate) -> tuple[dict[str, float], dict[int, float]]:
+    """The ``track.csv`` uncertainty cells of a tick (:data:`~gcs_loc.service.outputs.
+    UNCERTAINTY_COLUMNS`) and the receiver offsets by sysid.
+
+    From the particle filter's posterior; from the tracker's Gaussian otherwise (CEP50 by the
+    Gaussian approximation, one mode, p0 from the tick's fix).
+    """
+    from gcs_loc.estimation.posterior import ellipse_of
+
+    post = est.posterior
+    if post is not None:
+        cov, ell, ch = post.cov_m2, post.ellipse95, post.channel
+        out = {"cep50_m": post.cep50_m, "n_modes": post.n_modes, "p0_dbm": ch.p0_dbm,
+               "p0_sd_db": ch.p0_sd_db, "gamma": ch.gamma, "gamma_sd": ch.gamma_sd,
+               "sigma0_db": ch.sigma0_db}
+        offsets = dict(ch.offsets_db)
+    elif est.track is not None:
+        cov = est.track.pos_cov_m2
+        ell = ellipse_of(cov)
+        out = {"cep50_m": _gaussian_cep50_m(cov), "n_modes": 1}
+        if est.fix is not None:
+            out["p0_dbm"] = float(est.fix.p0_dbm)
+        offsets = {}
+    else:
+        return {}, {}
+    out.update({"cov_xx_m2": float(cov[0, 0]), "cov_xy_m2": float(cov[0, 1]),
+                "cov_yy_m2": float(cov[1, 1]), "ellipse95_semi_major_m": ell.semi_major_m,
+                "ellipse95_semi_minor_m": ell.semi_minor_m,
+                "ellipse95_orientation_deg": ell.orientation_deg})
+    return out, offsets
+
+
+def final_uncertainty_of(est: TickEstimate | None) -> dict[str, Any]:
+    """``final_estimate``'s ``cov_m2``, ``ellipse95``, ``cep50_m`` and ``modes`` (§5.4)."""
+    if est is None or est.track is None:
+        return {}
+    unc, _ = uncertainty_of(est)
+    cov = est.posterior.cov_m2 if est.posterior is not None else est.track.pos_cov_m2
+    out: dict[str, Any] = {
+        "cov_m2": [[float(cov[0, 0]), float(cov[0, 1])], [float(cov[1, 0]), float(cov[1, 1])]],
+        "ellipse95": {"semi_major_m": unc["ellipse95_semi_major_m"],
+                      "semi_minor_m": unc["ellipse95_semi_minor_m"],
+                      "orientation_deg": unc["ellipse95_orientation_deg"]},
+        "cep50_m": unc["cep50_m"],
+    }
+    if est.posterior is not None:
+        out["modes"] = [{"weight": float(m.weight), "x_m": float(m.mean_m[0]),
+                         "y_m": float(m.mean_m[1])} for m in est.posterior.modes]
+    return out
 
 
 @dataclass(frozen=True)
@@ -274,13 +346,21 @@ class TickCore:
         ``crlb_rmse_m(batch, target_m) -> float``, sqrt(tr CRLB) of a batch's flown geometry
         (:meth:`gcs_loc.estimation.EstimationPipeline.crlb_rmse_m`).
     tick_s : float
+    sysids : sequence of int, optional
+        The drones' system ids in mission order (for the per-drone channel columns).
+    estimator : str
+        The estimator's name, for the summary.
     """
 
     def __init__(self, solver: Solver, m: int, constraints: Constraints, guard: SetpointGuard,
                  pursuit: PursuitCommander, crlb_rmse_m: Callable[[TickBatch, NDArray], float],
-                 tick_s: float) -> None:
+                 tick_s: float, sysids: Sequence[int] | None = None,
+                 estimator: str = "") -> None:
         self.solver = solver
         self.m = int(m)
+        self.sysids = [int(v) for v in sysids] if sysids is not None else list(range(1, m + 1))
+        self.estimator = str(estimator)
+        self.last_est: TickEstimate | None = None
         self.guard = guard
         self.pursuit = pursuit
         self.crlb_rmse_m = crlb_rmse_m
@@ -298,6 +378,7 @@ class TickCore:
         """Take note of a solution that makes no row (a pre-mission tick)."""
         if sol.est.track is not None:
             self.last_track = sol.est.track
+            self.last_est = sol.est
 
     # ------------------------------------------------------------------ rows
     def record(self, sol: TickSolution, true_m: ArrayLike | None, uav_m: ArrayLike) -> TrackRow:
@@ -320,9 +401,11 @@ class TickCore:
         ref = true if np.all(np.isfinite(true)) else pos
         batch = sol.est.batch
         crlb = float(self.crlb_rmse_m(batch, ref)) if np.all(np.isfinite(ref)) else math.nan
+        unc, offs = uncertainty_of(sol.est)
         row = TrackRow(float(batch.t_end_s), np.array(pos, dtype=np.float64),
                        np.array(vel, dtype=np.float64), true, crlb, sol.mode, sol.plan_ms,
-                       np.asarray(uav_m, dtype=np.float64)[:, :2].copy())
+                       np.asarray(uav_m, dtype=np.float64)[:, :2].copy(), unc,
+                       np.array([offs.get(s, np.nan) for s in self.sysids]))
         self.acc.add_tick(row.err_m, crlb, track is not None)
         if sol.result is not None:
             self.acc.add_plan_ms(sol.plan_ms)
@@ -408,10 +491,15 @@ class TickCore:
         error : str, optional
         """
         fin: dict[str, Any] = {"x_m": None, "y_m": None, "lat_deg": None, "lon_deg": None}
+        channel: dict[str, Any] | None = None
         if self.last_track is not None:
             x, y = (float(v) for v in self.last_track.pos_m)
             lat, lon, _ = frame.to_geodetic(x, y, 0.0)
             fin = {"x_m": x, "y_m": y, "lat_deg": float(lat), "lon_deg": float(lon)}
+            fin.update(final_uncertainty_of(self.last_est))
+            post = self.last_est.posterior if self.last_est is not None else None
+            if post is not None:
+                channel = post.channel.as_dict()
         ticks = self.acc.ticks
         out: dict[str, Any] = {
             "mission": mission,
@@ -429,6 +517,8 @@ class TickCore:
                        "alt_m": frame.alt0_m},
             "final_estimate": fin,
             "status": status,
+            "channel": channel,
+            "estimator": self.estimator,
         })
         if error is not None:
             out["error"] = error

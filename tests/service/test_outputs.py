@@ -17,7 +17,13 @@ from gcs_loc.service.metrics import (
     inside_polygon,
     pairwise_min_separation_m,
 )
-from gcs_loc.service.outputs import SUMMARY_KEYS, RunOutputs, TrackRow, track_columns
+from gcs_loc.service.outputs import (
+    SUMMARY_KEYS,
+    UNCERTAINTY_COLUMNS,
+    RunOutputs,
+    TrackRow,
+    track_columns,
+)
 
 CONTRACT_HEAD = [
     "t_s", "est_x_m", "est_y_m", "est_vx_mps", "est_vy_mps", "true_x_m", "true_y_m", "err_m",
@@ -38,8 +44,11 @@ def test_track_csv_has_the_contract_columns_in_order(tmp_path) -> None:
     out.close()
     with open(tmp_path / "run" / "track.csv", newline="") as fh:
         rows = list(csv.reader(fh))
-    assert rows[0] == CONTRACT_HEAD + ["uav1_x_m", "uav1_y_m", "uav2_x_m", "uav2_y_m",
-                                       "uav3_x_m", "uav3_y_m"]
+    head = CONTRACT_HEAD + ["uav1_x_m", "uav1_y_m", "uav2_x_m", "uav2_y_m", "uav3_x_m", "uav3_y_m"]
+    # the contracted columns come first; the uncertainty and channel columns after them (§5.3)
+    assert rows[0][:len(head)] == head
+    assert rows[0][len(head):] == [*UNCERTAINTY_COLUMNS, "uav1_offset_db", "uav2_offset_db",
+                                   "uav3_offset_db"]
     assert rows[0] == track_columns(3)
     first = dict(zip(rows[0], rows[1], strict=True))
     assert float(first["err_m"]) == pytest.approx(5.0)
@@ -48,6 +57,22 @@ def test_track_csv_has_the_contract_columns_in_order(tmp_path) -> None:
     second = dict(zip(rows[0], rows[2], strict=True))
     assert second["est_x_m"] == "" and second["true_x_m"] == "" and second["err_m"] == ""
     assert second["plan_ms"] == ""
+    assert first["cov_xx_m2"] == "" and first["uav1_offset_db"] == ""  # not given: empty
+
+
+def test_uncertainty_cells_are_written(tmp_path) -> None:
+    out = RunOutputs(tmp_path / "run", 2)
+    row = TrackRow(30.0, np.array([1.0, 2.0]), np.zeros(2), np.array([1.0, 2.0]), 4.0, "cv", 1.0,
+                   np.zeros((2, 2)), {"cov_xx_m2": 25.0, "n_modes": 2, "p0_dbm": 29.5},
+                   np.array([1.25, np.nan]))
+    out.write_row(row)
+    out.close()
+    with open(tmp_path / "run" / "track.csv", newline="") as fh:
+        rows = list(csv.reader(fh))
+    cells = dict(zip(rows[0], rows[1], strict=True))
+    assert cells["cov_xx_m2"] == "25.000" and cells["n_modes"] == "2"
+    assert cells["p0_dbm"] == "29.500" and cells["gamma"] == ""
+    assert cells["uav1_offset_db"] == "1.250" and cells["uav2_offset_db"] == ""
 
 
 def test_row_with_wrong_drone_count_is_refused(tmp_path) -> None:

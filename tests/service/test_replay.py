@@ -98,7 +98,8 @@ def test_one_drone_synthetic_aperture_without_mission(tmp_path, capsys) -> None:
     assert np.hypot(*(est - truth_local)) < 150.0
     assert s["final_estimate"]["lat_deg"] == pytest.approx(float(lat_e), abs=2e-3)
     lines = (out / "track.csv").read_text().splitlines()
-    assert lines[0].endswith("uav1_x_m,uav1_y_m")
+    assert ",uav1_x_m,uav1_y_m,cov_xx_m2," in lines[0]
+    assert lines[0].endswith("sigma0_db,uav1_offset_db")
     assert len(lines) - 1 == s["ticks"] >= 3
 
 

@@ -1,0 +1,624 @@
+"""A recursive Bayesian estimator of the emitter: a Rao-Blackwellised particle filter that
+learns the channel.
+
+Model (``docs/estimation.md`` derives it)::
+
+    state     s = (x, y, vx, vy)            constant velocity + white acceleration (σ_a)
+    channel   γ                             a particle coordinate (when unknown)
+              p0, b_j (per drone j)         linear: integrated out analytically per particle
+              σ² scale s²                   inverse-gamma (when the noise scale is unknown)
+    sample    r = p0 + b_j − 10 γ log10 d + e,   e ~ N(0, s² σ0² d^α)
+
+p0 ~ N(μ0, s0²) (s0 = 0: known), b_j ~ N(0, sb²) (sb = 0: no offsets) and s² ~ IG(a0, b0) enter
+linearly (or as a scale), so each particle carries the sufficient statistics ``S, T, Q`` (per
+drone) of its own history and its weight is the ratio of the marginal likelihood (evidence)
+after and before the tick: a Rao-Blackwellised filter (Doucet et al. 2000), exact in the channel
+given the particle's trajectory and γ.
+
+A tick's samples are grouped (consecutive samples of one drone, ``chunk_samples`` at a time; the
+group's mean drone position and time stand for its samples, see
+:func:`group_batch`); a group's outliers (further than ``outlier_mad`` robust sds from its
+median) are dropped before they reach the likelihood, and with ``n_eff_max`` a group counts as at
+most that many independent samples (tempering: correlated shadowing makes 60 samples of one place
+worth far fewer). The update is annealed (adaptive tempering from 0 to 1 keeping ESS ≥
+``ess_fraction`` N, resample + regularise between stages), so a sharp first likelihood does not
+collapse the cloud onto one particle. When even the best particle explains the tick's samples
+badly (mean standardised squared residual above ``lost_chi2``) the filter says it has lost the
+emitter and re-seeds part of the cloud over the region.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from gcs_loc.estimation.base import TickBatch, TrackEstimate
+from gcs_loc.estimation.particle_kernels import accumulate_groups
+from gcs_loc.estimation.pipeline import TickEstimate
+from gcs_loc.estimation.posterior import (
+    ChannelEstimate,
+    PosteriorSummary,
+    cep50_m,
+    ellipse_of,
+    find_modes,
+    weighted_moments,
+)
+from gcs_loc.rss import LogDistanceRssModel
+
+__all__ = ["ChannelPrior", "ParticleSettings", "Region", "TickGroups", "group_batch",
+           "RaoBlackwellParticleEstimator"]
+
+
+@dataclass(frozen=True)
+class ChannelPrior:
+    """What the filter knows of the channel before it hears anything.
+
+    Attributes
+    ----------
+    p0_dbm, p0_sd_db : float
+        Prior mean and sd of p0 (dBm at 1 m); ``p0_sd_db = 0``: p0 is known.
+    gamma, gamma_sd : float
+        Prior mean and sd of the path-loss exponent; ``gamma_sd = 0``: γ is known.
+    gamma_min, gamma_max : float
+        Range the particles' γ is kept in.
+    alpha, sigma0_db : float
+        The noise model σ² = σ0² d^α (σ0 is the prior guess when ``sigma_unknown``).
+    sigma_unknown : bool
+        Estimate a scale s² of the noise variance (inverse-gamma prior with ``sigma_prior_dof``
+        degrees of freedom and mean 1): the marginal likelihood is then a Student-t.
+    sigma_prior_dof : float
+    offset_sd_db : float
+        Prior sd of each drone's receiver offset (dB); 0: receivers are calibrated.
+    """
+
+    p0_dbm: float = 30.0
+    p0_sd_db: float = 0.0
+    gamma: float = 2.5
+    gamma_sd: float = 0.0
+    gamma_min: float = 1.5
+    gamma_max: float = 6.0
+    alpha: float = 1.0
+    sigma0_db: float = 0.13
+    sigma_unknown: bool = False
+    sigma_prior_dof: float = 4.0
+    offset_sd_db: float = 0.0
+
+    @classmethod
+    def of_model(cls, model: LogDistanceRssModel, *, p0_unknown: bool = False,
+                 p0_sd_db: float = 20.0, **kw: float | bool) -> ChannelPrior:
+        """The prior of a known model (p0 given a wide prior when ``p0_unknown``)."""
+        return cls(p0_dbm=model.p0_dbm, p0_sd_db=p0_sd_db if p0_unknown else 0.0,
+                   gamma=model.gamma, alpha=model.alpha, sigma0_db=model.sigma0_db,
+                   **kw)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class ParticleSettings:
+    """Tuning of :class:`RaoBlackwellParticleEstimator`.
+
+    Attributes
+    ----------
+    n_particles : int
+        N.
+    chunk_samples : int
+        Consecutive samples of one drone evaluated at their mean position (a group).
+    accel_sd_mps2 : float
+        σ_a of the white-acceleration motion model, m/s².
+    speed_prior_sd_mps : float
+        Prior sd of each velocity component, m/s.
+    vmax_mps : float
+        Speed cap of the emitter, m/s.
+    ess_fraction : float
+        Resample after a tick's update when the effective sample size is below this fraction of N.
+    anneal_ess_fraction : float
+        Each annealing stage takes as much of the tick's likelihood as keeps the effective sample
+        size at least this fraction of N.
+    outlier_mad : float
+        A sample further than this many robust sds (1.4826·MAD, at least 1 dB) from its group's
+        median is dropped; 0 keeps every sample.
+    n_eff_max : float or None
+        A group counts as at most this many independent samples (None: as many as it has).
+    inject_fraction : float
+        Fraction of particles re-drawn over the region before each update (keeps the filter able
+        to find an emitter its cloud has left).
+    lost_chi2 : float
+        The emitter is lost when the best particle's mean standardised squared residual of a
+        tick exceeds this.
+    lost_reseed_fraction : float
+        Fraction of the cloud re-drawn over the region when lost.
+    jitter_max_m : float
+        Cap of the regularisation kernel's position sd, m.
+    mode_cell_m : float
+        Histogram cell of :func:`gcs_loc.estimation.posterior.find_modes`, m.
+    max_stages : int
+        Annealing stages per tick at most.
+    """
+
+    n_particles: int = 20000
+    chunk_samples: int = 10
+    accel_sd_mps2: float = 0.003
+    speed_prior_sd_mps: float = 2.0
+    vmax_mps: float = 15.0
+    ess_fraction: float = 0.5
+    anneal_ess_fraction: float = 0.25
+    outlier_mad: float = 5.0
+    n_eff_max: float | None = None
+    inject_fraction: float = 0.01
+    lost_chi2: float = 9.0
+    lost_reseed_fraction: float = 0.5
+    jitter_max_m: float = 25.0
+    mode_cell_m: float = 50.0
+    max_stages: int = 12
+
+
+class Region:
+    """Where the emitter may be: a polygon in the local frame (m), sampled uniformly.
+
+    Parameters
+    ----------
+    polygon_m : array_like, shape (V, 2)
+        Vertices (not repeated at the end), m.
+    """
+
+    def __init__(self, polygon_m: ArrayLike) -> None:
+        poly = np.asarray(polygon_m, dtype=np.float64)
+        if poly.ndim != 2 or poly.shape[0] < 3 or poly.shape[1] != 2:
+            raise ValueError(f"a region needs at least 3 vertices (V, 2), got shape {poly.shape}")
+        self.polygon_m = poly
+        self.lo_m = poly.min(axis=0)
+        self.hi_m = poly.max(axis=0)
+
+    @classmethod
+    def box(cls, lo_m: ArrayLike, hi_m: ArrayLike) -> Region:
+        (x0, y0), (x1, y1) = np.asarray(lo_m, float), np.asarray(hi_m, float)
+        return cls([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+
+    def contains(self, xy_m: ArrayLike) -> NDArray[np.bool_]:
+        """Even-odd test of points (..., 2)."""
+        p = np.asarray(xy_m, dtype=np.float64)
+        x, y = p[..., 0], p[..., 1]
+        inside = np.zeros(x.shape, dtype=bool)
+        poly = self.polygon_m
+        xj, yj = poly[-1]
+        for xi, yi in poly:
+            crosses = (yi > y) != (yj > y)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                xc = (xj - xi) * (y - yi) / (yj - yi) + xi
+            inside ^= crosses & (x < xc)
+            xj, yj = xi, yi
+        return inside
+
+    def sample(self, n: int, rng: np.random.Generator) -> NDArray[np.float64]:
+        """``n`` points (n, 2) uniform over the polygon (rejection from its bounding box)."""
+        out = np.empty((0, 2))
+        while out.shape[0] < n:
+            cand = rng.uniform(self.lo_m, self.hi_m, size=(max(2 * (n - out.shape[0]), 64), 2))
+            out = np.concatenate([out, cand[self.contains(cand)]])
+        return out[:n]
+
+
+@dataclass(frozen=True)
+class TickGroups:
+    """A tick's samples grouped for the likelihood (G groups; see :func:`group_batch`).
+
+    Attributes
+    ----------
+    sysid : ndarray of int, shape (G,)
+    ux_m, uy_m, h2_m2, t_s : ndarray, shape (G,)
+        Mean drone east/north (m), mean squared altitude (m²), mean time (s) of each group.
+    n, s1_dbm, s2_dbm2 : ndarray, shape (G,)
+        Samples kept, their sum and sum of squares.
+    dropped : int
+        Samples dropped as outliers.
+    """
+
+    sysid: NDArray[np.int64]
+    ux_m: NDArray[np.float64]
+    uy_m: NDArray[np.float64]
+    h2_m2: NDArray[np.float64]
+    t_s: NDArray[np.float64]
+    n: NDArray[np.float64]
+    s1_dbm: NDArray[np.float64]
+    s2_dbm2: NDArray[np.float64]
+    dropped: int
+
+    @property
+    def size(self) -> int:
+        return int(self.n.shape[0])
+
+
+def group_batch(batch: TickBatch, chunk_samples: int, outlier_mad: float) -> TickGroups:
+    """Group a tick's samples: each drone's samples in time order, ``chunk_samples`` at a time.
+
+    Within a group the drone hardly moves, so the samples share one mean; a sample further than
+    ``outlier_mad`` robust sds (1.4826·MAD, floored at 1 dB) from the group's median is an
+    outlier whatever the emitter's position, and is dropped (``outlier_mad = 0``: none).
+    Non-finite samples are dropped too.
+    """
+    k = max(1, int(chunk_samples))
+    rows: list[tuple[float, ...]] = []
+    sysids: list[int] = []
+    dropped = 0
+    for sid in np.unique(batch.sysid):
+        sel = np.flatnonzero(batch.sysid == sid)
+        sel = sel[np.argsort(batch.t_s[sel], kind="stable")]
+        for a in range(0, sel.size, k):
+            idx = sel[a:a + k]
+            r = batch.rss_dbm[idx]
+            u = batch.uav_m[idx]
+            keep = np.isfinite(r) & np.all(np.isfinite(u), axis=1)
+            if outlier_mad > 0 and keep.sum() >= 3:
+                med = np.median(r[keep])
+                mad = 1.4826 * np.median(np.abs(r[keep] - med))
+                keep &= np.abs(r - med) <= outlier_mad * max(mad, 1.0)
+            dropped += int(idx.size - keep.sum())
+            if not keep.any():
+                continue
+            r, u, t = r[keep], u[keep], batch.t_s[idx][keep]
+            h2 = float(np.mean(u[:, 2] ** 2)) if u.shape[1] > 2 else 0.0
+            rows.append((float(u[:, 0].mean()), float(u[:, 1].mean()), h2, float(t.mean()),
+                         float(r.size), float(r.sum()), float(np.sum(r * r))))
+            sysids.append(int(sid))
+    arr = np.array(rows, dtype=np.float64).reshape(-1, 7)
+    return TickGroups(np.array(sysids, dtype=np.int64), *(np.ascontiguousarray(arr[:, c])
+                                                          for c in range(7)), dropped)
+
+
+class RaoBlackwellParticleEstimator:
+    """The emitter's posterior as weighted particles, updated by every RSS sample.
+
+    Implements the estimator seam (``estimate(batch) -> TickEstimate``, ``crlb_rmse_m``) of
+    :class:`gcs_loc.estimation.EstimationPipeline`, so the tick core runs either.
+
+    Parameters
+    ----------
+    region : Region
+        Where the emitter may be (the prior of its position is uniform over it).
+    channel : ChannelPrior
+    settings : ParticleSettings
+    rng : numpy.random.Generator
+        The filter's own stream (initial cloud, motion noise, resampling).
+    model : LogDistanceRssModel, optional
+        For the CRLB of the flown geometry (default: the prior's means).
+    """
+
+    def __init__(self, region: Region, channel: ChannelPrior, settings: ParticleSettings,
+                 rng: np.random.Generator, model: LogDistanceRssModel | None = None) -> None:
+        self.region = region
+        self.channel = channel
+        self.settings = settings
+        self.rng = rng
+        self.model = model if model is not None else LogDistanceRssModel(
+            channel.p0_dbm, channel.gamma, channel.alpha, channel.sigma0_db)
+        self.unknown_p0 = channel.p0_sd_db > 0
+        self.t_s: float | None = None
+        self.state = np.zeros((0, 4))
+        self.gamma = np.zeros(0)
+        self.logw = np.zeros(0)
+        self._cols: dict[int, int] = {}
+        self.S = self.T = self.Q = np.zeros((0, 0))
+        self.L = np.zeros(0)
+        self.n_eff_total = 0.0
+        self.steps = 0
+        self.recoveries = 0
+        self.resamples = 0
+        self.stages = 0
+        self.dropped = 0
+        self.last: PosteriorSummary | None = None
+
+    # ------------------------------------------------------------------ seam
+    @property
+    def initialised(self) -> bool:
+        return self.t_s is not None
+
+    def estimate(self, batch: TickBatch) -> TickEstimate:
+        """Propagate to the batch's mean epoch, update with its samples, report at its end."""
+        self.steps += 1
+        groups = group_batch(batch, self.settings.chunk_samples, self.settings.outlier_mad)
+        self.dropped += groups.dropped
+        why = None
+        if groups.size == 0 and not self.initialised:
+            return TickEstimate(batch, None, False, None, "no RSS samples yet")
+        t_ref = batch.t_mean_s if groups.size else batch.t_end_s
+        if not self.initialised:
+            self._init_cloud(t_ref)
+        else:
+            self._propagate(t_ref)
+        used = False
+        if groups.size:
+            self._ensure_columns(groups.sysid)
+            self._inject(self.settings.inject_fraction)
+            lost = self._update(groups)
+            if lost:
+                self.recoveries += 1
+                why = "the samples contradict the whole cloud: part of it was re-seeded"
+                self._inject(self.settings.lost_reseed_fraction)
+                self.logw[:] = 0.0
+                self._update(groups)
+            used = True
+        else:
+            why = "no RSS samples in this tick"
+        summary = self.summary(batch.t_end_s)
+        self.last = summary
+        track = self._track_at(batch.t_end_s)
+        return TickEstimate(batch, None, used, track, why, posterior=summary)
+
+    def crlb_rmse_m(self, batch: TickBatch, target_m: ArrayLike) -> float:
+        """sqrt(trace CRLB) of the batch's flown geometry at ``target_m`` (m; inf if degenerate,
+        NaN for an empty batch), with the prior's channel."""
+        if batch.n == 0:
+            return float("nan")
+        tr = float(self.model.a_criterion(batch.uav_m, np.asarray(target_m, float),
+                                          unknown_p0=self.unknown_p0))
+        return float(np.sqrt(tr)) if np.isfinite(tr) else float("inf")
+
+    # ------------------------------------------------------------------ cloud
+    def _init_cloud(self, t_s: float) -> None:
+        s = self.settings
+        n = int(s.n_particles)
+        self.state = np.empty((n, 4))
+        self.state[:, :2] = self.region.sample(n, self.rng)
+        self.state[:, 2:] = self._cap(self.rng.normal(0.0, s.speed_prior_sd_mps, (n, 2)))
+        self.gamma = self._draw_gamma(n)
+        self.logw = np.zeros(n)
+        self.S = np.zeros((0, n))  # (C, N): drone column-major, particles contiguous
+        self.T = np.zeros((0, n))
+        self.Q = np.zeros((0, n))
+        self.L = np.zeros(n)
+        self.t_s = float(t_s)
+
+    def _draw_gamma(self, n: int) -> NDArray[np.float64]:
+        c = self.channel
+        if c.gamma_sd <= 0:
+            return np.full(n, float(c.gamma))
+        return np.clip(self.rng.normal(c.gamma, c.gamma_sd, n), c.gamma_min, c.gamma_max)
+
+    def _cap(self, vel: NDArray) -> NDArray:
+        speed = np.hypot(vel[:, 0], vel[:, 1])
+        f = np.minimum(1.0, self.settings.vmax_mps / np.maximum(speed, 1e-12))
+        return vel * f[:, None]
+
+    def _propagate(self, t_s: float) -> None:
+        dt = float(t_s) - float(self.t_s)  # type: ignore[arg-type]
+        if dt > 0:
+            n = self.state.shape[0]
+            a = self.rng.normal(0.0, self.settings.accel_sd_mps2, (n, 2))
+            self.state[:, :2] += self.state[:, 2:] * dt + 0.5 * a * dt * dt
+            self.state[:, 2:] = self._cap(self.state[:, 2:] + a * dt)
+        self.t_s = float(t_s)
+
+    def _ensure_columns(self, sysids: NDArray[np.int64]) -> None:
+        for sid in np.unique(sysids):
+            if int(sid) not in self._cols:
+                self._cols[int(sid)] = len(self._cols)
+                z = np.zeros((1, self.S.shape[1]))
+                self.S, self.T, self.Q = (np.vstack([a, z]) for a in (self.S, self.T, self.Q))
+
+    def _inject(self, fraction: float) -> None:
+        """Re-draw ``fraction`` of the particles over the region (their channel statistics are
+        those of the particle they replace; their weight the cloud's mean weight)."""
+        n = self.state.shape[0]
+        k = int(round(fraction * n))
+        if k <= 0:
+            return
+        idx = self.rng.choice(n, size=k, replace=False)
+        self.state[idx, :2] = self.region.sample(k, self.rng)
+        self.state[idx, 2:] = self._cap(self.rng.normal(0.0, self.settings.speed_prior_sd_mps,
+                                                        (k, 2)))
+        self.gamma[idx] = self._draw_gamma(k)
+        lw = self.logw - self.logw.max()
+        self.logw[idx] = self.logw.max() + np.log(np.mean(np.exp(lw)))
+
+    # ------------------------------------------------------------------ likelihood
+    def _stats_after(self, groups: TickGroups, tau: NDArray) -> tuple[NDArray, ...]:
+        S, T, Q, L = self.S.copy(), self.T.copy(), self.Q.copy(), self.L.copy()
+        col = np.array([self._cols[int(s)] for s in groups.sysid], dtype=np.int64)
+        accumulate_groups(np.ascontiguousarray(self.state.T), np.ascontiguousarray(self.gamma),
+                          float(self.t_s), groups.ux_m, groups.uy_m, groups.h2_m2, groups.t_s,
+                          groups.n, groups.s1_dbm, groups.s2_dbm2, tau, col,
+                          float(self.channel.sigma0_db) ** 2, float(self.channel.alpha),
+                          S, T, Q, L)
+        return S, T, Q, L
+
+    def _log_evidence(self, S: NDArray, T: NDArray, Q: NDArray, L: NDArray,
+                      n_eff: float) -> tuple[NDArray, NDArray]:
+        """Log marginal likelihood of each particle's history (up to a constant shared by all
+        particles) and the residual quadratic form R (N,)."""
+        c = self.channel
+        if c.offset_sd_db > 0:
+            lam = 1.0 / c.offset_sd_db ** 2
+            f = lam / (S + lam)
+            A = np.sum(S * f, axis=0)
+            B = np.sum(T * f, axis=0)
+            C = np.sum(Q - T * T / (S + lam), axis=0)
+            logdet = np.sum(np.log1p(S / lam), axis=0)
+        else:
+            A, B, C = S.sum(axis=0), T.sum(axis=0), Q.sum(axis=0)
+            logdet = np.zeros(S.shape[1])
+        mu0 = float(c.p0_dbm)
+        if c.p0_sd_db > 0:
+            lam0 = 1.0 / c.p0_sd_db ** 2
+            R = C + lam0 * mu0 * mu0 - (B + lam0 * mu0) ** 2 / (A + lam0)
+            logdet = logdet + np.log1p(A / lam0)
+        else:
+            R = C - 2.0 * mu0 * B + mu0 * mu0 * A
+        R = np.maximum(R, 0.0)
+        if c.sigma_unknown:
+            a0 = 0.5 * c.sigma_prior_dof
+            b0 = a0  # E[1/s²] = 1: the guess σ0 is the prior's scale
+            return -0.5 * logdet - (a0 + 0.5 * n_eff) * np.log(b0 + 0.5 * R) + L, R
+        return -0.5 * R - 0.5 * logdet + L, R
+
+    def _tau(self, groups: TickGroups) -> NDArray:
+        m = self.settings.n_eff_max
+        if m is None:
+            return np.ones(groups.size)
+        return np.minimum(1.0, float(m) / groups.n)
+
+    def _increment(self, groups: TickGroups, tau: NDArray, n_batch: float
+                   ) -> tuple[NDArray, NDArray, tuple[NDArray, ...]]:
+        before, r0 = self._log_evidence(self.S, self.T, self.Q, self.L, self.n_eff_total)
+        after_stats = self._stats_after(groups, tau)
+        after, r1 = self._log_evidence(*after_stats, self.n_eff_total + n_batch)
+        return after - before, r1 - r0, after_stats
+
+    def _update(self, groups: TickGroups) -> bool:
+        """Annealed update with the tick's groups; True when the tick says the cloud is lost.
+
+        The likelihood increment is taken in tempered steps β₁ < β₂ < … = 1, each as large as
+        keeps ESS ≥ ``ess_fraction`` N; between steps the cloud is resampled and regularised and
+        the increment is re-evaluated at the moved particles.
+        """
+        s = self.settings
+        tau = self._tau(groups)
+        n_batch = float(np.sum(tau * groups.n))
+        n = self.state.shape[0]
+        inc, dR, stats = self._increment(groups, tau, n_batch)
+        beta = 0.0
+        for stage in range(int(s.max_stages)):
+            self.stages += 1
+            left = 1.0 - beta
+            step = left if stage == int(s.max_stages) - 1 else self._next_step(inc, left)
+            self.logw += step * inc
+            beta += step
+            if beta >= 1.0 - 1e-12:
+                break
+            self._resample_move()
+            inc, dR, stats = self._increment(groups, tau, n_batch)
+        self.S, self.T, self.Q, self.L = stats
+        self.n_eff_total += n_batch
+        scale = self._noise_scale()
+        best = float(np.min(dR / max(n_batch, 1.0) / scale))
+        if self.ess() < s.ess_fraction * n:
+            self._resample_move()
+        return bool(np.isfinite(best) and best > s.lost_chi2)
+
+    def _noise_scale(self) -> NDArray | float:
+        """Each particle's posterior mean of the noise-variance scale s² (1 when known)."""
+        if not self.channel.sigma_unknown:
+            return 1.0
+        a0 = 0.5 * self.channel.sigma_prior_dof
+        _, R = self._log_evidence(self.S, self.T, self.Q, self.L, self.n_eff_total)
+        return (a0 + 0.5 * R) / (a0 + 0.5 * self.n_eff_total - 1.0 + 1e-9)
+
+    def _next_step(self, inc: NDArray, left: float) -> float:
+        """The largest tempering step ≤ ``left`` keeping ESS ≥ anneal_ess_fraction N
+        (bisection to 2⁻¹⁴ of ``left``)."""
+        target = self.settings.anneal_ess_fraction * inc.shape[0]
+        if self._ess_of(self.logw + left * inc) >= target:
+            return left
+        lo, hi = 0.0, left
+        for _ in range(14):
+            mid = 0.5 * (lo + hi)
+            if self._ess_of(self.logw + mid * inc) >= target:
+                lo = mid
+            else:
+                hi = mid
+        return max(lo, 1e-6 * left)
+
+    @staticmethod
+    def _ess_of(logw: NDArray) -> float:
+        w = np.exp(logw - logw.max())
+        return float(w.sum() ** 2 / np.sum(w * w))
+
+    def ess(self) -> float:
+        """Effective sample size of the current weights."""
+        return self._ess_of(self.logw)
+
+    def weights(self) -> NDArray[np.float64]:
+        """Normalised weights (N,)."""
+        w = np.exp(self.logw - self.logw.max())
+        return w / w.sum()
+
+    def _resample_move(self) -> None:
+        """Systematic resampling, then a Gaussian regularisation kernel on position, velocity
+        and γ (bandwidth: Silverman's factor of the cloud's spread, position sd capped at
+        ``jitter_max_m``)."""
+        s = self.settings
+        n = self.state.shape[0]
+        w = self.weights()
+        u = (self.rng.random() + np.arange(n)) / n
+        idx = np.minimum(np.searchsorted(np.cumsum(w), u), n - 1)
+        self.resamples += 1
+        sd = np.sqrt(np.maximum(np.einsum("i,ij->j", w, self.state ** 2)
+                                - (w @ self.state) ** 2, 0.0))
+        h = (4.0 / (n * 6.0)) ** (1.0 / 8.0)
+        pos_sd = np.clip(h * sd[:2], 0.5, s.jitter_max_m)
+        vel_sd = np.clip(h * sd[2:], 0.01, 0.5)
+        self.state = self.state[idx]
+        self.state[:, :2] += self.rng.normal(0.0, 1.0, (n, 2)) * pos_sd
+        self.state[:, 2:] = self._cap(self.state[:, 2:] + self.rng.normal(0.0, 1.0, (n, 2))
+                                      * vel_sd)
+        self.gamma = self.gamma[idx]
+        if self.channel.gamma_sd > 0:
+            g_sd = float(np.sqrt(max(w @ self.gamma ** 2 - (w @ self.gamma) ** 2, 0.0)))
+            self.gamma = np.clip(self.gamma + self.rng.normal(0.0, max(h * g_sd, 0.005), n),
+                                 self.channel.gamma_min, self.channel.gamma_max)
+        self.S, self.T, self.Q = (a[:, idx] for a in (self.S, self.T, self.Q))
+        self.L = self.L[idx]
+        self.logw = np.zeros(n)
+
+    # ------------------------------------------------------------------ reports
+    def particles_at(self, t_s: float) -> NDArray[np.float64]:
+        """Particle positions (N, 2) moved by their velocities to ``t_s``."""
+        dt = float(t_s) - float(self.t_s)  # type: ignore[arg-type]
+        return self.state[:, :2] + self.state[:, 2:] * dt
+
+    def _track_at(self, t_s: float) -> TrackEstimate:
+        w = self.weights()
+        st = self.state.copy()
+        st[:, :2] = self.particles_at(t_s)
+        mean, cov = weighted_moments(st, w)
+        return TrackEstimate(float(t_s), mean[:2].copy(), mean[2:].copy(), cov)
+
+    def sample_positions(self, t_s: float, k: int, rng: np.random.Generator) -> NDArray:
+        """``k`` positions (k, 2) drawn from the posterior at ``t_s``."""
+        idx = rng.choice(self.state.shape[0], size=int(k), p=self.weights())
+        return self.particles_at(t_s)[idx]
+
+    def channel_estimate(self) -> ChannelEstimate:
+        c = self.channel
+        w = self.weights()
+        S, T = self.S, self.T
+        lam = 1.0 / c.offset_sd_db ** 2 if c.offset_sd_db > 0 else np.inf
+        f = lam / (S + lam) if np.isfinite(lam) else np.ones_like(S)
+        A, B = np.sum(S * f, axis=0), np.sum(T * f, axis=0)
+        if c.sigma_unknown:
+            a0 = 0.5 * c.sigma_prior_dof
+            _, R = self._log_evidence(self.S, self.T, self.Q, self.L, self.n_eff_total)
+            s2 = (a0 + 0.5 * R) / (a0 + 0.5 * self.n_eff_total - 1.0 + 1e-9)
+        else:
+            s2 = np.ones(S.shape[1])
+        if c.p0_sd_db > 0:
+            lam0 = 1.0 / c.p0_sd_db ** 2
+            p0_i = (B + lam0 * c.p0_dbm) / (A + lam0)
+            p0_var_i = s2 / (A + lam0)
+        else:
+            p0_i = np.full(S.shape[1], float(c.p0_dbm))
+            p0_var_i = np.zeros(S.shape[1])
+        p0 = float(w @ p0_i)
+        p0_sd = float(np.sqrt(max(w @ (p0_var_i + p0_i ** 2) - p0 ** 2, 0.0)))
+        g = float(w @ self.gamma)
+        g_sd = float(np.sqrt(max(w @ self.gamma ** 2 - g * g, 0.0)))
+        offs: dict[int, float] = {}
+        offs_sd: dict[int, float] = {}
+        if c.offset_sd_db > 0:
+            for sid, j in self._cols.items():
+                b_i = (T[j] - p0_i * S[j]) / (S[j] + lam)
+                var_i = s2 / (S[j] + lam) + (S[j] / (S[j] + lam)) ** 2 * p0_var_i
+                b = float(w @ b_i)
+                offs[sid] = b
+                offs_sd[sid] = float(np.sqrt(max(w @ (var_i + b_i ** 2) - b * b, 0.0)))
+        sigma0 = float(c.sigma0_db * np.sqrt(w @ s2))
+        return ChannelEstimate(p0, p0_sd, g, g_sd, sigma0, offs, offs_sd)
+
+    def summary(self, t_s: float) -> PosteriorSummary:
+        """The posterior at ``t_s``: mean, covariance, 95 % ellipse, CEP50, modes, channel."""
+        w = self.weights()
+        xy = self.particles_at(t_s)
+        mean, cov = weighted_moments(xy, w)
+        return PosteriorSummary(float(t_s), mean, cov, ellipse_of(cov), cep50_m(xy, w, mean),
+                                find_modes(xy, w, self.settings.mode_cell_m),
+                                self.channel_estimate(), self.ess())

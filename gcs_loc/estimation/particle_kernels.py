@@ -1,0 +1,92 @@
+"""Numba kernel of the particle filter's measurement update (:mod:`gcs_loc.estimation.particle`).
+
+One call adds a tick's grouped RSS statistics to every particle's sufficient statistics of the
+channel's linear unknowns (p0 and the per-drone receiver offsets). Shapes: N particles, G groups
+(consecutive samples of one drone, see :func:`gcs_loc.estimation.particle.group_batch`), C drone
+columns. Units: metres, seconds, dB.
+
+For particle i and group g (drone column ``col[g]``), with the particle's position moved to the
+group's mean time, ``p = (x_i + vx_i·(t_g − t_ref), y_i + vy_i·(t_g − t_ref))``::
+
+    d   = max(1, sqrt(|p − u_g|² + h_g²))          slant range, m
+    g   = 10 γ_i log10 d                            path loss, dB
+    var = σ0² d^α                                   noise variance, dB²
+    w   = τ_g / var                                 tempered precision of one sample
+
+and the group's ``n_g`` samples r (sum ``s1_g``, sum of squares ``s2_g``) add, with r + g the
+residual that must equal p0 + b_col + noise::
+
+    S[i, col] += n_g w
+    T[i, col] += w (s1_g + n_g g)
+    Q[i, col] += w (s2_g + 2 g s1_g + n_g g²)
+    L[i]      += −½ τ_g n_g ln(2π var)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+__all__ = ["accumulate_groups"]
+
+_LOG10E = 1.0 / math.log(10.0)
+_LN2PI = math.log(2.0 * math.pi)
+
+
+@nb.njit(cache=True, nogil=True, fastmath={"nsz", "arcp", "contract", "afn", "reassoc"})
+def accumulate_groups(state: np.ndarray, gamma: np.ndarray, t_ref: float,
+                      ux: np.ndarray, uy: np.ndarray, h2: np.ndarray, tg: np.ndarray,
+                      n: np.ndarray, s1: np.ndarray, s2: np.ndarray, tau: np.ndarray,
+                      col: np.ndarray, sigma0_sq: float, alpha: float,
+                      S: np.ndarray, T: np.ndarray, Q: np.ndarray, L: np.ndarray) -> None:
+    """Add the groups' statistics to ``S``, ``T``, ``Q`` (C, N) and ``L`` (N,) in place.
+
+    Parameters
+    ----------
+    state : ndarray, shape (4, N)
+        x, y (m), vx, vy (m/s) of each particle at ``t_ref`` (component-major: the inner loop
+        runs over contiguous particles).
+    gamma : ndarray, shape (N,)
+        Each particle's path-loss exponent.
+    t_ref : float
+        The particles' epoch, s.
+    ux, uy, h2, tg : ndarray, shape (G,)
+        Each group's mean drone position east/north (m), squared altitude (m²), mean time (s).
+    n, s1, s2, tau : ndarray, shape (G,)
+        Samples in the group, their sum (dBm) and sum of squares (dBm²), the group's tempering
+        exponent (1: every sample counts fully).
+    col : ndarray of int64, shape (G,)
+        The group's drone column.
+    sigma0_sq, alpha : float
+        σ0² (dB²) and α of the noise model.
+    """
+    n_p = state.shape[1]
+    ln_s0 = math.log(sigma0_sq)
+    for g in range(ux.shape[0]):
+        c = col[g]
+        dt = tg[g] - t_ref
+        ng = n[g]
+        a1 = s1[g]
+        a2 = s2[g]
+        tau_g = tau[g]
+        l_coef = -0.5 * tau_g * ng
+        for i in range(n_p):
+            dx = state[0, i] + state[2, i] * dt - ux[g]
+            dy = state[1, i] + state[3, i] * dt - uy[g]
+            d2 = dx * dx + dy * dy + h2[g]
+            if d2 < 1.0:
+                d2 = 1.0
+            lnd = 0.5 * math.log(d2)
+            pl = 10.0 * _LOG10E * gamma[i] * lnd
+            if alpha == 1.0:
+                w = tau_g / (sigma0_sq * math.sqrt(d2))
+            elif alpha == 0.0:
+                w = tau_g / sigma0_sq
+            else:
+                w = tau_g * math.exp(-alpha * lnd) / sigma0_sq
+            S[c, i] += ng * w
+            T[c, i] += w * (a1 + ng * pl)
+            Q[c, i] += w * (a2 + 2.0 * pl * a1 + ng * pl * pl)
+            L[i] += l_coef * (_LN2PI + ln_s0 + alpha * lnd)
