@@ -15,9 +15,9 @@ drone) of its own history and its weight is the ratio of the marginal likelihood
 after and before the tick: a Rao-Blackwellised filter (Doucet et al. 2000), exact in the channel
 given the particle's trajectory and γ.
 
-A tick's samples are grouped (consecutive samples of one drone, ``chunk_samples`` at a time; the
-group's mean drone position and time stand for its samples, see
-:func:`group_batch`); a group's outliers (further than ``outlier_mad`` robust sds from its
+A tick's samples are grouped (consecutive samples of one drone over a stretch of its path short
+against its range to the emitter; the group's mean drone position and time stand for its
+samples, see :func:`group_batch`); a group's outliers (further than ``outlier_mad`` robust sds from its
 median) are dropped before they reach the likelihood, and with ``n_eff_max`` a group counts as at
 most that many independent samples (tempering: correlated shadowing makes 60 samples of one place
 worth far fewer). The update is annealed (adaptive tempering from 0 to 1 keeping ESS ≥
@@ -29,6 +29,8 @@ emitter and re-seeds part of the cloud over the region.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -103,7 +105,11 @@ class ParticleSettings:
     n_particles : int
         N.
     chunk_samples : int
-        Consecutive samples of one drone evaluated at their mean position (a group).
+        At most this many consecutive samples of one drone are evaluated at their mean position
+        (a group).
+    span_fraction, span_min_m : float
+        A group spans at most ``max(span_min_m, span_fraction · d_near)`` of the drone's path,
+        with ``d_near`` the slant range to the nearest 0.5 % of the particles.
     accel_sd_mps2 : float
         σ_a of the white-acceleration motion model, m/s².
     speed_prior_sd_mps : float
@@ -137,7 +143,9 @@ class ParticleSettings:
     """
 
     n_particles: int = 20000
-    chunk_samples: int = 10
+    chunk_samples: int = 60
+    span_fraction: float = 0.2
+    span_min_m: float = 10.0
     accel_sd_mps2: float = 0.003
     speed_prior_sd_mps: float = 2.0
     vmax_mps: float = 15.0
@@ -229,13 +237,16 @@ class TickGroups:
         return int(self.n.shape[0])
 
 
-def group_batch(batch: TickBatch, chunk_samples: int, outlier_mad: float) -> TickGroups:
-    """Group a tick's samples: each drone's samples in time order, ``chunk_samples`` at a time.
+def group_batch(batch: TickBatch, chunk_samples: int, outlier_mad: float,
+                span_m: Mapping[int, float] | float = math.inf) -> TickGroups:
+    """Group a tick's samples: each drone's samples in time order, at most ``chunk_samples`` per
+    group and within ``span_m`` (that drone's limit, m) of the group's first sample.
 
-    Within a group the drone hardly moves, so the samples share one mean; a sample further than
-    ``outlier_mad`` robust sds (1.4826·MAD, floored at 1 dB) from the group's median is an
-    outlier whatever the emitter's position, and is dropped (``outlier_mad = 0``: none).
-    Non-finite samples are dropped too.
+    Within a group the drone hardly moves compared with its range, so the samples share one
+    mean (evaluating it at the group's mean position errs by about κ·s²/(24 d²) dB for a span s
+    at range d: 0.02 dB at s = d/5). A sample further than ``outlier_mad`` robust sds
+    (1.4826·MAD, floored at 1 dB) from its group's median is an outlier whatever the emitter's
+    position, and is dropped (``outlier_mad = 0``: none). Non-finite samples are dropped too.
     """
     k = max(1, int(chunk_samples))
     rows: list[tuple[float, ...]] = []
@@ -244,8 +255,16 @@ def group_batch(batch: TickBatch, chunk_samples: int, outlier_mad: float) -> Tic
     for sid in np.unique(batch.sysid):
         sel = np.flatnonzero(batch.sysid == sid)
         sel = sel[np.argsort(batch.t_s[sel], kind="stable")]
-        for a in range(0, sel.size, k):
-            idx = sel[a:a + k]
+        span = float(span_m if not isinstance(span_m, Mapping) else span_m.get(int(sid), 0.0))
+        xy = batch.uav_m[sel, :2]
+        starts = [0]
+        for j in range(1, sel.size):
+            a0 = starts[-1]
+            if j - a0 >= k or not (np.hypot(*(xy[j] - xy[a0])) <= span):
+                starts.append(j)
+        starts.append(sel.size)
+        for a, b in zip(starts[:-1], starts[1:], strict=False):
+            idx = sel[a:b]
             r = batch.rss_dbm[idx]
             u = batch.uav_m[idx]
             keep = np.isfinite(r) & np.all(np.isfinite(u), axis=1)
@@ -316,16 +335,17 @@ class RaoBlackwellParticleEstimator:
     def estimate(self, batch: TickBatch) -> TickEstimate:
         """Propagate to the batch's mean epoch, update with its samples, report at its end."""
         self.steps += 1
-        groups = group_batch(batch, self.settings.chunk_samples, self.settings.outlier_mad)
-        self.dropped += groups.dropped
         why = None
-        if groups.size == 0 and not self.initialised:
+        if batch.n == 0 and not self.initialised:
             return TickEstimate(batch, None, False, None, "no RSS samples yet")
-        t_ref = batch.t_mean_s if groups.size else batch.t_end_s
+        t_ref = batch.t_mean_s if batch.n else batch.t_end_s
         if not self.initialised:
             self._init_cloud(t_ref)
         else:
             self._propagate(t_ref)
+        groups = group_batch(batch, self.settings.chunk_samples, self.settings.outlier_mad,
+                             self._spans(batch))
+        self.dropped += groups.dropped
         used = False
         if groups.size:
             self._ensure_columns(groups.sysid)
@@ -353,6 +373,27 @@ class RaoBlackwellParticleEstimator:
         tr = float(self.model.a_criterion(batch.uav_m, np.asarray(target_m, float),
                                           unknown_p0=self.unknown_p0))
         return float(np.sqrt(tr)) if np.isfinite(tr) else float("inf")
+
+    def _spans(self, batch: TickBatch) -> dict[int, float]:
+        """Each drone's group span limit (m): ``span_fraction`` of the slant range from its mean
+        position this tick to the nearest 0.5 % of the particles (unweighted: particles of
+        small weight only make the limit smaller), at least ``span_min_m``."""
+        s = self.settings
+        out: dict[int, float] = {}
+        n = self.state.shape[0]
+        k = max(0, int(0.005 * n) - 1)
+        for sid in np.unique(batch.sysid):
+            u = batch.uav_m[batch.sysid == sid]
+            u = u[np.all(np.isfinite(u), axis=1)]
+            if u.size == 0:
+                out[int(sid)] = s.span_min_m
+                continue
+            c = u.mean(axis=0)
+            d2 = np.sum((self.state[:, :2] - c[:2]) ** 2, axis=1)
+            near = float(np.partition(d2, k)[k])
+            h2 = float(np.mean(u[:, 2] ** 2)) if u.shape[1] > 2 else 0.0
+            out[int(sid)] = max(s.span_min_m, s.span_fraction * math.sqrt(near + h2))
+        return out
 
     # ------------------------------------------------------------------ cloud
     def _init_cloud(self, t_s: float) -> None:
