@@ -20,7 +20,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs_loc.errors import OutputError
-from gcs_loc.mission import Constraints
+from gcs_loc.geo import LocalFrame
+from gcs_loc.mission import Constraints, Mission
+from gcs_loc.service.exports import (
+    ellipse_ring_m,
+    error_ellipse,
+    export_features,
+    write_geojson,
+    write_kml,
+)
 
 __all__ = [
     "TRACK_COLUMNS",
@@ -30,6 +38,8 @@ __all__ = [
     "track_columns",
     "default_out_dir",
     "render_report",
+    "build_report_figure",
+    "nothing_to_plot_sentence",
 ]
 
 TRACK_COLUMNS = (
@@ -78,6 +88,9 @@ class TrackRow:
         Wall time of the tick's plan, ms (NaN when no plan was made).
     uav_m : ndarray, shape (M, 2)
         Drones' reported positions at the tick's end (NaN when unknown).
+    est_cov_m2 : ndarray, shape (2, 2)
+        Covariance of the estimate's position, m² (NaN before the first fix); not a
+        ``track.csv`` column: the exports' and the report's 95 % ellipse.
     """
 
     t_s: float
@@ -88,6 +101,7 @@ class TrackRow:
     mode: str
     plan_ms: float
     uav_m: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2)))
+    est_cov_m2: NDArray[np.float64] = field(default_factory=lambda: np.full((2, 2), np.nan))
 
     @property
     def err_m(self) -> float:
@@ -191,9 +205,36 @@ class RunOutputs:
             raise OutputError(f"cannot write {path}: {exc}") from exc
         return path
 
-    def write_report(self, constraints: Constraints | None, title: str) -> Path:
+    def write_report(self, constraints: Constraints | None, title: str,
+                     frame: LocalFrame | None = None, note: str | None = None) -> Path:
         """Render ``report.png`` from the rows written so far."""
-        return render_report(self.rows, self.out_dir / "report.png", constraints, title)
+        return render_report(self.rows, self.out_dir / "report.png", constraints, title,
+                             frame, note)
+
+    def write_final(self, mission: Mission, title: str, note: str | None = None) -> list[Path]:
+        """The end-of-run files: ``report.png``, ``emitter.geojson`` and ``emitter.kml``
+        (``docs/contracts.md`` §5.5, §5.7), from the rows written so far.
+
+        Each file is attempted even if another fails; then one :class:`OutputError` names
+        every failure.
+        """
+        frame = LocalFrame(mission.origin.lat_deg, mission.origin.lon_deg, mission.origin.alt_m)
+        written: list[Path] = []
+        problems: list[str] = []
+        try:
+            written.append(self.write_report(mission.constraints, title, frame, note))
+        except OutputError as exc:
+            problems.append(str(exc))
+        feats = export_features(self.rows, frame, mission.constraints,
+                                [v.id for v in mission.vehicles])
+        for write, name in ((write_geojson, "emitter.geojson"), (write_kml, "emitter.kml")):
+            try:
+                written.append(write(self.out_dir / name, feats, title))
+            except OutputError as exc:
+                problems.append(str(exc))
+        if problems:
+            raise OutputError("; ".join(problems))
+        return written
 
     def close(self) -> None:
         if not self._fh.closed:
@@ -207,66 +248,145 @@ class RunOutputs:
 
 
 def render_report(
-    rows: Sequence[TrackRow], path: Path, constraints: Constraints | None, title: str
+    rows: Sequence[TrackRow], path: Path, constraints: Constraints | None, title: str,
+    frame: LocalFrame | None = None, note: str | None = None,
 ) -> Path:
-    """Map of the true and estimated emitter tracks and the drone paths, and error over time.
-
-    Uses matplotlib's Agg canvas directly (no pyplot, no global figure state).
-    """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-    from matplotlib.patches import Circle, Polygon
-
-    fig = Figure(figsize=(11, 5), dpi=100)
-    FigureCanvasAgg(fig)
-    ax_map = fig.add_subplot(1, 2, 1)
-    ax_err = fig.add_subplot(1, 2, 2)
-    if rows:
-        t = np.array([r.t_s for r in rows])
-        est = np.array([r.est_m for r in rows])
-        tru = np.array([r.true_m for r in rows])
-        uav = np.stack([np.asarray(r.uav_m, float).reshape(-1, 2) for r in rows], axis=1)
-        for i, path_m in enumerate(uav):
-            ax_map.plot(path_m[:, 0], path_m[:, 1], "-", lw=1.0, alpha=0.8, label=f"uav{i + 1}")
-        if np.isfinite(tru).any():
-            ax_map.plot(tru[:, 0], tru[:, 1], "k-", lw=2.0, label="emitter (truth)")
-        ax_map.plot(est[:, 0], est[:, 1], "r.--", lw=1.0, ms=4, label="emitter (estimate)")
-        err = np.array([r.err_m for r in rows])
-        crlb = np.array([r.crlb_rmse_m for r in rows])
-        if np.isfinite(err).any():
-            ax_err.plot(t, err, "r.-", label="error")
-        if np.isfinite(crlb).any():
-            ax_err.plot(t, np.where(np.isfinite(crlb), crlb, np.nan), "b--", label="sqrt(tr CRLB)")
-        if ax_err.get_legend_handles_labels()[0]:
-            ax_err.legend(loc="upper right", fontsize=8)
-    if constraints is not None:
-        for o in constraints.obstacles:
-            ax_map.add_patch(Circle((o.x_m, o.y_m), o.radius_m, color="grey", alpha=0.4))
-        if constraints.geofence is not None:
-            ax_map.add_patch(Polygon(np.asarray(constraints.geofence), closed=True, fill=False,
-                                     ls=":", color="grey"))
-    if rows:  # frame the flight and the tracks, not the (usually much larger) geofence
-        pts = np.concatenate([uav.reshape(-1, 2), est, tru])
-        pts = pts[np.all(np.isfinite(pts), axis=1)]
-        if pts.size:
-            lo, hi = pts.min(axis=0), pts.max(axis=0)
-            pad = 0.15 * float(max(np.max(hi - lo), 200.0))
-            half = 0.5 * float(np.max(hi - lo)) + pad
-            mid = 0.5 * (lo + hi)
-            ax_map.set_xlim(mid[0] - half, mid[0] + half)
-            ax_map.set_ylim(mid[1] - half, mid[1] + half)
-    ax_map.set_aspect("equal", adjustable="box")
-    ax_map.set_xlabel("east (m)")
-    ax_map.set_ylabel("north (m)")
-    ax_map.set_title(title)
-    if ax_map.get_legend_handles_labels()[0]:
-        ax_map.legend(loc="best", fontsize=7)
-    ax_err.set_xlabel("vehicle time (s)")
-    ax_err.set_ylabel("m")
-    ax_err.set_title("localisation error")
-    fig.tight_layout()
+    """Write ``report.png`` (:func:`build_report_figure`) to ``path``."""
+    fig = build_report_figure(rows, constraints, title, frame, note)
     try:
         fig.savefig(path)
     except OSError as exc:
         raise OutputError(f"cannot write {path}: {exc}") from exc
     return Path(path)
+
+
+def nothing_to_plot_sentence(note: str | None = None) -> str:
+    """The sentence a report without any tick shows instead of empty axes."""
+    why = f" ({note})" if note else ""
+    return f"Nothing to plot: the run ended before its first tick{why}."
+
+
+def build_report_figure(
+    rows: Sequence[TrackRow], constraints: Constraints | None, title: str,
+    frame: LocalFrame | None = None, note: str | None = None,
+) -> Any:
+    """The report's figure (``docs/contracts.md`` §5.5).
+
+    Map (local frame, with a lat/lon scale on the top and right axes when ``frame`` is given):
+    the true and estimated emitter tracks, the drone paths, the final fix and its 95 % ellipse,
+    the obstacles (labelled by their index in the mission) and the geofence; beside it, the
+    error and sqrt(trace CRLB) over vehicle time. Without any row the figure is one sentence
+    (:func:`nothing_to_plot_sentence`), with ``note`` (e.g. the failure) in it.
+
+    Uses matplotlib's Agg canvas directly (no pyplot, no global figure state).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    if not rows:
+        fig = Figure(figsize=(8, 3), dpi=100)
+        FigureCanvasAgg(fig)
+        fig.text(0.5, 0.62, title, ha="center", va="center", fontsize=13, weight="bold")
+        fig.text(0.5, 0.42, nothing_to_plot_sentence(note), ha="center", va="center",
+                 fontsize=10, wrap=True)
+        return fig
+    fig = Figure(figsize=(12, 5.5), dpi=100)
+    FigureCanvasAgg(fig)
+    ax_map = fig.add_subplot(1, 2, 1)
+    ax_err = fig.add_subplot(1, 2, 2)
+    _draw_map(ax_map, rows, constraints)
+    ax_map.set_title(title)
+    if frame is not None:
+        _latlon_scale(ax_map, frame)
+    t = np.array([r.t_s for r in rows])
+    err = np.array([r.err_m for r in rows])
+    crlb = np.array([r.crlb_rmse_m for r in rows])
+    if np.isfinite(err).any():
+        ax_err.plot(t, err, "r.-", label="error")
+    if np.isfinite(crlb).any():
+        ax_err.plot(t, crlb, "b--", label="sqrt(tr CRLB)")
+    if ax_err.get_legend_handles_labels()[0]:
+        ax_err.legend(loc="upper right", fontsize=8)
+    else:
+        ax_err.text(0.5, 0.5, "No error to plot: the truth is unknown and no bound was "
+                    "computed.", ha="center", va="center", transform=ax_err.transAxes,
+                    fontsize=9, wrap=True)
+    ax_err.set_xlabel("vehicle time (s)")
+    ax_err.set_ylabel("m")
+    ax_err.set_title("localisation error")
+    fig.tight_layout()
+    return fig
+
+
+def _draw_map(ax: Any, rows: Sequence[TrackRow], constraints: Constraints | None) -> None:
+    from matplotlib.patches import Circle, Polygon
+
+    est = np.array([r.est_m for r in rows], dtype=np.float64).reshape(-1, 2)
+    tru = np.array([r.true_m for r in rows], dtype=np.float64).reshape(-1, 2)
+    uav = np.stack([np.asarray(r.uav_m, float).reshape(-1, 2) for r in rows], axis=1)
+    for i, path_m in enumerate(uav):
+        ax.plot(path_m[:, 0], path_m[:, 1], "-", lw=1.0, alpha=0.8, label=f"uav{i + 1}")
+    if np.isfinite(tru).any():
+        ax.plot(tru[:, 0], tru[:, 1], "k-", lw=2.0, label="emitter (truth)")
+    ok = np.all(np.isfinite(est), axis=1)
+    ell_pts = np.zeros((0, 2))
+    if ok.any():
+        ax.plot(est[:, 0], est[:, 1], "r.--", lw=1.0, ms=4, label="emitter (estimate)")
+        last = rows[int(np.flatnonzero(ok)[-1])]
+        fix = np.asarray(last.est_m, dtype=np.float64)
+        ax.plot(fix[0], fix[1], "r*", ms=14, mec="k", mew=0.8, zorder=5,
+                label=f"final fix (t = {last.t_s:.0f} s)")
+        ell = error_ellipse(last.est_cov_m2)
+        if ell is not None:
+            ell_pts = ellipse_ring_m(fix, ell)
+            ax.add_patch(Polygon(ell_pts, closed=True, fill=True, fc=(1, 0, 0, 0.12), ec="r",
+                                 lw=1.2, label=f"95 % ellipse ({ell.semi_major_m:.0f} × "
+                                               f"{ell.semi_minor_m:.0f} m)"))
+    if constraints is not None:
+        for k, o in enumerate(constraints.obstacles, start=1):
+            ax.add_patch(Circle((o.x_m, o.y_m), o.radius_m, color="grey", alpha=0.4,
+                                label="obstacles" if k == 1 else None))
+            ax.annotate(f"obstacle {k}", (o.x_m, o.y_m), fontsize=7, ha="center",
+                        va="center", annotation_clip=True)
+        if constraints.geofence is not None:
+            ax.add_patch(Polygon(np.asarray(constraints.geofence), closed=True, fill=False,
+                                 ls=":", color="grey", label="geofence"))
+    # frame the flight, the tracks and the ellipse, not the (usually much larger) geofence
+    pts = np.concatenate([uav.reshape(-1, 2), est, tru, ell_pts])
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if pts.size:
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        pad = 0.15 * float(max(np.max(hi - lo), 200.0))
+        half = 0.5 * float(np.max(hi - lo)) + pad
+        mid = 0.5 * (lo + hi)
+        ax.set_xlim(mid[0] - half, mid[0] + half)
+        ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="best", fontsize=7)
+
+
+def _latlon_scale(ax: Any, frame: LocalFrame) -> None:
+    """Longitude on the top axis and latitude on the right one: the local frame's linear
+    approximation at the map's centre (exact to well under a metre over tens of km)."""
+    (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+    xm, ym = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+    lat, lon, _ = frame.to_geodetic(np.array([xm, xm + 1.0, xm]), np.array([ym, ym, ym + 1.0]))
+    dlon, dlat = float(lon[1] - lon[0]), float(lat[2] - lat[0])
+    lon_c, lat_c = float(lon[0]), float(lat[0])
+    top = ax.secondary_xaxis("top", functions=(lambda x: lon_c + (x - xm) * dlon,
+                                               lambda v: xm + (v - lon_c) / dlon))
+    right = ax.secondary_yaxis("right", functions=(lambda y: lat_c + (y - ym) * dlat,
+                                                   lambda v: ym + (v - lat_c) / dlat))
+    top.set_xlabel("longitude (deg)", fontsize=8)
+    right.set_ylabel("latitude (deg)", fontsize=8)
+    for a in (top, right):
+        a.tick_params(labelsize=7)
+    top.xaxis.get_major_formatter().set_useOffset(False)
+    right.yaxis.get_major_formatter().set_useOffset(False)

@@ -271,7 +271,7 @@ def replay_log(
                           for c in ("cmd_x_m", "cmd_y_m")] + ["plan_ms", "feasible", "fallback"]
         outputs.write_extra_csv("plan.csv", head, plan_rows)
     try:
-        outputs.write_report(mission.constraints, f"{mission.name} (replay)")
+        outputs.write_final(mission, f"{mission.name} (replay)")
     except GcsLocError as exc:
         view.say(str(exc))
     outputs.close()

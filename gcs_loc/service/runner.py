@@ -490,7 +490,7 @@ class MissionRunner:
         self.hub.flush_tlog()
         self.outputs.write_summary(summary)
         try:
-            self.outputs.write_report(self.mission.constraints, f"{self.mission.name} ({status})")
+            self.outputs.write_final(self.mission, f"{self.mission.name} ({status})", error)
         except GcsLocError as exc:
             self.view.say(str(exc))
         self.view.close()

@@ -322,7 +322,8 @@ class TickCore:
         crlb = float(self.crlb_rmse_m(batch, ref)) if np.all(np.isfinite(ref)) else math.nan
         row = TrackRow(float(batch.t_end_s), np.array(pos, dtype=np.float64),
                        np.array(vel, dtype=np.float64), true, crlb, sol.mode, sol.plan_ms,
-                       np.asarray(uav_m, dtype=np.float64)[:, :2].copy())
+                       np.asarray(uav_m, dtype=np.float64)[:, :2].copy(),
+                       track.pos_cov_m2.copy() if track is not None else np.full((2, 2), np.nan))
         self.acc.add_tick(row.err_m, crlb, track is not None)
         if sol.result is not None:
             self.acc.add_plan_ms(sol.plan_ms)
