@@ -68,6 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
         c.add_argument("mission", type=Path, metavar="MISSION.yaml")
         c.add_argument("--out", type=Path, default=None, help="output folder")
         c.add_argument("--quiet", action="store_true", help="no live terminal view")
+        c.add_argument("--cot", default=None, metavar="URL",
+                       help="send Cursor-on-Target events every tick to udp://HOST:PORT")
         if name == "sim":
             c.add_argument("--speedup", type=_positive_float, default=None)
             c.add_argument("--seed", type=_non_negative_int, default=None)
@@ -79,6 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--tick-s", type=_positive_float, default=None)
     r.add_argument("--plan", action="store_true", help="also run the planner offline")
     r.add_argument("--quiet", action="store_true")
+    r.add_argument("--cot", default=None, metavar="URL",
+                   help="send Cursor-on-Target events every tick to udp://HOST:PORT")
 
     t = sub.add_parser("train", help="train the motion-mode CNN and per-mode RNNs")
     t.add_argument("--out", type=Path, default=None, help="weights file to write")

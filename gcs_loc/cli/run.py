@@ -13,7 +13,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from gcs_loc.mission import load_mission
+from gcs_loc.mission import Mission, load_mission
 from gcs_loc.service.live import NullView, PrintView, RichLiveView
 from gcs_loc.service.outputs import default_out_dir
 from gcs_loc.service.runner import RunResult
@@ -63,23 +63,56 @@ def _exit_code(result: RunResult) -> int:
     return EXIT_ABORTED if result.status == "aborted" else 0
 
 
+def _cot_sender(url: str | None) -> Any:
+    """The ``--cot`` sender (None without the option); a bad URL is bad input (exit 2)."""
+    if url is None:
+        return None
+    from gcs_loc.link.cot import CotUdpSender, parse_cot_url
+
+    return CotUdpSender(parse_cot_url(url))
+
+
+def _with_cot(view: Any, sender: Any, mission: Mission) -> Any:
+    """``view``, wrapped to also send every tick as CoT events when ``--cot`` is given."""
+    if sender is None:
+        return view
+    from gcs_loc.geo import LocalFrame
+    from gcs_loc.service.cot import CotView
+
+    o = mission.origin
+    return CotView(view, sender, LocalFrame(o.lat_deg, o.lon_deg, o.alt_m), mission.name,
+                   [(v.id, v.sysid, v.altitude_m) for v in mission.vehicles],
+                   mission.planner.tick_s)
+
+
 def cmd_fly(args: argparse.Namespace) -> int:
-    """``gcs-loc fly MISSION.yaml [--out DIR] [--quiet]``."""
+    """``gcs-loc fly MISSION.yaml [--out DIR] [--quiet] [--cot URL]``."""
     mission = load_mission(args.mission)
     out = args.out if args.out is not None else default_out_dir(mission.name)
+    sender = _cot_sender(getattr(args, "cot", None))
     _stop_on_signals()
-    result = fly_mission(mission, out, _view(args.quiet, f"gcs-loc fly {mission.name}"))
+    try:
+        view = _with_cot(_view(args.quiet, f"gcs-loc fly {mission.name}"), sender, mission)
+        result = fly_mission(mission, out, view)
+    finally:
+        if sender is not None:
+            sender.close()
     _report(result, out, args.quiet)
     return _exit_code(result)
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
-    """``gcs-loc sim MISSION.yaml [--out DIR] [--speedup X] [--seed N] [--quiet]``."""
+    """``gcs-loc sim MISSION.yaml [--out DIR] [--speedup X] [--seed N] [--quiet] [--cot URL]``."""
     mission = load_mission(args.mission)
     out = args.out if args.out is not None else default_out_dir(mission.name)
+    sender = _cot_sender(getattr(args, "cot", None))
     _stop_on_signals()
-    result = sim_mission(mission, out, args.speedup, args.seed,
-                         _view(args.quiet, f"gcs-loc sim {mission.name}"))
+    try:
+        view = _with_cot(_view(args.quiet, f"gcs-loc sim {mission.name}"), sender, mission)
+        result = sim_mission(mission, out, args.speedup, args.seed, view)
+    finally:
+        if sender is not None:
+            sender.close()
     _report(result, out, args.quiet)
     return _exit_code(result)
 
@@ -106,8 +139,25 @@ def cmd_replay(args: argparse.Namespace) -> int:
                 return cmd_replay(argparse.Namespace(**{**vars(args), "plan": False}))
             mission = default_mission(content, Path(args.log), args.tick_s)
         planning = (build_predictor(mission.predictor), build_planner(mission))
-    view = NullView() if args.quiet else PrintView()
-    summary = replay_log(Path(args.log), mission, out, args.tick_s, args.plan, view, planning)
+    view: Any = NullView() if args.quiet else PrintView()
+    sender = _cot_sender(getattr(args, "cot", None))
+    try:
+        if sender is not None:
+            if mission is None:
+                from gcs_loc.service.replay import default_mission, read_log
+
+                # the events need the drones and the origin: the mission a replay without one
+                # builds (a log without RSS is refused by replay_log below, as without --cot)
+                content = read_log(Path(args.log))
+                if content.rss_sysids:
+                    mission = default_mission(content, Path(args.log), args.tick_s)
+            if mission is not None:
+                view = _with_cot(view, sender, mission)
+        summary = replay_log(Path(args.log), mission, out, args.tick_s, args.plan, view,
+                             planning)
+    finally:
+        if sender is not None:
+            sender.close()
     if not args.quiet:
         fin = summary["final_estimate"]
         where = (f"({fin['x_m']:.0f}, {fin['y_m']:.0f}) m" if fin["x_m"] is not None

@@ -230,7 +230,8 @@ def replay_log(
         outputs.write_row(row)
         view.tick({"tick": core.acc.ticks, "ticks": 0, "t_s": t1, "est_m": row.est_m,
                    "err_m": math.nan, "plan_ms": row.plan_ms, "mode": row.mode, "drones": [],
-                   "crlb_rmse_m": row.crlb_rmse_m})
+                   "crlb_rmse_m": row.crlb_rmse_m, "est_vel_mps": row.est_vel_mps,
+                   "est_cov_m2": row.est_cov_m2, "uav_m": row.uav_m})
 
     # a live run closes a tick once every live drone has reported its end plus the grace (or
     # a drone lags by LAG_LIMIT_S more): the same rule here, with "live" = heard in the tick

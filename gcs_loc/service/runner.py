@@ -333,6 +333,7 @@ class MissionRunner:
             "est_m": row.est_m, "err_m": row.err_m, "plan_ms": row.plan_ms, "mode": row.mode,
             "drones": [(s, self.hub.state(s)) for s in self.sysids],
             "crlb_rmse_m": row.crlb_rmse_m,
+            "est_vel_mps": row.est_vel_mps, "est_cov_m2": row.est_cov_m2, "uav_m": row.uav_m,
         })
 
     def _lagging(self, t_s: float) -> bool:
