@@ -344,8 +344,8 @@ def _draw_map(ax: Any, rows: Sequence[TrackRow], constraints: Constraints | None
         if ell is not None:
             ell_pts = ellipse_ring_m(fix, ell)
             ax.add_patch(Polygon(ell_pts, closed=True, fill=True, fc=(1, 0, 0, 0.12), ec="r",
-                                 lw=1.2, label=f"95 % ellipse ({ell.semi_major_m:.0f} × "
-                                               f"{ell.semi_minor_m:.0f} m)"))
+                                 lw=1.2, label=f"95 % ellipse (semi-axes {ell.semi_major_m:.0f}"
+                                               f" × {ell.semi_minor_m:.0f} m)"))
     if constraints is not None:
         for k, o in enumerate(constraints.obstacles, start=1):
             ax.add_patch(Circle((o.x_m, o.y_m), o.radius_m, color="grey", alpha=0.4,

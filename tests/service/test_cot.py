@@ -226,6 +226,16 @@ def test_sim_sends_one_event_per_drone_and_one_for_the_emitter_each_tick(tmp_pat
             assert np.hypot(here[0] - x, here[1] - y) < 100.0
             assert float(p.get("hae")) == pytest.approx(488.0 + 100.0, abs=15.0)
             assert _time(e.get("stale")) > _time(e.get("time"))
+    # the run's map exports: the final estimate is the summary's, and the last CoT emitter's
+    fc = json.loads((out / "emitter.geojson").read_text())
+    fin = next(f for f in fc["features"] if f["properties"]["kind"] == "final_estimate")
+    lon, lat = fin["geometry"]["coordinates"]
+    assert lat == pytest.approx(s["final_estimate"]["lat_deg"], abs=2e-7)
+    assert lon == pytest.approx(s["final_estimate"]["lon_deg"], abs=2e-7)
+    last = next(e for e in ticks[-1] if e.get("type") == EMITTER_TYPE).find("point")
+    assert float(last.get("lat")) == pytest.approx(lat, abs=2e-7)
+    assert sum(f["properties"]["kind"] == "drone_path" for f in fc["features"]) == 5
+    assert (out / "emitter.kml").stat().st_size > 1000
 
 
 @pytest.mark.integration
