@@ -312,15 +312,16 @@ def _kml_value(v: Any) -> str:
 def features_kml(features: Sequence[ExportFeature], name: str) -> str:
     """A KML 2.2 document of the features (one Placemark each, its properties as
     ``ExtendedData``)."""
-    ET.register_namespace("", KML_NS)
 
     def el(parent: ET.Element, tag: str, text: str | None = None, **attrs: str) -> ET.Element:
-        e = ET.SubElement(parent, f"{{{KML_NS}}}{tag}", attrs)
+        e = ET.SubElement(parent, tag, attrs)
         if text is not None:
             e.text = text
         return e
 
-    root = ET.Element(f"{{{KML_NS}}}kml")
+    # the default namespace declared on the root (no prefix registered in ElementTree's
+    # module-wide table): every element below is in it
+    root = ET.Element("kml", {"xmlns": KML_NS})
     doc = el(root, "Document")
     el(doc, "name", name)
     for kind, (line, width, fill) in STYLES.items():

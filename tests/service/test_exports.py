@@ -216,6 +216,18 @@ def test_report_figure_has_the_ellipse_fix_latlon_scale_and_labels() -> None:
     np.testing.assert_allclose(right.get_ylim(), lat[2:], atol=1e-5)
 
 
+def test_a_run_without_any_fix_says_why_its_error_panel_is_empty() -> None:
+    rows = [TrackRow(30.0 * k, np.full(2, np.nan), np.full(2, np.nan), np.full(2, np.nan),
+                     math.nan, "", math.nan, np.array([[10.0 * k, 0.0]] * 3))
+            for k in range(4)]
+    fig = build_report_figure(rows, None, "no fix", FRAME)
+    ax_map, ax_err = fig.axes[:2]
+    assert [t.get_text() for t in ax_err.texts] == [
+        "No error to plot: the truth is unknown and no bound was computed."]
+    labels = ax_map.get_legend_handles_labels()[1]
+    assert labels == ["uav1", "uav2", "uav3"]  # no estimate, no fix, no ellipse
+
+
 def test_a_run_with_nothing_to_plot_says_so_instead_of_empty_axes(tmp_path) -> None:
     fig = build_report_figure([], _mission().constraints, "exports (failed)", FRAME,
                               "vehicle 2 refused GUIDED")
