@@ -1,6 +1,7 @@
 """Map exports and the report (docs/contracts.md §5.5, §5.7): ``emitter.geojson`` read back by
 the ``geojson`` and ``shapely`` libraries (RFC 7946: lon/lat order, closed counter-clockwise
-rings), ``emitter.kml`` read back by an XML parser and checked against the GeoJSON, and the
+rings), ``emitter.kml`` read back by an XML parser and by ``fastkml`` and checked against the
+GeoJSON, and the
 report's figure (ellipse, final fix, lat/lon scale, labelled obstacles; a sentence when a run
 has nothing to plot)."""
 
@@ -190,6 +191,23 @@ def test_kml_has_the_same_features_and_coordinates_as_the_geojson(tmp_path) -> N
         assert data["kind"] == f["properties"]["kind"]
     _, _, fin = kml["emitter estimate"]
     assert float(fin["semi_major_m"]) == pytest.approx(error_ellipse(COV / 7).semi_major_m)
+
+
+def test_kml_opens_in_a_standard_reader_with_the_geojson_geometries(tmp_path) -> None:
+    """fastkml (a KML 2.2 library) reads the document; each placemark's geometry equals the
+    GeoJSON feature's of the same name."""
+    from fastkml import kml
+
+    run = _write(tmp_path, _rows())
+    doc = kml.KML.from_string((run / "emitter.kml").read_bytes()).features[0]
+    assert doc.name == "exports (completed)"
+    want = {f["properties"]["name"]: shape(f["geometry"])
+            for f in json.loads((run / "emitter.geojson").read_text())["features"]}
+    got = {pm.name: shape(pm.geometry.__geo_interface__) for pm in doc.features}
+    assert sorted(got) == sorted(want)
+    for name, g in got.items():
+        assert g.geom_type == want[name].geom_type
+        assert g.equals_exact(want[name], tolerance=1e-9), name
 
 
 def test_report_figure_has_the_ellipse_fix_latlon_scale_and_labels() -> None:
