@@ -1,9 +1,8 @@
 """Map exports and the report (docs/contracts.md §5.5, §5.7): ``emitter.geojson`` read back by
 the ``geojson`` and ``shapely`` libraries (RFC 7946: lon/lat order, closed counter-clockwise
 rings), ``emitter.kml`` read back by an XML parser and by ``fastkml`` and checked against the
-GeoJSON, and the
-report's figure (ellipse, final fix, lat/lon scale, labelled obstacles; a sentence when a run
-has nothing to plot)."""
+GeoJSON, and the report's figure (ellipse, final fix, lat/lon scale, labelled obstacles; a
+sentence when a run has nothing to plot)."""
 
 from __future__ import annotations
 
