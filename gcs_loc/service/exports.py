@@ -236,7 +236,7 @@ def export_features(rows: Sequence[Any], frame: LocalFrame, constraints: Constra
 
 def _final_estimate(row: Any, frame: LocalFrame) -> list[ExportFeature]:
     pos = np.asarray(row.est_m, dtype=np.float64).reshape(2)
-    cov = np.asarray(getattr(row, "est_cov_m2", np.full((2, 2), np.nan)), np.float64)
+    cov = np.asarray(row.est_cov_m2, dtype=np.float64).reshape(2, 2)
     ell = error_ellipse(cov)
     props: dict[str, Any] = {
         "kind": "final_estimate", "t_s": float(row.t_s), "x_m": float(pos[0]),
