@@ -43,6 +43,16 @@ def _non_negative_int(text: str) -> int:
     return v
 
 
+def _non_negative_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (v >= 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
+    return v
+
+
 def _positive_int(text: str) -> int:
     v = _non_negative_int(text)
     if v == 0:
@@ -78,6 +88,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", type=Path, default=None)
     r.add_argument("--tick-s", type=_positive_float, default=None)
     r.add_argument("--plan", action="store_true", help="also run the planner offline")
+    r.add_argument("--truth", type=Path, default=None, metavar="TRUTH.json",
+                   help="the static emitter's true position ({\"emitter\": {\"lat_deg\", "
+                        "\"lon_deg\"}}, as convert-rss writes): errors go to track.csv and "
+                        "summary.json")
     r.add_argument("--quiet", action="store_true")
 
     t = sub.add_parser("train", help="train the motion-mode CNN and per-mode RNNs")
@@ -88,6 +102,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="members trained at once, one process each (default: one per member, "
                         "at most the CPUs); the result does not depend on it")
     t.add_argument("--quiet", action="store_true")
+
+    c = sub.add_parser("convert-rss", help="convert real RSS recordings into tlogs for replay")
+    c.add_argument("source", type=Path, metavar="SOURCE",
+                   help="a POWDER recording (.json), a folder of them, or the BLE folder "
+                        "(holding calibration_df.csv); see docs/realdata.md")
+    c.add_argument("--out", type=Path, required=True, help="folder for the tlogs and sidecars")
+    c.add_argument("--tag-height-m", type=_non_negative_float, default=0.5,
+                   help="BLE: the robot's tag height above the floor, m (not in the data set)")
+    c.add_argument("--quiet", action="store_true")
 
     e = sub.add_parser("experiment", help="Monte Carlo comparisons (paper Figs. 10-14)")
     e.add_argument("name")
@@ -159,6 +182,7 @@ HANDLERS: dict[str, Callable[[argparse.Namespace], int]] = {
     "replay": _lazy("gcs_loc.cli.run", "cmd_replay"),
     "train": _lazy("gcs_loc.cli.train", "cmd_train"),
     "experiment": _lazy("gcs_loc.cli.experiment", "cmd_experiment"),
+    "convert-rss": _lazy("gcs_loc.tools.rss2tlog", "run"),
 }
 
 

@@ -85,8 +85,11 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    """``gcs-loc replay LOG.tlog [--mission M.yaml] [--out DIR] [--tick-s S] [--plan]``."""
-    from gcs_loc.service.replay import replay_log
+    """``gcs-loc replay LOG.tlog [--mission M.yaml] [--out DIR] [--tick-s S] [--plan]
+    [--truth T.json]``."""
+    from gcs_loc.service.replay import read_truth, replay_log
+
+    truth = read_truth(args.truth) if getattr(args, "truth", None) is not None else None
 
     mission = load_mission(args.mission) if args.mission is not None else None
     out = args.out
@@ -107,13 +110,16 @@ def cmd_replay(args: argparse.Namespace) -> int:
             mission = default_mission(content, Path(args.log), args.tick_s)
         planning = (build_predictor(mission.predictor), build_planner(mission))
     view = NullView() if args.quiet else PrintView()
-    summary = replay_log(Path(args.log), mission, out, args.tick_s, args.plan, view, planning)
+    summary = replay_log(Path(args.log), mission, out, args.tick_s, args.plan, view, planning,
+                         truth_deg=truth)
     if not args.quiet:
         fin = summary["final_estimate"]
         where = (f"({fin['x_m']:.0f}, {fin['y_m']:.0f}) m" if fin["x_m"] is not None
                  else "no fix")
-        print(f"replayed {summary['ticks']} ticks of {args.log}: final estimate {where}; "
-              f"outputs in {out}")
+        err = summary["final_error_m"]
+        versus = f", final error {err:.1f} m from the truth" if err is not None else ""
+        print(f"replayed {summary['ticks']} ticks of {args.log}: final estimate {where}"
+              f"{versus}; outputs in {out}")
     return 0
 
 

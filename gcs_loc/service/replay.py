@@ -8,6 +8,7 @@ its end plus the same grace), so replaying a sim run's log reproduces the live e
 
 from __future__ import annotations
 
+import json
 import math
 import re
 from dataclasses import dataclass
@@ -18,20 +19,28 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs_loc.assembly import build_core, build_solver
-from gcs_loc.errors import GcsLocError, LogError
+from gcs_loc.errors import GcsLocError, InputError, LogError
 from gcs_loc.estimation import InterpolatingRssIngest
 from gcs_loc.geo import LocalFrame
 from gcs_loc.link.base import GCS_SYSID, PositionSample, RssSample
-from gcs_loc.mission import Emitter, Mission, Origin, Vehicle
+from gcs_loc.mission import Constraints, Emitter, Mission, Origin, Vehicle
 from gcs_loc.planning import SwarmState
 from gcs_loc.service.live import LiveView, NullView
 from gcs_loc.service.outputs import RunOutputs
 from gcs_loc.service.runner import LAG_LIMIT_S, RunnerSettings
 from gcs_loc.service.tick import TickInput
 
-__all__ = ["LogContent", "read_log", "replay_log", "default_mission"]
+__all__ = ["LogContent", "read_log", "replay_log", "default_mission", "assumptions", "read_truth"]
 
 DEFAULT_ALTITUDE_M = 100.0
+# The channel a replay without a mission assumes (docs/contracts.md §5.1): p0 is estimated;
+# γ and a range-independent σ (α = 0) are fixed, typical of real shadowed links.
+DEFAULT_GAMMA = 2.5
+DEFAULT_SIGMA_DB = 4.0
+# Its region: the flown positions' box widened by this factor × its larger side, clipped.
+REGION_MARGIN_FACTOR = 3.0
+REGION_MARGIN_MIN_M = 100.0
+REGION_MARGIN_MAX_M = 3000.0
 
 
 @dataclass
@@ -114,8 +123,24 @@ def _safe_name(text: str) -> str:
     return name[:64]
 
 
+def _region_m(content: LogContent, frame: LocalFrame, sysids: set[int]) -> tuple[NDArray, float]:
+    """The flown positions' bounding box ``[[xmin, ymin], [xmax, ymax]]`` (m, local frame)
+    and the margin it is widened by (:data:`REGION_MARGIN_FACTOR` × its larger side, clipped
+    to [:data:`REGION_MARGIN_MIN_M`, :data:`REGION_MARGIN_MAX_M`])."""
+    ll = np.array([(s.lat_deg, s.lon_deg) for k, s in content.events
+                   if k == "pos" and s.sysid in sysids], dtype=np.float64).reshape(-1, 2)
+    xy = frame.to_local(ll[:, 0], ll[:, 1])[:, :2]
+    box = np.array([xy.min(axis=0), xy.max(axis=0)])
+    margin = float(np.clip(REGION_MARGIN_FACTOR * np.max(box[1] - box[0]),
+                           REGION_MARGIN_MIN_M, REGION_MARGIN_MAX_M))
+    return box, margin
+
+
 def default_mission(content: LogContent, log_path: Path, tick_s: float | None) -> Mission:
-    """A mission for a log replayed without one: defaults, p0 estimated, origin = first fix."""
+    """A mission for a log replayed without one (``docs/contracts.md`` §5.1): the drones that
+    sent RSS, origin at the first fix, the channel unknown (p0 estimated; γ, σ the defaults of
+    :data:`DEFAULT_GAMMA`, :data:`DEFAULT_SIGMA_DB`, constant σ), and a geofence around the
+    flown positions widened by a margin (:func:`_region_m`)."""
     fp = content.first_position
     if fp is None:
         raise LogError(
@@ -124,14 +149,69 @@ def default_mission(content: LogContent, log_path: Path, tick_s: float | None) -
         )
     origin = Origin(lat_deg=fp.lat_deg, lon_deg=fp.lon_deg,
                     alt_m=float(np.clip(content.first_alt_amsl_m - fp.relative_alt_m, -500, 1e4)))
+    rss_ids = [s for s in content.rss_sysids if s != GCS_SYSID]
+    box, margin = _region_m(content, LocalFrame(origin.lat_deg, origin.lon_deg, origin.alt_m),
+                            set(rss_ids))
+    (x0, y0), (x1, y1) = box[0] - margin, box[1] + margin
+    fence = [(float(x0), float(y0)), (float(x1), float(y0)), (float(x1), float(y1)),
+             (float(x0), float(y1))]
     vehicles = [
         Vehicle(id=f"uav{s}", sysid=s, connection="replay", start_x_m=0.0, start_y_m=0.0,
                 altitude_m=DEFAULT_ALTITUDE_M)
-        for s in content.rss_sysids if s != GCS_SYSID
+        for s in rss_ids
     ]
     planner: dict[str, Any] = {} if tick_s is None else {"tick_s": tick_s}
     return Mission(name=_safe_name(log_path.stem), origin=origin, vehicles=vehicles,
-                   emitter=Emitter(p0_dbm="unknown"), planner=planner, duration_s=3600.0)
+                   emitter=Emitter(p0_dbm="unknown", gamma=DEFAULT_GAMMA, alpha=0.0,
+                                   sigma0_db=DEFAULT_SIGMA_DB),
+                   planner=planner, constraints=Constraints(geofence=fence), duration_s=3600.0)
+
+
+def assumptions(mission: Mission, content: LogContent) -> list[str]:
+    """What a replay without a mission assumed (``mission`` is :func:`default_mission`'s for
+    ``content``), one sentence per line, for the operator."""
+    em = mission.emitter
+    sysids = [v.sysid for v in mission.vehicles]
+    frame = LocalFrame(mission.origin.lat_deg, mission.origin.lon_deg, mission.origin.alt_m)
+    box, margin = _region_m(content, frame, set(sysids))
+    lo, hi = box[0] - margin, box[1] + margin
+    return [
+        f"assumed: the drones are the {len(sysids)} system id(s) that sent RSS {em.rss_name!r}: "
+        f"{sysids}",
+        f"assumed: origin at the first drone fix, lat {mission.origin.lat_deg:.7f}, lon "
+        f"{mission.origin.lon_deg:.7f}",
+        f"assumed: p0 unknown, estimated (start guess {em.p0_guess_dbm:g} dBm)",
+        f"assumed: path-loss exponent gamma {em.gamma:g} (not estimated)",
+        f"assumed: RSS noise {em.sigma0_db:g} dB at every range (alpha {em.alpha:g})",
+        "assumed: the emitter is on the ground, each drone at the log's relative altitude",
+        f"assumed: region (geofence) x {lo[0]:.0f}..{hi[0]:.0f} m, y {lo[1]:.0f}..{hi[1]:.0f} m: "
+        f"the flown positions widened by {margin:.0f} m",
+        f"assumed: one tick every {mission.planner.tick_s:g} s",
+    ]
+
+
+def read_truth(path: Path) -> tuple[float, float]:
+    """The static emitter's true (lat_deg, lon_deg) from ``path``: a JSON object with
+    ``{"emitter": {"lat_deg": ..., "lon_deg": ...}}`` (the sidecar of ``gcs-loc convert-rss``).
+
+    Raises
+    ------
+    InputError
+        Unreadable, not JSON, or without a finite position in range.
+    """
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+        lat, lon = float(data["emitter"]["lat_deg"]), float(data["emitter"]["lon_deg"])
+    except OSError as exc:
+        raise InputError(f"truth file {path} cannot be read: {exc.strerror}") from exc
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"truth file {path} is not JSON: {exc}") from exc
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"truth file {path} has no emitter.lat_deg / emitter.lon_deg "
+                         f"numbers ({type(exc).__name__}: {exc})") from exc
+    if not (math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90 and abs(lon) <= 180):
+        raise InputError(f"truth file {path}: emitter position ({lat}, {lon}) is not a lat/lon")
+    return lat, lon
 
 
 def replay_log(
@@ -143,6 +223,7 @@ def replay_log(
     view: LiveView | None = None,
     planning: tuple[Any, Any] | None = None,
     settings: RunnerSettings = RunnerSettings(),
+    truth_deg: tuple[float, float] | None = None,
 ) -> dict[str, Any]:
     """Rerun localisation and tracking on ``log_path``; write ``track.csv`` + ``summary.json``.
 
@@ -162,6 +243,9 @@ def replay_log(
         Needed when ``plan``.
     settings : RunnerSettings
         The live run's grace (for identical tick cuts).
+    truth_deg : (lat_deg, lon_deg), optional
+        A static emitter's true position: ``true_*``/``err_m`` in ``track.csv`` and
+        ``rmse_m``/``final_error_m`` in ``summary.json`` are then filled.
 
     Returns
     -------
@@ -183,6 +267,8 @@ def replay_log(
         )
     if mission is None:
         mission = default_mission(content, log_path, tick_s)
+        for line in assumptions(mission, content):
+            view.say(line)
     tick = float(tick_s if tick_s is not None else mission.planner.tick_s)
     sysids = [v.sysid for v in mission.vehicles]
     if not set(sysids) & set(content.rss_sysids):
@@ -191,6 +277,7 @@ def replay_log(
             f"drone of mission {mission.name!r} ({sysids})"
         )
     frame = LocalFrame(mission.origin.lat_deg, mission.origin.lon_deg, mission.origin.alt_m)
+    true_m = None if truth_deg is None else frame.to_local(*truth_deg)[:2]
     ingest = InterpolatingRssIngest(frame, sysids)
     if tick != mission.planner.tick_s:
         mission = mission.model_copy(
@@ -226,10 +313,10 @@ def replay_log(
                               sol.result.fallback or ""])
         elif sol.planned and sol.est.track is not None and sol.why is not None:
             view.say(f"t = {t1:.0f} s: {sol.why}")
-        row = core.record(sol, None, uav[:, :2])
+        row = core.record(sol, true_m, uav[:, :2])
         outputs.write_row(row)
         view.tick({"tick": core.acc.ticks, "ticks": 0, "t_s": t1, "est_m": row.est_m,
-                   "err_m": math.nan, "plan_ms": row.plan_ms, "mode": row.mode, "drones": [],
+                   "err_m": row.err_m, "plan_ms": row.plan_ms, "mode": row.mode, "drones": [],
                    "crlb_rmse_m": row.crlb_rmse_m})
 
     # a live run closes a tick once every live drone has reported its end plus the grace (or
