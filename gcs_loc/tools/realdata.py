@@ -186,7 +186,9 @@ def load_powder(path: Path) -> Recording:
     except (KeyError, IndexError, TypeError, ValueError) as exc:
         raise _fail(path, f"is not a POWDER recording: bad snapshot ({type(exc).__name__}: {exc})"
                     ) from exc
-    rows = [r for r in rows if all(math.isfinite(v) for v in r[1:4])]
+    n_all = len(rows)
+    # -inf RSS (nothing heard) and a shuttle without a position (lat = lon = 0) are left out
+    rows = [r for r in rows if all(math.isfinite(v) for v in r[1:4]) and (r[2], r[3]) != (0, 0)]
     if not rows:
         raise _fail(path, "holds no finite RSS sample")
     rows.sort(key=lambda r: (r[0], r[4]))
@@ -208,6 +210,8 @@ def load_powder(path: Path) -> Recording:
             "RSS is in dB relative to each receiver (uncalibrated) and is sent as if in dBm",
             "receiver and transmitter heights are unknown: every receiver at height 0 (2-D ranges)",
             "time stamps are read as UTC (only their differences matter)",
+            f"{n_all - len(rows)} of {n_all} samples are left out: RSS not finite (nothing "
+            "heard) or no receiver position (lat = lon = 0)",
             "the transmitter's true position is the median of its per-snapshot positions",
         ),
     )
