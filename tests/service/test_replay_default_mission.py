@@ -1,0 +1,46 @@
+"""The mission a replay without one builds (docs/contracts.md §5.1): channel, region, assumptions."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs_loc.geo import LocalFrame
+from gcs_loc.link.base import PositionSample, RssSample
+from gcs_loc.service.replay import LogContent, assumptions, default_mission
+
+FRAME = LocalFrame(40.0, -111.0, 0.0)
+
+
+def _content(xy_m: np.ndarray, sysids: list[int]) -> LogContent:
+    lat, lon, _ = FRAME.to_geodetic(xy_m[:, 0], xy_m[:, 1], 0.0)
+    events: list[tuple[str, object]] = []
+    for k, (la, lo) in enumerate(zip(lat, lon, strict=True)):
+        sid = sysids[k % len(sysids)]
+        events.append(("pos", PositionSample(sid, 1000 * k, float(la), float(lo), 0.0, 0.0, 0.0)))
+        events.append(("rss", RssSample(sid, 1000 * k, -70.0)))
+    first = events[0][1]
+    assert isinstance(first, PositionSample)
+    return LogContent(events, sorted(set(sysids)), len(events), 0, {s: 1 for s in sysids},
+                      first_position=first, first_alt_amsl_m=0.0)
+
+
+@pytest.mark.parametrize("extent_m, margin_m", [(10.0, 100.0), (400.0, 1200.0), (2500.0, 3000.0)])
+def test_the_region_is_the_flown_box_widened_by_three_extents_within_limits(extent_m, margin_m):
+    xy = np.array([[0.0, 0.0], [extent_m, 0.0], [extent_m, extent_m / 2], [0.0, extent_m / 2]])
+    content = _content(xy, [3, 9])
+    mission = default_mission(content, Path("x.tlog"), None)
+    fence = np.array(mission.constraints.geofence)
+    # in the mission's frame (origin = the first fix, here the box's corner at (0, 0))
+    np.testing.assert_allclose(fence.min(axis=0), [-margin_m, -margin_m], atol=0.5)
+    np.testing.assert_allclose(fence.max(axis=0), [extent_m + margin_m, extent_m / 2 + margin_m],
+                               atol=0.5)
+    assert [v.sysid for v in mission.vehicles] == [3, 9]
+    em = mission.emitter
+    assert em.unknown_p0 and em.alpha == 0.0 and em.sigma0_db == 4.0 and em.gamma == 2.5
+    lines = assumptions(mission, content)
+    assert all(line.startswith("assumed: ") for line in lines)
+    assert any(f"widened by {margin_m:.0f} m" in line for line in lines)
+    assert any("[3, 9]" in line for line in lines)
