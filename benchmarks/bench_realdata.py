@@ -4,8 +4,8 @@ log-distance fit (:func:`gcs_loc.rss.baseline.fit_log_distance`); errors against
 true transmitter positions. Writes the table into ``docs/realdata.md`` (between its markers) and
 ``benchmarks/results/realdata.json``.
 
-``--data DIR`` is the folder holding ``powder-frs/`` and ``ble-calib2021/`` (default: the
-``shared/data/real-rss`` folder beside the repository). ``--limit N`` takes the first N
+``--data DIR`` is the folder holding ``powder-frs/`` and ``ble-calib2021/`` (default: where the
+CI machine keeps the data sets, beside the repository). ``--limit N`` takes the first N
 recordings of each data set (a quick look; the docs table is only rewritten for a full run).
 """
 
