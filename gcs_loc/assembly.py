@@ -160,7 +160,9 @@ def build_estimator(mission: Mission, rng: np.random.Generator | None = None) ->
         return build_estimation(mission)
     settings = ParticleSettings(n_particles=int(est.particles),
                                 accel_sd_mps2=float(est.accel_sd_mps2),
-                                vmax_mps=float(est.vmax_mps), n_eff_max=est.n_eff_max)
+                                vmax_mps=float(est.vmax_mps),
+                                speed_prior_sd_mps=float(est.speed_sd_mps),
+                                n_eff_max=est.n_eff_max)
     return RaoBlackwellParticleEstimator(
         region_of(mission), channel_prior_of(mission), settings,
         rng if rng is not None else np.random.default_rng(est.seed), rss_model_of(mission))

@@ -140,6 +140,9 @@ class Estimator(_Strict):
     ``ml-kalman``: the per-tick robust ML fix fused by a constant-velocity Kalman filter (the
     earlier estimator, a baseline).
 
+    Motion: constant velocity with white acceleration ``accel_sd_mps2``, velocity prior
+    ``speed_sd_mps`` per axis, speeds capped at ``vmax_mps``.
+
     ``plan_on``: ``posterior`` — the planner's target samples are the predictor's predicted
     displacement applied to draws from the posterior (planning against the whole ring early on);
     ``track`` — the predictor's samples alone (as with ``ml-kalman``).
@@ -154,6 +157,7 @@ class Estimator(_Strict):
     receiver_offset_sd_db: Annotated[float, Field(ge=0, le=30, allow_inf_nan=False)] = 0.0
     accel_sd_mps2: Annotated[float, Field(ge=0, le=20, allow_inf_nan=False)] = 0.003
     vmax_mps: Annotated[float, Field(gt=0, le=300, allow_inf_nan=False)] = 15.0
+    speed_sd_mps: Annotated[float, Field(gt=0, le=300, allow_inf_nan=False)] = 2.0
     n_eff_max: Annotated[float, Field(ge=1, le=1e6, allow_inf_nan=False)] | None = None
     region: Annotated[list[tuple[Finite, Finite]], Field(min_length=3, max_length=10000)] | None = None
     region_margin_m: Annotated[float, Field(gt=0, le=MAX_LOCAL_M, allow_inf_nan=False)] = 5000.0

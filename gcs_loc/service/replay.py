@@ -23,7 +23,7 @@ from gcs_loc.errors import GcsLocError, InputError, LogError
 from gcs_loc.estimation import InterpolatingRssIngest
 from gcs_loc.geo import LocalFrame
 from gcs_loc.link.base import GCS_SYSID, PositionSample, RssSample
-from gcs_loc.mission import Constraints, Emitter, Mission, Origin, Vehicle
+from gcs_loc.mission import Constraints, Emitter, Estimator, Mission, Origin, Vehicle
 from gcs_loc.planning import SwarmState
 from gcs_loc.service.live import LiveView, NullView
 from gcs_loc.service.outputs import RunOutputs
@@ -34,9 +34,16 @@ __all__ = ["LogContent", "read_log", "replay_log", "default_mission", "assumptio
 
 DEFAULT_ALTITUDE_M = 100.0
 # The channel a replay without a mission assumes (docs/contracts.md §5.1): p0 is estimated;
-# γ and a range-independent σ (α = 0) are fixed, typical of real shadowed links.
+# γ (around 2.5) and the scale of a range-independent σ (α = 0) are estimated too (typical real
+# shadowed links), and each receiver's offset.
 DEFAULT_GAMMA = 2.5
 DEFAULT_SIGMA_DB = 4.0
+# Prior sd of each receiver's offset (dB): receivers are rarely calibrated.
+DEFAULT_OFFSET_SD_DB = 6.0
+# A static or slow emitter.
+DEFAULT_SPEED_SD_MPS = 0.1
+DEFAULT_VMAX_MPS = 2.0
+DEFAULT_ACCEL_SD_MPS2 = 0.0005
 # Its region: the flown positions' box widened by this factor × its larger side, clipped.
 REGION_MARGIN_FACTOR = 3.0
 REGION_MARGIN_MIN_M = 100.0
@@ -164,7 +171,27 @@ def default_mission(content: LogContent, log_path: Path, tick_s: float | None) -
     return Mission(name=_safe_name(log_path.stem), origin=origin, vehicles=vehicles,
                    emitter=Emitter(p0_dbm="unknown", gamma=DEFAULT_GAMMA, alpha=0.0,
                                    sigma0_db=DEFAULT_SIGMA_DB),
-                   planner=planner, constraints=Constraints(geofence=fence), duration_s=3600.0)
+                   planner=planner, constraints=Constraints(geofence=fence), duration_s=3600.0,
+                   estimator=Estimator(gamma="unknown", sigma="unknown",
+                                       receiver_offset_sd_db=DEFAULT_OFFSET_SD_DB,
+                                       speed_sd_mps=DEFAULT_SPEED_SD_MPS,
+                                       vmax_mps=DEFAULT_VMAX_MPS,
+                                       accel_sd_mps2=DEFAULT_ACCEL_SD_MPS2))
+
+
+def _channel_assumptions(mission: Mission) -> list[str]:
+    em, est = mission.emitter, mission.estimator
+    if est.method == "ml-kalman":
+        return [f"assumed: path-loss exponent gamma {em.gamma:g} (not estimated)",
+                f"assumed: RSS noise {em.sigma0_db:g} dB at every range (alpha {em.alpha:g})"]
+    g = (f"estimated (prior {em.gamma:g} ± {est.gamma_sd:g})" if est.gamma == "unknown"
+         else "(not estimated)")
+    sig = "scale estimated" if est.sigma == "unknown" else "(not estimated)"
+    off = (f"each receiver's offset estimated (prior sd {est.receiver_offset_sd_db:g} dB)"
+           if est.receiver_offset_sd_db > 0 else "receivers calibrated (no offsets)")
+    return [f"assumed: path-loss exponent gamma {g}",
+            f"assumed: RSS noise {em.sigma0_db:g} dB at every range (alpha {em.alpha:g}), {sig}",
+            f"assumed: {off}"]
 
 
 def assumptions(mission: Mission, content: LogContent) -> list[str]:
@@ -181,8 +208,7 @@ def assumptions(mission: Mission, content: LogContent) -> list[str]:
         f"assumed: origin at the first drone fix, lat {mission.origin.lat_deg:.7f}, lon "
         f"{mission.origin.lon_deg:.7f}",
         f"assumed: p0 unknown, estimated (start guess {em.p0_guess_dbm:g} dBm)",
-        f"assumed: path-loss exponent gamma {em.gamma:g} (not estimated)",
-        f"assumed: RSS noise {em.sigma0_db:g} dB at every range (alpha {em.alpha:g})",
+        *_channel_assumptions(mission),
         "assumed: the emitter is on the ground, each drone at the log's relative altitude",
         f"assumed: region (geofence) x {lo[0]:.0f}..{hi[0]:.0f} m, y {lo[1]:.0f}..{hi[1]:.0f} m: "
         f"the flown positions widened by {margin:.0f} m",
