@@ -24,6 +24,7 @@ import numpy as np
 
 from gcs_loc.rss import LogDistanceRssModel
 from sitl_sim.autopilot import CopterAutopilot
+from sitl_sim.channel import Channel
 from sitl_sim.config import SwarmConfig
 from sitl_sim.endpoint import MavlinkVehicleEndpoint
 from sitl_sim.errors import SitlRuntimeError
@@ -79,11 +80,15 @@ class SwarmWorld:
         self.rss_model = LogDistanceRssModel(rf.p0_dbm, rf.gamma, rf.alpha, rf.sigma0_db)
         self.rss_name = rf.rss_name.encode()
         ss = np.random.SeedSequence(cfg.seed)
-        rss_ss, fault_ss = ss.spawn(2)
+        # a third child for the channel: the first two (and so the RSS noise and the faults'
+        # draws) are what they were before the channel existed
+        rss_ss, fault_ss, chan_ss = ss.spawn(3)
         self.rng = np.random.Generator(np.random.PCG64(rss_ss))
         self.fault_rngs = [np.random.Generator(np.random.PCG64(s))
                            for s in fault_ss.spawn(len(cfg.vehicles))]
         vs = cfg.vehicles
+        chan = self.scenario.channel
+        self.channel = Channel(chan, len(vs), chan_ss) if chan.enabled else None
         self.faults = [v.faults for v in vs]
         self.model = PointMassSwarmModel(
             np.array([[v.start_x_m, v.start_y_m] for v in vs]),
@@ -204,12 +209,17 @@ class SwarmWorld:
         pos = self.model.pos_m
         tgt, vel, mode_i = self.scenario.state(self.t_s)
         rss = self.rss_model.simulate(pos, tgt, self.rng)
+        if self.channel is not None:
+            m = self.model
+            rss = self.channel.apply(rss, self.t_s, pos, m.vel_mps, m.acc_mps2, m.yaw_rad, tgt)
         for i, f in enumerate(self.faults):
             if f.rss_outlier_fraction > 0 and self.fault_rngs[i].random() < f.rss_outlier_fraction:
                 rss[i] += f.rss_outlier_db
         ms = self.time_boot_ms
+        received = ~np.isnan(rss)                 # NaN: the channel's receiver got nothing
         for i, ep in enumerate(self.endpoints):
-            ep.telemetry.send_rss(ms, self.rss_name, float(rss[i]))
+            if received[i]:
+                ep.telemetry.send_rss(ms, self.rss_name, float(rss[i]))
         self.stats["rss_epochs"] += 1
         if self.truth is not None:
             segs = self.scenario.segments

@@ -4,7 +4,8 @@ The dictionary shape is exactly the mission's ``scenario`` section (``gcs_loc.mi
 
     {"emitter_start": {"x_m": 0, "y_m": 0, "speed_mps": 0, "heading_deg": 0},
      "segments": [{"mode": "cv" | "ct" | "ca", "duration_s": 60,
-                   "turn_rate_dps": 0.0, "accel_mps2": 0.0}, ...]}
+                   "turn_rate_dps": 0.0, "accel_mps2": 0.0}, ...],
+     "channel": {...}}                  # optional: the RF channel, sitl_sim.channel
 
 Headings are compass headings (0 = north = +y, 90 = east = +x); a positive turn rate turns
 clockwise (the heading grows). After the last segment the emitter continues at constant velocity.
@@ -24,6 +25,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from sitl_sim.channel import ChannelConfig
 from sitl_sim.errors import SitlConfigError
 
 __all__ = ["EmitterStart", "Segment", "Scenario"]
@@ -87,10 +89,11 @@ class Segment:
 
 @dataclass(frozen=True)
 class Scenario:
-    """Scripted emitter motion; see the module docstring for the dictionary shape."""
+    """Scripted emitter motion and the RF channel; see the module docstring for the shape."""
 
     emitter_start: EmitterStart = field(default_factory=EmitterStart)
     segments: tuple[Segment, ...] = ()
+    channel: ChannelConfig = field(default_factory=ChannelConfig)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "segments", tuple(self.segments))
@@ -126,7 +129,7 @@ class Scenario:
         """
         if hasattr(d, "model_dump"):          # a gcs_loc.mission Scenario object
             d = d.model_dump()
-        d = _check_keys(d, {"emitter_start", "segments"}, "scenario")
+        d = _check_keys(d, {"emitter_start", "segments", "channel"}, "scenario")
         es = _check_keys(d.get("emitter_start", {}) or {},
                          {"x_m", "y_m", "speed_mps", "heading_deg"}, "scenario.emitter_start")
         p = "scenario.emitter_start"
@@ -159,7 +162,7 @@ class Scenario:
                 if str(e).startswith("scenario."):
                     raise
                 raise SitlConfigError(f"{p}: {e}") from None
-        return cls(start, tuple(segs))
+        return cls(start, tuple(segs), ChannelConfig.from_dict(d.get("channel")))
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> Scenario:
@@ -189,6 +192,7 @@ class Scenario:
             "segments": [{"mode": s.mode, "duration_s": s.duration_s,
                           "turn_rate_dps": s.turn_rate_dps, "accel_mps2": s.accel_mps2}
                          for s in self.segments],
+            **({"channel": self.channel.to_dict()} if self.channel.enabled else {}),
         }
 
     # -- truth --------------------------------------------------------------------------------

@@ -17,6 +17,8 @@ from pydantic import (
     model_validator,
 )
 
+from gcs_loc.mission.channel import Channel
+
 __all__ = [
     "Mission",
     "Origin",
@@ -30,6 +32,7 @@ __all__ = [
     "EmitterStart",
     "Segment",
     "SimSettings",
+    "Channel",
 ]
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -194,6 +197,7 @@ class Scenario(_Strict):
 
     emitter_start: EmitterStart = EmitterStart()
     segments: Annotated[list[Segment], Field(min_length=1, max_length=10000)]
+    channel: Channel = Channel()        # the simulated RF channel (docs/contracts.md §6.5)
 
 
 class SimSettings(_Strict):
