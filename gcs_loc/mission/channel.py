@@ -1,8 +1,10 @@
 """The ``scenario.channel`` section of a mission: the simulated RF channel (``docs/contracts.md`` §6.5).
 
-Validated here with the mission; ``sitl_sim`` reads the same mapping (``sitl_sim.channel``) and
-resolves ``preset``. Every component is off unless given; a component given as ``{}`` is on
-with the defaults below.
+Validated here with the mission; ``sitl_sim`` reads the same mapping (``sitl_sim.channel``),
+resolves ``preset`` and fills in the defaults. Every component is off unless given; a component
+given as ``{}`` is on with its defaults. Every key defaults to ``None`` ("not given"), so that a
+value written in the file survives ``model_dump(exclude_defaults=True)`` even where it equals
+the default (``receiver: {offset_db: 0}`` over ``preset: realistic`` turns the offsets off).
 """
 
 from __future__ import annotations
@@ -18,61 +20,67 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, str_strip_whitespace=True)
 
 
-class Shadowing(_Strict):
-    """Log-normal shadowing with exponential spatial correlation ``exp(−r / decorrelation_m)``."""
+def _num(lo: float, hi: float, *, gt: bool = False):
+    bound = Field(gt=lo, le=hi, allow_inf_nan=False) if gt else Field(ge=lo, le=hi,
+                                                                       allow_inf_nan=False)
+    return Annotated[float, bound] | None
 
-    sigma_db: Annotated[float, Field(ge=0, le=30, allow_inf_nan=False)] = 6.0
-    decorrelation_m: Annotated[float, Field(ge=0.1, le=1e5, allow_inf_nan=False)] = 100.0
-    sinusoids: Annotated[int, Field(ge=8, le=8192)] = 256
+
+class Shadowing(_Strict):
+    """Log-normal shadowing, correlation ``exp(−r / decorrelation_m)`` (defaults 6 dB, 100 m, 256)."""
+
+    sigma_db: _num(0, 30) = None
+    decorrelation_m: _num(0.1, 1e5) = None
+    sinusoids: Annotated[int, Field(ge=8, le=8192)] | None = None
 
 
 class Fading(_Strict):
-    """Rician small-scale fading (``k_factor`` linear; 0 is Rayleigh)."""
+    """Rician small-scale fading (``k_factor`` linear, default 4; 0 is Rayleigh)."""
 
-    k_factor: Annotated[float, Field(ge=0, le=1e4, allow_inf_nan=False)] = 4.0
-    environment_speed_mps: Annotated[float, Field(ge=1e-3, le=100, allow_inf_nan=False)] = 0.1
+    k_factor: _num(0, 1e4) = None
+    environment_speed_mps: _num(1e-3, 100) = None
 
 
 class Antenna(_Strict):
-    """The drones' receiving antenna in their body frame."""
+    """The drones' receiving antenna in their body frame (default a dipole, patch forward)."""
 
-    pattern: Literal["isotropic", "dipole", "patch"] = "dipole"
-    boresight: Literal["forward", "down"] = "forward"
-    front_to_back_db: Annotated[float, Field(ge=0, le=40, allow_inf_nan=False)] = 20.0
-    rear_loss_db: Annotated[float, Field(ge=0, le=40, allow_inf_nan=False)] = 0.0
+    pattern: Literal["isotropic", "dipole", "patch"] | None = None
+    boresight: Literal["forward", "down"] | None = None
+    front_to_back_db: _num(0, 40) = None
+    rear_loss_db: _num(0, 40) = None
 
 
 class TwoRay(_Strict):
-    """Flat-ground reflection interfering with the direct ray."""
+    """Flat-ground reflection interfering with the direct ray (defaults 1.5 m, −0.9)."""
 
-    emitter_height_m: Annotated[float, Field(ge=0, le=1000, allow_inf_nan=False)] = 1.5
-    reflection: Annotated[float, Field(ge=-1, le=1, allow_inf_nan=False)] = -0.9
+    emitter_height_m: _num(0, 1000) = None
+    reflection: _num(-1, 1) = None
 
 
 class Receiver(_Strict):
     """Per-drone offsets (uniform in ±offset_db), quantisation, sensitivity floor, dropouts."""
 
-    offset_db: Annotated[float, Field(ge=0, le=40, allow_inf_nan=False)] = 0.0
-    quantisation_db: Annotated[float, Field(ge=0, le=20, allow_inf_nan=False)] = 0.0
-    sensitivity_dbm: Annotated[float, Field(ge=-200, le=100, allow_inf_nan=False)] | None = None
-    dropout_prob: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.0
+    offset_db: _num(0, 40) = None
+    quantisation_db: _num(0, 20) = None
+    sensitivity_dbm: _num(-200, 100) = None
+    dropout_prob: _num(0, 1) = None
 
 
 class Interferer(_Strict):
-    """A second, stationary emitter on the same channel."""
+    """A second, stationary emitter on the same channel (defaults 20 dBm, γ 2.5)."""
 
     x_m: Annotated[float, Field(ge=-1e6, le=1e6, allow_inf_nan=False)]
     y_m: Annotated[float, Field(ge=-1e6, le=1e6, allow_inf_nan=False)]
-    p0_dbm: Annotated[float, Field(ge=-100, le=100, allow_inf_nan=False)] = 20.0
-    gamma: Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)] = 2.5
+    p0_dbm: _num(-100, 100) = None
+    gamma: _num(0, 10, gt=True) = None
 
 
 class Channel(_Strict):
     """The simulated RF channel: ``preset`` (``off`` or ``realistic``), then explicit components
     merged key by key over the preset's."""
 
-    preset: Literal["off", "realistic"] = "off"
-    carrier_hz: Annotated[float, Field(ge=1e6, le=1e11, allow_inf_nan=False)] = 462.7e6
+    preset: Literal["off", "realistic"] | None = None
+    carrier_hz: _num(1e6, 1e11) = None
     shadowing: Shadowing | None = None
     fading: Fading | None = None
     antenna: Antenna | None = None

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import socket
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -333,14 +334,14 @@ def test_bad_channel_keys_name_their_path(bad, where):
         Scenario.from_dict({"segments": [{"mode": "cv", "duration_s": 1.0}], "channel": bad})
 
 
-def test_mission_model_and_sitl_agree_on_every_default():
-    full = {"shadowing": {}, "fading": {}, "antenna": {}, "two_ray": {}, "receiver": {},
-            "interferer": {"x_m": 1.0, "y_m": 2.0}}
+def test_the_mission_model_hands_sitl_sim_what_the_file_says():
+    full = {"carrier_hz": 915e6, "shadowing": {"sigma_db": 4.0}, "fading": {},
+            "antenna": {"pattern": "patch", "boresight": "down"}, "two_ray": {},
+            "receiver": {"dropout_prob": 0.1}, "interferer": {"x_m": 1.0, "y_m": 2.0}}
     m = MissionChannel.model_validate(full)
-    # the mission's fields (what gcs-loc sim hands over) and sitl_sim's reading of them
-    dumped = ChannelConfig.from_dict(m.model_dump(exclude_defaults=True))
-    assert dumped == ChannelConfig.from_dict(m.model_dump(exclude={"preset"}))
-    assert dumped == ChannelConfig.from_dict(full)
+    # what gcs-loc sim hands over (the mission's scenario dumped without defaults)
+    assert ChannelConfig.from_dict(m.model_dump(exclude_defaults=True)) == ChannelConfig.from_dict(
+        full)
     sc = MissionScenario.model_validate({"segments": [{"mode": "cv", "duration_s": 5}],
                                          "channel": {"preset": "realistic",
                                                      "receiver": {"dropout_prob": 0.2}}})
@@ -348,3 +349,32 @@ def test_mission_model_and_sitl_agree_on_every_default():
     assert got.receiver == ReceiverConfig(offset_db=3.0, quantisation_db=1.0,
                                           sensitivity_dbm=-110.0, dropout_prob=0.2)
     assert got.shadowing == ShadowingConfig()
+    # an override equal to a default still overrides the preset
+    sc = MissionScenario.model_validate({"segments": [{"mode": "cv", "duration_s": 5}],
+                                         "channel": {"preset": "realistic",
+                                                     "receiver": {"offset_db": 0.0},
+                                                     "shadowing": {"sigma_db": 0.0}}})
+    got = Scenario.from_dict(sc.model_dump(exclude_defaults=True)).channel
+    assert got.receiver.offset_db == 0.0 and got.shadowing.sigma_db == 0.0
+    # no channel at all: nothing reaches sitl_sim
+    plain = MissionScenario.model_validate({"segments": [{"mode": "cv", "duration_s": 5}]})
+    assert "channel" not in plain.model_dump(exclude_defaults=True)
+
+
+def test_mission_validation_names_the_bad_channel_key():
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match="channel.shadowing.sigma_db"):
+        MissionScenario.model_validate({"segments": [{"mode": "cv", "duration_s": 5}],
+                                        "channel": {"shadowing": {"sigma_db": -1}}})
+
+
+def test_sitl_sim_reads_the_channel_of_a_mission_file():
+    from sitl_sim.cli import build_parser, config_from_args
+
+    root = Path(__file__).resolve().parents[2]
+    a = build_parser().parse_args(["--mission", str(root / "missions" / "paper-realistic.yaml")])
+    ch = config_from_args(a).scenario.channel
+    assert ch == ChannelConfig.from_dict({"preset": "realistic"})
+    a = build_parser().parse_args(["--mission", str(root / "missions" / "paper.yaml")])
+    assert not config_from_args(a).scenario.channel.enabled
