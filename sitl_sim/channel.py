@@ -6,7 +6,8 @@ The base sample is the log-distance model's (``gcs_loc.rss``: ``p0 − 10 γ log
 * :class:`ShadowingField` — spatially correlated log-normal shadowing over the receivers' (east,
   north) positions, exponential (Gudmundson) correlation ``exp(−r / d_c)``, as a sum of random
   sinusoids (a spectral representation: O(N) per sample, no covariance matrix, unbounded area);
-  two receivers at the same place see the same value;
+  two receivers at the same place see the same value; the field is fixed to the ground under
+  the receivers (an emitter moving a few hundred metres in a mission keeps its surroundings);
 * :class:`TwoRayGround` — the ground reflection's interference with the direct ray;
 * :class:`AntennaPattern` — the receiver antenna's gain toward the emitter in the drone's body
   frame (heading, roll and pitch), relative to its peak gain (``p0`` is what the antenna sees at
