@@ -378,3 +378,10 @@ def test_sitl_sim_reads_the_channel_of_a_mission_file():
     assert ch == ChannelConfig.from_dict({"preset": "realistic"})
     a = build_parser().parse_args(["--mission", str(root / "missions" / "paper.yaml")])
     assert not config_from_args(a).scenario.channel.enabled
+
+
+def test_shadowing_float32_cosines_stay_within_a_hundredth_of_a_db():
+    f = ShadowingField(ShadowingConfig(6.0, 100.0), _gen(12))
+    xy = _gen(13).uniform(-20_000, 20_000, (5000, 2))
+    exact = f.amp_db * np.cos(xy @ f.k_rad_per_m + f.phase_rad).sum(axis=-1)
+    assert np.max(np.abs(f.at(xy) - exact)) < 0.01
