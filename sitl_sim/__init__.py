@@ -11,6 +11,7 @@ In-process API (``docs/interfaces.md``)::
         swarm.ports; swarm.emitter_truth(t_s)
 """
 
+from sitl_sim.channel import ChannelConfig
 from sitl_sim.config import FaultConfig, RfConfig, SwarmConfig, VehicleConfig
 from sitl_sim.errors import SitlConfigError, SitlError, SitlRuntimeError
 from sitl_sim.process import SwarmProcess, start_swarm_process
@@ -23,6 +24,7 @@ __all__ = [
     "RfConfig",
     "FaultConfig",
     "Scenario",
+    "ChannelConfig",
     "EmitterStart",
     "Segment",
     "Swarm",
