@@ -222,7 +222,9 @@ class ChannelConfig:
     def from_dict(cls, d: dict | None, path: str = "scenario.channel") -> ChannelConfig:
         """Build from the mapping: ``preset`` (``off`` or ``realistic``) first, then the explicit
         keys, merged per component over the preset's (``{preset: realistic, shadowing:
-        {sigma_db: 8}}`` keeps the preset's decorrelation distance).
+        {sigma_db: 8}}`` keeps the preset's decorrelation distance). A key whose value is None
+        counts as not given; a preset's component is turned off by its neutral value
+        (``sigma_db: 0``, ``offset_db: 0``, ``pattern: isotropic``).
 
         Raises
         ------
@@ -233,6 +235,9 @@ class ChannelConfig:
             return cls()
         if not isinstance(d, dict):
             raise SitlConfigError(f"{path}: must be a mapping, got {type(d).__name__}")
+        # a key given as None is not given (a mission model's full dump holds every key)
+        d = {k: ({q: w for q, w in v.items() if w is not None} if isinstance(v, dict) else v)
+             for k, v in d.items() if v is not None}
         allowed = {"preset", "carrier_hz", *_PARTS}
         extra = sorted(set(d) - allowed)
         if extra:

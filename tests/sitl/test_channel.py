@@ -356,6 +356,11 @@ def test_the_mission_model_hands_sitl_sim_what_the_file_says():
                                                      "shadowing": {"sigma_db": 0.0}}})
     got = Scenario.from_dict(sc.model_dump(exclude_defaults=True)).channel
     assert got.receiver.offset_db == 0.0 and got.shadowing.sigma_db == 0.0
+    # the full dump (every key, None where not given) reads the same as the file
+    for m in (MissionChannel.model_validate(full),
+              MissionChannel.model_validate({"preset": "realistic", "fading": {"k_factor": 2}})):
+        assert ChannelConfig.from_dict(m.model_dump()) == ChannelConfig.from_dict(
+            m.model_dump(exclude_defaults=True))
     # no channel at all: nothing reaches sitl_sim
     plain = MissionScenario.model_validate({"segments": [{"mode": "cv", "duration_s": 5}]})
     assert "channel" not in plain.model_dump(exclude_defaults=True)
