@@ -321,9 +321,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="first ticks left out of the time medians (the first sees a flat "
                          "prior: more annealing stages); reported separately")
     ap.add_argument("--seed", type=int, default=14)
-    ap.add_argument("--ss-particles", type=int, nargs="*", default=[],
+    ap.add_argument("--ss-particles", type=int, nargs="*", default=[60000],
                     help="more Stone Soup rows with these N (how many particles its plain "
-                         "filter needs for our quality)")
+                         "filter needs for our quality; none: no such row)")
     ap.add_argument("--no-mcmc", action="store_true",
                     help="leave out the Stone Soup row with its MCMCRegulariser")
     args = ap.parse_args(argv)

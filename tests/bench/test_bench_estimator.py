@@ -69,7 +69,8 @@ def test_one_core_pins_then_restores():
 @pytest.mark.slow
 def test_runs_end_to_end(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(common, "RESULTS", tmp_path)
-    assert bench.main(["--repeats", "1", "--ticks", "3", "--particles", "800"]) == 0
+    assert bench.main(["--repeats", "1", "--ticks", "3", "--particles", "800",
+                       "--ss-particles", "1600"]) == 0
     out = json.loads((tmp_path / "estimator.json").read_text())
     names = [r["filter"] for r in out["rows"]]
     assert names[0].startswith("gcs_loc") and any("Stone Soup" in n for n in names)
@@ -78,6 +79,7 @@ def test_runs_end_to_end(tmp_path, monkeypatch, capsys):
         if r["runs_ok"]:
             assert len(r["err_m_per_run_tick"][0]) == 3
             assert r["cpu_ms_median"] > 0 and np.isfinite(r["final_err_m_median"])
+    assert names[-1].endswith("N=1600")
     assert out["rows"][0]["final_err_m_median"] < 1000.0  # 3 ticks of 5 drones at 1 km
     assert "| filter |" in capsys.readouterr().out
 
