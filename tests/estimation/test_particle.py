@@ -1,6 +1,6 @@
 """Independent numeric checks of the Rao-Blackwellised particle filter (issue 14).
 
-Every reference here is computed from the model itself (docs/contracts.md §5, the module
+Every reference here is computed from the model itself (docs/contracts.md §7.1, the module
 docstring of ``gcs_loc.estimation.particle``)::
 
     r = p0 + b_j − 10 γ log10 d + e,   e ~ N(0, s² σ0² d^α)
@@ -307,6 +307,8 @@ def test_mirror_ambiguity_keeps_both_modes():
 
 # ------------------------------------------------------------ 5. recovery
 def _jump_run(n_ticks: int = 10):
+    """6 drones on a ring of 800 m; the emitter sits at A for 5 ticks, then at B, 1.2 km
+    away. No injection: only the filter's recovery can bring particles to B."""
     rng = np.random.default_rng(5)
     sigma0 = 0.05
     region = Region.box([-1500.0, -1500.0], [1500.0, 1500.0])
@@ -328,11 +330,11 @@ def _jump_run(n_ticks: int = 10):
 
 def test_lost_emitter_is_found_again():
     """The emitter jumps 1.2 km at tick 5: the filter says it lost it, re-seeds, and is back
-    within 60 m in the last three ticks (judged against the simulated truth)."""
+    within 60 m of the simulated truth from the third tick after the jump on."""
     est, errors, _ = _jump_run()
     assert errors[4] < 60.0, errors.round(1)
     assert est.recoveries >= 1
-    assert np.all(errors[-3:] < 60.0), errors.round(1)
+    assert np.all(errors[7:] < 60.0), errors.round(1)
 
 
 def test_recovery_counts_each_sample_once():
