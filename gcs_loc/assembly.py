@@ -162,6 +162,7 @@ def build_estimator(mission: Mission, rng: np.random.Generator | None = None) ->
                                 accel_sd_mps2=float(est.accel_sd_mps2),
                                 vmax_mps=float(est.vmax_mps),
                                 speed_prior_sd_mps=float(est.speed_sd_mps),
+                                static_fraction=float(est.static_fraction),
                                 n_eff_max=est.n_eff_max)
     return RaoBlackwellParticleEstimator(
         region_of(mission), channel_prior_of(mission), settings,

@@ -45,9 +45,13 @@ from gcs_loc.estimation.posterior import (
     cep50_m,
     ellipse_of,
     find_modes,
+    mode_labels,
     weighted_moments,
 )
 from gcs_loc.rss import LogDistanceRssModel
+
+# Outlier yardstick widening for n pooled samples: × (1 + 20/n) (see group_batch).
+SMALL_SAMPLE_WIDENING = 20.0
 
 __all__ = ["ChannelPrior", "ParticleSettings", "Region", "TickGroups", "group_batch",
            "RaoBlackwellParticleEstimator"]
@@ -114,6 +118,10 @@ class ParticleSettings:
         σ_a of the white-acceleration motion model, m/s².
     speed_prior_sd_mps : float
         Prior sd of each velocity component, m/s.
+    static_fraction : float
+        Prior probability that the emitter does not move: that fraction of the particles has
+        zero velocity for good (a static/moving model mixture; resampling shifts the weight to
+        the model the samples favour).
     vmax_mps : float
         Speed cap of the emitter, m/s.
     ess_fraction : float
@@ -148,6 +156,7 @@ class ParticleSettings:
     span_min_m: float = 10.0
     accel_sd_mps2: float = 0.003
     speed_prior_sd_mps: float = 2.0
+    static_fraction: float = 0.0
     vmax_mps: float = 15.0
     ess_fraction: float = 0.5
     anneal_ess_fraction: float = 0.25
@@ -246,7 +255,10 @@ def group_batch(batch: TickBatch, chunk_samples: int, outlier_mad: float,
     mean (evaluating it at the group's mean position errs by about κ·s²/(24 d²) dB for a span s
     at range d: 0.02 dB at s = d/5). A sample further than ``outlier_mad`` robust sds
     (1.4826·MAD, floored at 1 dB) from its group's median is an outlier whatever the emitter's
-    position, and is dropped (``outlier_mad = 0``: none). Non-finite samples are dropped too.
+    position, and is dropped (``outlier_mad = 0``: none); the robust sd is pooled over all of
+    the drone's groups of the tick (1.4826 × the median absolute deviation of every sample from
+    its own group's median, widened by ``1 + 20/n`` for n samples; no rejection with fewer than
+    5 samples). Non-finite samples are dropped too.
     """
     k = max(1, int(chunk_samples))
     rows: list[tuple[float, ...]] = []
@@ -263,15 +275,29 @@ def group_batch(batch: TickBatch, chunk_samples: int, outlier_mad: float,
             if j - a0 >= k or not (np.hypot(*(xy[j] - xy[a0])) <= span):
                 starts.append(j)
         starts.append(sel.size)
-        for a, b in zip(starts[:-1], starts[1:], strict=False):
+        spans = list(zip(starts[:-1], starts[1:], strict=False))
+        r_all = batch.rss_dbm[sel]
+        ok_all = np.isfinite(r_all) & np.all(np.isfinite(batch.uav_m[sel]), axis=1)
+        dev = np.full(sel.size, np.nan)  # each sample's deviation from its group's median
+        for a, b in spans:
+            ok = ok_all[a:b]
+            if ok.any():
+                dev[a:b] = r_all[a:b] - np.median(r_all[a:b][ok])
+        # one robust scale per drone and tick (pooled over its groups: a MAD of a few samples
+        # is too noisy a yardstick, and drops clean samples)
+        finite = np.isfinite(dev) & ok_all
+        n_fin = int(finite.sum())
+        scale = 1.4826 * float(np.median(np.abs(dev[finite]))) if n_fin >= 5 else np.inf
+        # a few samples' median and MAD are themselves noisy: widen the yardstick for them
+        # (clean Gaussian samples dropped: 3e-5 at 10, 2e-6 at 20 samples at outlier_mad = 5)
+        scale *= 1.0 + SMALL_SAMPLE_WIDENING / max(n_fin, 1)
+        for a, b in spans:
             idx = sel[a:b]
             r = batch.rss_dbm[idx]
             u = batch.uav_m[idx]
-            keep = np.isfinite(r) & np.all(np.isfinite(u), axis=1)
-            if outlier_mad > 0 and keep.sum() >= 3:
-                med = np.median(r[keep])
-                mad = 1.4826 * np.median(np.abs(r[keep] - med))
-                keep &= np.abs(r - med) <= outlier_mad * max(mad, 1.0)
+            keep = ok_all[a:b].copy()
+            if outlier_mad > 0 and np.isfinite(scale):
+                keep &= np.abs(dev[a:b]) <= outlier_mad * max(scale, 1.0)
             dropped += int(idx.size - keep.sum())
             if not keep.any():
                 continue
@@ -314,6 +340,7 @@ class RaoBlackwellParticleEstimator:
         self.unknown_p0 = channel.p0_sd_db > 0
         self.t_s: float | None = None
         self.state = np.zeros((0, 4))
+        self.static = np.zeros(0, dtype=bool)
         self.gamma = np.zeros(0)
         self.logw = np.zeros(0)
         self._cols: dict[int, int] = {}
@@ -350,8 +377,10 @@ class RaoBlackwellParticleEstimator:
         if groups.size:
             self._ensure_columns(groups.sysid)
             self._inject(self.settings.inject_fraction)
-            lost = self._update(groups)
-            if lost:
+            before = self._snapshot()
+            if self._update(groups):
+                # the tick is taken once: back to the cloud before it, re-seed, update again
+                self._restore(before)
                 self.recoveries += 1
                 why = "the samples contradict the whole cloud: part of it was re-seeded"
                 self._inject(self.settings.lost_reseed_fraction)
@@ -373,6 +402,17 @@ class RaoBlackwellParticleEstimator:
         tr = float(self.model.a_criterion(batch.uav_m, np.asarray(target_m, float),
                                           unknown_p0=self.unknown_p0))
         return float(np.sqrt(tr)) if np.isfinite(tr) else float("inf")
+
+    _CLOUD = ("state", "static", "gamma", "logw", "S", "T", "Q", "L")
+
+    def _snapshot(self) -> dict[str, object]:
+        snap: dict[str, object] = {k: getattr(self, k).copy() for k in self._CLOUD}
+        snap["n_eff_total"] = self.n_eff_total
+        return snap
+
+    def _restore(self, snap: dict[str, object]) -> None:
+        for k, v in snap.items():
+            setattr(self, k, v)
 
     def _spans(self, batch: TickBatch) -> dict[int, float]:
         """Each drone's group span limit (m): ``span_fraction`` of the slant range from its mean
@@ -401,7 +441,9 @@ class RaoBlackwellParticleEstimator:
         n = int(s.n_particles)
         self.state = np.empty((n, 4))
         self.state[:, :2] = self.region.sample(n, self.rng)
+        self.static = self.rng.random(n) < s.static_fraction
         self.state[:, 2:] = self._cap(self.rng.normal(0.0, s.speed_prior_sd_mps, (n, 2)))
+        self.state[self.static, 2:] = 0.0
         self.gamma = self._draw_gamma(n)
         self.logw = np.zeros(n)
         self.S = np.zeros((0, n))  # (C, N): drone column-major, particles contiguous
@@ -426,6 +468,7 @@ class RaoBlackwellParticleEstimator:
         if dt > 0:
             n = self.state.shape[0]
             a = self.rng.normal(0.0, self.settings.accel_sd_mps2, (n, 2))
+            a[self.static] = 0.0
             self.state[:, :2] += self.state[:, 2:] * dt + 0.5 * a * dt * dt
             self.state[:, 2:] = self._cap(self.state[:, 2:] + a * dt)
         self.t_s = float(t_s)
@@ -446,8 +489,10 @@ class RaoBlackwellParticleEstimator:
             return
         idx = self.rng.choice(n, size=k, replace=False)
         self.state[idx, :2] = self.region.sample(k, self.rng)
+        self.static[idx] = self.rng.random(k) < self.settings.static_fraction
         self.state[idx, 2:] = self._cap(self.rng.normal(0.0, self.settings.speed_prior_sd_mps,
                                                         (k, 2)))
+        self.state[idx[self.static[idx]], 2:] = 0.0
         self.gamma[idx] = self._draw_gamma(k)
         lw = self.logw - self.logw.max()
         self.logw[idx] = self.logw.max() + np.log(np.mean(np.exp(lw)))
@@ -574,30 +619,56 @@ class RaoBlackwellParticleEstimator:
         return w / w.sum()
 
     def _resample_move(self) -> None:
-        """Systematic resampling, then a Gaussian regularisation kernel on position, velocity
-        and γ (bandwidth: Silverman's factor of the cloud's spread, position sd capped at
-        ``jitter_max_m``)."""
+        """Systematic resampling, then a shrinkage (Liu–West) regularisation kernel per mode.
+
+        Each particle's mode is a connected region of the weight histogram
+        (:func:`gcs_loc.estimation.posterior.mode_labels`); with that mode's weighted mean μ and
+        sd σ (per coordinate) a copy moves to ``a·x + (1 − a)·μ + h·σ·ε``, ``a = √(1 − h²)`` and
+        h Silverman's factor, which keeps every mode's mean and variance (a plain jitter would
+        add h²σ² at each resampling) and does not smear one mode towards another. Static
+        particles keep zero velocity; γ gets the same kernel over the whole cloud.
+        """
         s = self.settings
         n = self.state.shape[0]
         w = self.weights()
+        labels, _ = mode_labels(self.state[:, :2], w, s.mode_cell_m)
+        n_lab = int(labels.max()) + 1
         u = (self.rng.random() + np.arange(n)) / n
         idx = np.minimum(np.searchsorted(np.cumsum(w), u), n - 1)
         self.resamples += 1
-        sd = np.sqrt(np.maximum(np.einsum("i,ij->j", w, self.state ** 2)
-                                - (w @ self.state) ** 2, 0.0))
         h = (4.0 / (n * 6.0)) ** (1.0 / 8.0)
-        pos_sd = np.clip(h * sd[:2], 0.5, s.jitter_max_m)
-        vel_sd = np.clip(h * sd[2:], 0.01, 0.5)
+        a = math.sqrt(1.0 - h * h)
+        mov = ~self.static
+        mean = np.empty((n_lab, 4))
+        sd = np.empty((n_lab, 4))
+        for c in range(4):
+            wc = w * mov if c >= 2 else w
+            wl = np.bincount(labels, weights=wc, minlength=n_lab)
+            ok = wl > 0
+            safe = np.where(ok, wl, 1.0)
+            m1 = np.bincount(labels, weights=wc * self.state[:, c], minlength=n_lab) / safe
+            m2 = np.bincount(labels, weights=wc * self.state[:, c] ** 2, minlength=n_lab) / safe
+            mean[:, c] = np.where(ok, m1, 0.0)
+            sd[:, c] = np.where(ok, np.sqrt(np.maximum(m2 - m1 * m1, 0.0)), 0.0)
+        lab = labels[idx]
         self.state = self.state[idx]
-        self.state[:, :2] += self.rng.normal(0.0, 1.0, (n, 2)) * pos_sd
-        self.state[:, 2:] = self._cap(self.state[:, 2:] + self.rng.normal(0.0, 1.0, (n, 2))
-                                      * vel_sd)
+        self.static = self.static[idx]
+        eps = self.rng.normal(0.0, 1.0, (n, 4))
+        pos_sd = np.minimum(sd[lab, :2], s.jitter_max_m / max(h, 1e-12))
+        self.state[:, :2] = (a * self.state[:, :2] + (1.0 - a) * mean[lab, :2]
+                             + h * pos_sd * eps[:, :2])
+        vel = a * self.state[:, 2:] + (1.0 - a) * mean[lab, 2:] + h * sd[lab, 2:] * eps[:, 2:]
+        self.state[:, 2:] = self._cap(vel)
+        self.state[self.static, 2:] = 0.0
         self.gamma = self.gamma[idx]
         if self.channel.gamma_sd > 0:
-            g_sd = float(np.sqrt(max(w @ self.gamma ** 2 - (w @ self.gamma) ** 2, 0.0)))
-            self.gamma = np.clip(self.gamma + self.rng.normal(0.0, max(h * g_sd, 0.005), n),
+            wg = np.full(n, 1.0 / n)
+            g_mean = float(wg @ self.gamma)
+            g_sd = float(np.sqrt(max(wg @ self.gamma ** 2 - g_mean ** 2, 0.0)))
+            self.gamma = np.clip(a * self.gamma + (1.0 - a) * g_mean
+                                 + h * g_sd * self.rng.normal(0.0, 1.0, n),
                                  self.channel.gamma_min, self.channel.gamma_max)
-        self.S, self.T, self.Q = (a[:, idx] for a in (self.S, self.T, self.Q))
+        self.S, self.T, self.Q = (a_[:, idx] for a_ in (self.S, self.T, self.Q))
         self.L = self.L[idx]
         self.logw = np.zeros(n)
 

@@ -12,7 +12,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 
 __all__ = ["Ellipse", "Mode", "ChannelEstimate", "PosteriorSummary", "ellipse_of",
-           "weighted_moments", "cep50_m", "find_modes", "CHI2_2DOF_95"]
+           "weighted_moments", "cep50_m", "find_modes", "mode_labels", "CHI2_2DOF_95"]
 
 # 95 % quantile of the chi-square distribution with 2 degrees of freedom: −2 ln 0.05.
 CHI2_2DOF_95 = float(-2.0 * np.log(0.05))
@@ -152,15 +152,19 @@ def cep50_m(xy: ArrayLike, w: ArrayLike, centre_m: ArrayLike) -> float:
     return float(r[order][min(k, r.size - 1)])
 
 
-def find_modes(xy: ArrayLike, w: ArrayLike, cell_m: float, min_weight: float = 0.02,
-               max_cells: int = 512) -> tuple[Mode, ...]:
-    """Modes of a weighted 2-D cloud: connected regions of a weight histogram.
+def mode_labels(xy: ArrayLike, w: ArrayLike, cell_m: float,
+                max_cells: int = 512) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Each point's mode label and each label's weight (label 0: cells too light for a mode).
 
     The weights are binned on a grid of ``cell_m`` cells (coarsened so that neither side has
-    more than ``max_cells``), cells holding at least 1e-4 of the weight are kept, and each
-    8-connected region of kept cells is a mode with the weight, mean and covariance of its
-    particles. Regions lighter than ``min_weight`` are dropped; the rest are returned heaviest
-    first (at least one mode: the heaviest region).
+    more than ``max_cells``); cells holding at least 1e-4 of the weight are kept, and each
+    8-connected region of kept cells is one label 1, 2, ….
+
+    Returns
+    -------
+    labels : ndarray of int, shape (N,)
+    label_weight : ndarray, shape (L + 1,)
+        Normalised weight of each label (index 0: the unlabelled points).
     """
     pts = np.asarray(xy, dtype=np.float64)
     wt = np.asarray(w, dtype=np.float64)
@@ -173,8 +177,23 @@ def find_modes(xy: ArrayLike, w: ArrayLike, cell_m: float, min_weight: float = 0
     hist = np.zeros(shape)
     np.add.at(hist, (idx[:, 0], idx[:, 1]), wt)
     labels, n_lab = ndimage.label(hist >= 1e-4, structure=np.ones((3, 3), bool))
-    lab_of = labels[idx[:, 0], idx[:, 1]]
-    lab_w = np.bincount(lab_of, weights=wt, minlength=n_lab + 1)
+    lab_of = labels[idx[:, 0], idx[:, 1]].astype(np.int64)
+    return lab_of, np.bincount(lab_of, weights=wt, minlength=n_lab + 1)
+
+
+def find_modes(xy: ArrayLike, w: ArrayLike, cell_m: float, min_weight: float = 0.02,
+               max_cells: int = 512) -> tuple[Mode, ...]:
+    """Modes of a weighted 2-D cloud: connected regions of a weight histogram
+    (:func:`mode_labels`) with the weight, mean and covariance of their particles.
+
+    Regions lighter than ``min_weight`` are dropped; the rest are returned heaviest first (at
+    least one mode: the heaviest region, or the whole cloud when no cell is heavy enough).
+    """
+    pts = np.asarray(xy, dtype=np.float64)
+    wt = np.asarray(w, dtype=np.float64)
+    wt = wt / wt.sum()
+    lab_of, lab_w = mode_labels(pts, wt, cell_m, max_cells)
+    lab_w = lab_w.copy()
     lab_w[0] = 0.0  # particles in cells too light to belong to a mode
     order = np.argsort(-lab_w)
     chosen = [int(k) for k in order if lab_w[k] >= min_weight and k > 0]

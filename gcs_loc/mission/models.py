@@ -144,7 +144,8 @@ class Estimator(_Strict):
     earlier estimator, a baseline).
 
     Motion: constant velocity with white acceleration ``accel_sd_mps2``, velocity prior
-    ``speed_sd_mps`` per axis, speeds capped at ``vmax_mps``.
+    ``speed_sd_mps`` per axis, speeds capped at ``vmax_mps``; ``static_fraction`` of the
+    particles do not move (the prior probability of a static emitter).
 
     ``plan_on``: ``posterior`` — the planner's target samples are the predictor's predicted
     displacement applied to draws from the posterior (planning against the whole ring early on);
@@ -161,6 +162,7 @@ class Estimator(_Strict):
     accel_sd_mps2: Annotated[float, Field(ge=0, le=20, allow_inf_nan=False)] = 0.003
     vmax_mps: Annotated[float, Field(gt=0, le=300, allow_inf_nan=False)] = 15.0
     speed_sd_mps: Annotated[float, Field(gt=0, le=300, allow_inf_nan=False)] = 2.0
+    static_fraction: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.0
     n_eff_max: Annotated[float, Field(ge=1, le=1e6, allow_inf_nan=False)] | None = None
     region: Annotated[list[tuple[Finite, Finite]], Field(min_length=3, max_length=10000)] | None = None
     region_margin_m: Annotated[float, Field(gt=0, le=MAX_LOCAL_M, allow_inf_nan=False)] = 5000.0

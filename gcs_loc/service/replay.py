@@ -44,6 +44,7 @@ DEFAULT_OFFSET_SD_DB = 6.0
 DEFAULT_SPEED_SD_MPS = 0.1
 DEFAULT_VMAX_MPS = 2.0
 DEFAULT_ACCEL_SD_MPS2 = 0.0005
+DEFAULT_STATIC_FRACTION = 0.5
 # Its region: the flown positions' box widened by this factor × its larger side, clipped.
 REGION_MARGIN_FACTOR = 3.0
 REGION_MARGIN_MIN_M = 100.0
@@ -176,7 +177,8 @@ def default_mission(content: LogContent, log_path: Path, tick_s: float | None) -
                                        receiver_offset_sd_db=DEFAULT_OFFSET_SD_DB,
                                        speed_sd_mps=DEFAULT_SPEED_SD_MPS,
                                        vmax_mps=DEFAULT_VMAX_MPS,
-                                       accel_sd_mps2=DEFAULT_ACCEL_SD_MPS2))
+                                       accel_sd_mps2=DEFAULT_ACCEL_SD_MPS2,
+                                       static_fraction=DEFAULT_STATIC_FRACTION))
 
 
 def _channel_assumptions(mission: Mission) -> list[str]:
