@@ -30,13 +30,44 @@ __all__ = [
     "EmitterStart",
     "Segment",
     "SimSettings",
+    "MAX_TICKS",
+    "identity_problem",
+    "ticks_problem",
 ]
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 # Coordinates beyond this (m) from the origin are not a local mission any more.
 MAX_LOCAL_M = 1.0e6
+# A mission of more ticks than this is a unit mistake (a tick of microseconds), not a plan.
+MAX_TICKS = 1_000_000
+# Distances (m) and speeds (m/s) beyond these are not a drone mission; they would overflow
+# the planner's squares and products.
+MAX_RANGE_M = 1.0e7
+MAX_SPEED_MPS = 1000.0
+Speed = Annotated[float, Field(gt=0, le=MAX_SPEED_MPS, allow_inf_nan=False)]
+Dist = Annotated[float, Field(ge=0, le=MAX_RANGE_M, allow_inf_nan=False)]
+Coord = Annotated[float, Field(ge=-MAX_LOCAL_M, le=MAX_LOCAL_M, allow_inf_nan=False)]
+
+
+def identity_problem(ids: list[str], sysids: list[int]) -> str | None:
+    """The first problem with the vehicles' ids and sysids (repeats, the GCS's 255), or None."""
+    dup = sorted({i for i in ids if ids.count(i) > 1})
+    if dup:
+        return f"vehicle ids must be unique, repeated: {', '.join(dup)}"
+    dups = sorted({i for i in sysids if sysids.count(i) > 1})
+    if dups:
+        return f"vehicle sysids must be unique, repeated: {dups}"
+    if 255 in sysids:
+        return "sysid 255 is the ground station's"
+    return None
+
+
+def ticks_problem(duration_s: float, tick_s: float) -> str | None:
+    """Why ``duration_s / tick_s`` is not a usable number of ticks, or None."""
+    n = duration_s / tick_s
+    if not math.isfinite(n) or n > MAX_TICKS:
+        return (f"duration_s / planner.tick_s = {n:.3g} ticks: at most {MAX_TICKS} "
+                "(is tick_s in seconds?)")
+    return None
 
 
 class _Strict(BaseModel):
@@ -138,17 +169,17 @@ class Obstacle(_Strict):
 class Constraints(_Strict):
     """Motion, obstacle, communication and collision constraints (paper §5.2)."""
 
-    vmax_mps: Pos = 200.0 / 60.0
-    vmin_mps: NonNeg = 0.0
-    dvmax_mps: Pos = 2.0
+    vmax_mps: Speed = 200.0 / 60.0
+    vmin_mps: Annotated[float, Field(ge=0, le=MAX_SPEED_MPS, allow_inf_nan=False)] = 0.0
+    dvmax_mps: Speed = 2.0
     dheading_max_deg: Annotated[float, Field(gt=0, le=180, allow_inf_nan=False)] = 90.0
-    min_separation_m: NonNeg = 30.0
-    comm_range_m: Pos = 3000.0
+    min_separation_m: Dist = 30.0
+    comm_range_m: Annotated[float, Field(gt=0, le=MAX_RANGE_M, allow_inf_nan=False)] = 3000.0
     comm_mode: Literal["any", "connected"] = "any"
-    standoff_m: NonNeg = 0.0
-    obstacle_margin_m: NonNeg = 20.0
+    standoff_m: Dist = 0.0
+    obstacle_margin_m: Dist = 20.0
     obstacles: Annotated[list[Obstacle], Field(max_length=1000)] = []
-    geofence: Annotated[list[tuple[Finite, Finite]], Field(max_length=10000)] | None = None
+    geofence: Annotated[list[tuple[Coord, Coord]], Field(max_length=1000)] | None = None
 
     @model_validator(mode="after")
     def _ranges(self) -> Constraints:
@@ -193,7 +224,7 @@ class Scenario(_Strict):
     """The simulated emitter's truth (``gcs-loc sim`` and ``sitl-sim --scenario``)."""
 
     emitter_start: EmitterStart = EmitterStart()
-    segments: Annotated[list[Segment], Field(min_length=1, max_length=10000)]
+    segments: Annotated[list[Segment], Field(min_length=1, max_length=1000)]
 
 
 class SimSettings(_Strict):
@@ -221,16 +252,10 @@ class Mission(_Strict):
 
     @model_validator(mode="after")
     def _unique(self) -> Mission:
-        ids = [v.id for v in self.vehicles]
-        dup = sorted({i for i in ids if ids.count(i) > 1})
-        if dup:
-            raise ValueError(f"vehicle ids must be unique, repeated: {', '.join(dup)}")
-        sysids = [v.sysid for v in self.vehicles]
-        dups = sorted({i for i in sysids if sysids.count(i) > 1})
-        if dups:
-            raise ValueError(f"vehicle sysids must be unique, repeated: {dups}")
-        if 255 in sysids:
-            raise ValueError("sysid 255 is the ground station's")
+        msg = identity_problem([v.id for v in self.vehicles], [v.sysid for v in self.vehicles])
+        msg = msg or ticks_problem(self.duration_s, self.planner.tick_s)
+        if msg is not None:
+            raise ValueError(msg)
         return self
 
     @property

@@ -10,7 +10,7 @@ from typing import Any
 
 from gcs_loc.assembly import build_core, build_solver, start_of
 from gcs_loc.errors import InputError
-from gcs_loc.mission import Mission
+from gcs_loc.mission import Mission, signing_key_bytes
 from gcs_loc.service.clock import HubVehicleClock
 from gcs_loc.service.outputs import RunOutputs
 from gcs_loc.service.runner import MissionRunner, RunnerSettings, RunResult
@@ -26,29 +26,8 @@ COMMAND_TRIES = 12
 
 
 def _signing_key(mission: Mission) -> bytes | None:
-    """The mission's 32-byte signing key: 64 hex digits, or the path of a key file holding
-    64 hex digits or the 32 raw bytes."""
-    if mission.signing_key is None:
-        return None
-    text = mission.signing_key.strip()
-    raw: bytes | None = None
-    if len(text) != 64:
-        path = Path(text).expanduser()
-        try:
-            data = path.read_bytes() if path.is_file() else None
-        except OSError as exc:
-            raise InputError(f"cannot read the signing key file {path}: {exc}") from exc
-        if data is not None:
-            raw = data if len(data) == 32 else None
-            text = data.decode("ascii", errors="replace").strip() if raw is None else ""
-    try:
-        key = raw if raw is not None else bytes.fromhex(text)
-    except ValueError:
-        key = b""
-    if len(key) != 32:
-        raise InputError("signing_key must be 64 hex digits (a 32-byte MAVLink 2 key) or a file "
-                         "holding them")
-    return key
+    """The mission's 32-byte signing key (:func:`gcs_loc.mission.signing_key_bytes`)."""
+    return signing_key_bytes(mission.signing_key)
 
 
 def build_solver_for(mission: Mission, settings: RunnerSettings) -> Any:

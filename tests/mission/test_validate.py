@@ -58,7 +58,7 @@ def test_negative_count_and_nan_and_unknown_key_all_listed():
     probs = dict(_problems(d))
     assert probs["planner.particles"] == "must be >= 2"
     assert probs["constraints.vmax_mps"] == "must be a finite number"
-    assert probs["planner.partcles"] == "unknown key"
+    assert probs["planner.partcles"] == "unknown key (did you mean 'particles'?)"
     assert probs["vehicles[1].colour"] == "unknown key"
 
 

@@ -19,7 +19,7 @@ from gcs_loc.errors import InputError
 from gcs_loc.link import LinkHub, VehicleSpec
 from gcs_loc.link.codec import mavlink2
 from gcs_loc.link.tlog import read_tlog
-from gcs_loc.mission import load_mission
+from gcs_loc.mission import CheckScope, load_mission
 from gcs_loc.service.live import NullView
 from gcs_loc.service.session import _signing_key, sim_mission
 
@@ -164,7 +164,11 @@ def test_spoofed_rss_and_positions_never_reach_the_ground_station() -> None:
 
 def test_a_malformed_signing_key_is_refused_before_anything_flies(tmp_path: Path) -> None:
     for bad in ("abc", "zz" * 32, str(tmp_path / "missing.key")):
-        mission = load_mission(small_mission(tmp_path, 60.0, signing_key=bad))
+        path = small_mission(tmp_path, 60.0, signing_key=bad)
+        with pytest.raises(InputError, match="signing_key: must be 64 hex digits"):
+            load_mission(path)  # validate, fly and sim refuse it when reading the mission
+        # and the key itself, should a Mission be made some other way
+        mission = load_mission(path, CheckScope(files=False))
         with pytest.raises(InputError, match="signing_key"):
             _signing_key(mission)
     raw = tmp_path / "raw.key"
