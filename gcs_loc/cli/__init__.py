@@ -50,9 +50,43 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _port(text: str) -> int:
+    v = _positive_int(text)
+    if v > 65535:
+        raise argparse.ArgumentTypeError(f"must be a UDP port in 1..65535, got {text!r}")
+    return v
+
+
+def _sysid_connection(text: str) -> tuple[int, str]:
+    """``SYSID=CONNECTION`` of ``fly --connection`` (as MAVProxy's ``--master``, per drone)."""
+    sysid, sep, conn = text.partition("=")
+    if not sep or not sysid.strip().isdigit() or not conn.strip():
+        raise argparse.ArgumentTypeError(f"expected SYSID=CONNECTION (e.g. "
+                                         f"2=udpout:127.0.0.1:14560), got {text!r}")
+    if not 1 <= int(sysid) <= 254:
+        raise argparse.ArgumentTypeError(f"sysid must be in 1..254, got {sysid.strip()!r}")
+    return int(sysid), conn.strip()
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("gcs-loc")
+    except PackageNotFoundError:  # run from a source tree that is not installed
+        return "unknown (not installed)"
+
+
+def _experiment_names() -> str:
+    from gcs_loc.experiments.definitions import EXPERIMENTS
+
+    return ", ".join(EXPERIMENTS)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _ArgumentParser(prog="gcs-loc", description=__doc__.splitlines()[0])
     p.add_argument("--debug", action="store_true", help="show tracebacks on error")
+    p.add_argument("--version", action="version", version=f"gcs-loc {_version()}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_ArgumentParser)
 
     v = sub.add_parser("validate", help="check mission files; print every problem; exit 2 if any")
@@ -67,7 +101,20 @@ def build_parser() -> argparse.ArgumentParser:
         c = sub.add_parser(name, help=help_)
         c.add_argument("mission", type=Path, metavar="MISSION.yaml")
         c.add_argument("--out", type=Path, default=None, help="output folder")
-        c.add_argument("--quiet", action="store_true", help="no live terminal view")
+        c.add_argument("--overwrite", action="store_true",
+                       help="replace the files of a run already in --out")
+        c.add_argument("--quiet", action="store_true",
+                       help="no live view; still print the output folder and the final answer")
+        c.add_argument("--connect-timeout", type=_positive_float, default=None, metavar="S",
+                       help="wall seconds to hear every drone before giving up (default 30)")
+        if name == "fly":
+            c.add_argument("--connection", type=_sysid_connection, action="append", default=[],
+                           metavar="SYSID=CONN",
+                           help="connection of the drone with that sysid, instead of the "
+                                "mission's (repeatable)")
+            c.add_argument("--base-port", type=_port, default=None, metavar="P",
+                           help="drone i (in mission order, from 0) at udpout:127.0.0.1:P+10*i, "
+                                "the ports of sitl-sim --base-port P")
         if name == "sim":
             c.add_argument("--speedup", type=_positive_float, default=None)
             c.add_argument("--seed", type=_non_negative_int, default=None)
@@ -76,6 +123,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("log", type=Path, metavar="LOG.tlog")
     r.add_argument("--mission", type=Path, default=None)
     r.add_argument("--out", type=Path, default=None)
+    r.add_argument("--overwrite", action="store_true",
+                   help="replace the files of a run already in --out")
     r.add_argument("--tick-s", type=_positive_float, default=None)
     r.add_argument("--plan", action="store_true", help="also run the planner offline")
     r.add_argument("--quiet", action="store_true")
@@ -89,8 +138,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "at most the CPUs); the result does not depend on it")
     t.add_argument("--quiet", action="store_true")
 
-    e = sub.add_parser("experiment", help="Monte Carlo comparisons (paper Figs. 10-14)")
-    e.add_argument("name")
+    names = _experiment_names()
+    e = sub.add_parser("experiment", help="Monte Carlo comparisons (paper Figs. 10-14)",
+                       description=f"Monte Carlo comparisons of the paper. NAME is one of: "
+                                   f"{names}.")
+    e.add_argument("name", metavar="NAME", help=f"the experiment: {names}")
     e.add_argument("--runs", type=_positive_int, default=None)
     e.add_argument("--out", type=Path, default=None)
     e.add_argument("--engine", choices=("local", "ray"), default="local")

@@ -13,10 +13,11 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from gcs_loc.mission import load_mission
+from gcs_loc.mission import CheckScope, ConnectionOverrides, load_mission
 from gcs_loc.service.live import NullView, PrintView, RichLiveView
-from gcs_loc.service.outputs import default_out_dir
-from gcs_loc.service.runner import RunResult
+from gcs_loc.service.outputs import claim_out_dir
+from gcs_loc.service.preflight import PreflightSettings
+from gcs_loc.service.runner import RunnerSettings, RunResult
 from gcs_loc.service.session import EXIT_ABORTED, fly_mission, sim_mission
 
 __all__ = ["cmd_fly", "cmd_sim", "cmd_replay"]
@@ -63,23 +64,37 @@ def _exit_code(result: RunResult) -> int:
     return EXIT_ABORTED if result.status == "aborted" else 0
 
 
+def _settings(args: argparse.Namespace) -> RunnerSettings:
+    """The runner's settings with ``--connect-timeout`` applied."""
+    if getattr(args, "connect_timeout", None) is None:
+        return RunnerSettings()
+    return RunnerSettings(preflight=PreflightSettings(ready_timeout_s=args.connect_timeout))
+
+
 def cmd_fly(args: argparse.Namespace) -> int:
-    """``gcs-loc fly MISSION.yaml [--out DIR] [--quiet]``."""
-    mission = load_mission(args.mission)
-    out = args.out if args.out is not None else default_out_dir(mission.name)
+    """``gcs-loc fly MISSION.yaml [--out DIR] [--overwrite] [--connection SYSID=CONN]...
+    [--base-port P] [--connect-timeout S] [--quiet]``."""
+    overrides = ConnectionOverrides(getattr(args, "base_port", None),
+                                    dict(getattr(args, "connection", None) or []))
+    mission = load_mission(args.mission, CheckScope(), overrides)
+    out = claim_out_dir(args.out, mission.name, getattr(args, "overwrite", False))
     _stop_on_signals()
-    result = fly_mission(mission, out, _view(args.quiet, f"gcs-loc fly {mission.name}"))
+    result = fly_mission(mission, out, _view(args.quiet, f"gcs-loc fly {mission.name}"),
+                         settings=_settings(args))
     _report(result, out, args.quiet)
     return _exit_code(result)
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
-    """``gcs-loc sim MISSION.yaml [--out DIR] [--speedup X] [--seed N] [--quiet]``."""
-    mission = load_mission(args.mission)
-    out = args.out if args.out is not None else default_out_dir(mission.name)
+    """``gcs-loc sim MISSION.yaml [--out DIR] [--overwrite] [--speedup X] [--seed N]
+    [--quiet]``."""
+    # the swarm gets its own loopback ports: the mission's connection strings are not used
+    mission = load_mission(args.mission, CheckScope(links=False))
+    out = claim_out_dir(args.out, mission.name, getattr(args, "overwrite", False))
     _stop_on_signals()
     result = sim_mission(mission, out, args.speedup, args.seed,
-                         _view(args.quiet, f"gcs-loc sim {mission.name}"))
+                         _view(args.quiet, f"gcs-loc sim {mission.name}"),
+                         settings=_settings(args))
     _report(result, out, args.quiet)
     return _exit_code(result)
 
@@ -88,10 +103,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     """``gcs-loc replay LOG.tlog [--mission M.yaml] [--out DIR] [--tick-s S] [--plan]``."""
     from gcs_loc.service.replay import replay_log
 
-    mission = load_mission(args.mission) if args.mission is not None else None
-    out = args.out
-    if out is None:
-        out = default_out_dir(f"{mission.name if mission else Path(args.log).stem}-replay")
+    mission = (load_mission(args.mission, CheckScope(links=False))
+               if args.mission is not None else None)
+    name = f"{mission.name if mission else Path(args.log).stem}-replay"
     planning = None
     if args.plan:
         from gcs_loc.assembly import build_planner
@@ -107,29 +121,48 @@ def cmd_replay(args: argparse.Namespace) -> int:
             mission = default_mission(content, Path(args.log), args.tick_s)
         planning = (build_predictor(mission.predictor), build_planner(mission))
     view = NullView() if args.quiet else PrintView()
+    out = claim_out_dir(args.out, name, getattr(args, "overwrite", False))
     summary = replay_log(Path(args.log), mission, out, args.tick_s, args.plan, view, planning)
-    if not args.quiet:
-        fin = summary["final_estimate"]
-        where = (f"({fin['x_m']:.0f}, {fin['y_m']:.0f}) m" if fin["x_m"] is not None
-                 else "no fix")
-        print(f"replayed {summary['ticks']} ticks of {args.log}: final estimate {where}; "
-              f"outputs in {out}")
+    fin = summary["final_estimate"]  # printed with --quiet too: the answer and the folder
+    where = (f"({fin['x_m']:.0f}, {fin['y_m']:.0f}) m" if fin["x_m"] is not None else "no fix")
+    print(f"replayed {summary['ticks']} ticks of {args.log}: final estimate {where}; "
+          f"outputs in {out}")
     return 0
 
 
+def _last_tick_error_m(out: Path) -> float | None:
+    """``err_m`` of the last row of ``track.csv`` (None when unknown or absent)."""
+    import csv
+
+    try:
+        with open(out / "track.csv", newline="", encoding="utf-8") as fh:
+            rows = list(csv.DictReader(fh))
+    except OSError:
+        return None
+    cell = rows[-1].get("err_m", "") if rows else ""
+    return float(cell) if cell else None
+
+
 def _report(result: RunResult, out: Path, quiet: bool) -> None:
-    if quiet:
-        return
+    """The end of a run: the emitter estimate in lat/lon and where the outputs are (also with
+    ``--quiet``), then, without it, the figures of the run."""
     s = result.summary
 
     def f(v: Any, unit: str) -> str:
         return f"{v:.1f} {unit}" if isinstance(v, float | int) else "—"
 
+    fin = s.get("final_estimate") or {}
+    if fin.get("lat_deg") is not None:
+        answer = (f"emitter at {fin['lat_deg']:.6f}, {fin['lon_deg']:.6f} "
+                  f"(local {fin['x_m']:.0f}, {fin['y_m']:.0f} m)")
+    else:
+        answer = "no emitter fix"
+    print(f"{s['mission']}: {s['status']} after {s['ticks']} ticks; {answer}; outputs in {out}")
+    if quiet:
+        return
     print(
-        f"{s['mission']}: {s['status']} after {s['ticks']} ticks; rmse {f(s['rmse_m'], 'm')}, "
-        f"final error {f(s['final_error_m'], 'm')}, bound {f(s['crlb_rmse_m'], 'm')}; "
-        f"min separation {f(s['min_separation_m'], 'm')}, max speed "
-        f"{f(s['max_speed_mps'], 'm/s')}; outputs in {out}"
+        f"  error: rmse {f(s['rmse_m'], 'm')}, final {f(s['final_error_m'], 'm')} (mean of "
+        f"the last 10 ticks), last tick {f(_last_tick_error_m(out), 'm')}; bound "
+        f"{f(s['crlb_rmse_m'], 'm')}; min separation {f(s['min_separation_m'], 'm')}, "
+        f"max speed {f(s['max_speed_mps'], 'm/s')}"
     )
-
-

@@ -267,15 +267,15 @@ def geometry_problems(
         x, y = poly[:, 0], poly[:, 1]
         area_m2 = 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
         crossing = _self_intersection(poly) if len(poly) >= 4 else None
-        if len(poly) < 3 or not abs(area_m2) > 0.0:
-            out.append(("constraints.geofence", "encloses no area (its vertices are collinear "
-                                                "or repeated)"))
-        elif crossing is not None:
+        if crossing is not None:
             i, j = crossing
             out.append(("constraints.geofence",
                         f"is not a simple polygon: edge {i} (vertices [{i}]-[{(i + 1) % len(poly)}]) "
                         f"meets edge {j} (vertices [{j}]-[{(j + 1) % len(poly)}]) (indices after "
                         "dropping repeated vertices)"))
+        elif len(poly) < 3 or not abs(area_m2) > 0.0:
+            out.append(("constraints.geofence", "encloses no area (its vertices are collinear "
+                                                "or repeated)"))
         else:
             fence = poly
     if fence is not None and len(starts):

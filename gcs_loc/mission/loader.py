@@ -173,7 +173,11 @@ def _checks(data: dict[str, Any], mission: Mission | None, scope: CheckScope) ->
     else:
         vehicles = [(i, v) for i, raw in enumerate(raw_vehicles)
                     if (v := _part(Vehicle, raw)) is not None]
-        constraints = _part(Constraints, data.get("constraints", {}))
+        raw_c = data.get("constraints", {})
+        # the geometry needs only the fence and the obstacles: check them even when another
+        # constraint is wrong
+        constraints = _part(Constraints, {k: raw_c[k] for k in ("geofence", "obstacles")
+                                          if k in raw_c} if isinstance(raw_c, dict) else raw_c)
         raw_scenario = data.get("scenario")
         scenario = _part(Scenario, raw_scenario) if raw_scenario is not None else None
         predictor = _part(Predictor, data.get("predictor", {}))

@@ -29,6 +29,8 @@ __all__ = [
     "RunOutputs",
     "track_columns",
     "default_out_dir",
+    "claim_out_dir",
+    "RUN_FILES",
     "render_report",
 ]
 
@@ -53,9 +55,61 @@ def track_columns(n_vehicles: int) -> list[str]:
 
 
 def default_out_dir(mission_name: str, root: Path = Path("runs")) -> Path:
-    """``runs/<mission-name>-<UTC timestamp>/``."""
+    """``runs/<mission-name>-<UTC timestamp>/`` (the name only; :func:`claim_out_dir` makes it)."""
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
     return root / f"{mission_name}-{stamp}"
+
+
+#: The files a run writes (§5.1); a folder holding any of them holds a run.
+RUN_FILES = ("telemetry.tlog", "track.csv", "summary.json", "report.png", "plan.csv")
+
+
+def claim_out_dir(out: Path | None, name: str, overwrite: bool = False,
+                  root: Path = Path("runs")) -> Path:
+    """The output folder of a new run, created (``docs/contracts.md`` §5.1).
+
+    Parameters
+    ----------
+    out : Path or None
+        ``--out``. ``None``: a new ``runs/<name>-<stamp>/``, with ``-2``, ``-3``, ... added
+        while that name is taken (created atomically, so two runs never share one).
+    name : str
+        The mission (or log) name of the default folder.
+    overwrite : bool
+        ``--overwrite``: an ``out`` that holds a run is reused and its files replaced.
+
+    Raises
+    ------
+    InputError
+        ``out`` holds a run's files and ``overwrite`` is not given, or is not a folder.
+    OutputError
+        The folder cannot be created.
+    """
+    from gcs_loc.errors import InputError
+
+    try:
+        if out is None:
+            base = default_out_dir(name, root)
+            base.parent.mkdir(parents=True, exist_ok=True)
+            for n in range(1, 10_000):
+                path = base if n == 1 else base.with_name(f"{base.name}-{n}")
+                try:
+                    path.mkdir()
+                    return path
+                except FileExistsError:
+                    continue
+            raise OutputError(f"no free output folder named {base}-N in {base.parent}")
+        out = Path(out)
+        if out.exists() and not out.is_dir():
+            raise InputError(f"--out {out} exists and is not a folder")
+        held = [f for f in RUN_FILES if (out / f).exists()] if out.is_dir() else []
+        if held and not overwrite:
+            raise InputError(f"--out {out} already holds a run ({', '.join(held)}); give "
+                             "--overwrite to replace it, or choose another folder")
+        out.mkdir(parents=True, exist_ok=True)
+        return out
+    except OSError as exc:
+        raise OutputError(f"cannot create the output folder {out or name}: {exc}") from exc
 
 
 @dataclass(frozen=True)

@@ -7,6 +7,7 @@ heartbeat, armed flag, altitude reached, start position reached). All waits are 
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -30,7 +31,9 @@ class PreflightSettings:
     Attributes
     ----------
     ready_timeout_s : float
-        Wall seconds to hear a heartbeat and a position from every drone.
+        Wall seconds to hear a heartbeat and a position from every drone (``--connect-timeout``).
+    progress_s : float
+        Wall seconds between the progress lines of that wait (which drones, which connection).
     alt_fraction : float
         Take-off is complete at this fraction of the mission altitude.
     start_tolerance_m : float
@@ -46,6 +49,7 @@ class PreflightSettings:
     """
 
     ready_timeout_s: float = 30.0
+    progress_s: float = 5.0
     alt_fraction: float = 0.95
     start_tolerance_m: float = 5.0
     climb_rate_mps: float = 1.0
@@ -73,6 +77,46 @@ def _wait_vehicle(
             raise VehicleTimeout(f"{what()} within {limit_s:.0f} s of vehicle time")
         t = clock.wait_until(t + step_s)
         on_step(t)
+
+
+def _what(st: Any) -> str:
+    if not st.heard:
+        return "nothing heard"
+    if st.lost:
+        return "heartbeat lost"
+    return "no position yet" if st.position_time_boot_ms < 0 else "ready"
+
+
+def wait_connected(hub: Any, mission: Mission, say: Callable[[str], None],
+                   timeout_s: float, progress_s: float = 5.0) -> None:
+    """Wait (wall time) for a heartbeat and a position from every drone, saying every
+    ``progress_s`` which drones are still silent, on which connection, and for how long.
+
+    Raises
+    ------
+    VehicleTimeout
+        Naming each silent drone by sysid and connection (``sysids`` attribute: their sysids).
+    """
+    conn = {v.sysid: v.connection for v in mission.vehicles}
+    say(f"connecting to {len(conn)} drone(s): "
+        + ", ".join(f"sysid {s} on {c}" for s, c in conn.items())
+        + f" (time-out {timeout_s:g} s)")
+    t0 = time.monotonic()
+    while True:
+        left_s = timeout_s - (time.monotonic() - t0)
+        try:
+            hub.wait_ready(max(0.0, min(progress_s, left_s)))
+            return
+        except VehicleTimeout as exc:
+            silent = list(getattr(exc, "sysids", conn))
+            waited_s = time.monotonic() - t0
+            who = ", ".join(f"sysid {s} on {conn[s]} ({_what(hub.state(s))})" for s in silent)
+            if waited_s >= timeout_s or left_s <= progress_s:
+                err = VehicleTimeout(f"no heartbeat and position within {timeout_s:g} s from "
+                                     f"{who}")
+                err.sysids = silent  # type: ignore[attr-defined]
+                raise err from None
+            say(f"waiting {waited_s:.0f} s of {timeout_s:g} s for {who}")
 
 
 def run_preflight(
@@ -110,7 +154,7 @@ def run_preflight(
     """
     frame = LocalFrame(mission.origin.lat_deg, mission.origin.lon_deg, mission.origin.alt_m)
     vehicles = list(mission.vehicles)
-    hub.wait_ready(settings.ready_timeout_s)
+    wait_connected(hub, mission, say, settings.ready_timeout_s, settings.progress_s)
     say(f"{len(vehicles)} drones heard, each with a position")
     pump()
     # pump() after every command: each waits for its ack (at 300x ten drones' commands span

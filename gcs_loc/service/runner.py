@@ -477,7 +477,9 @@ class MissionRunner:
             self.view.say(f"{why}: returning every drone to launch")
         except Exception as exc:  # noqa: BLE001 - any failure ends the mission safely
             status, err = "failed", exc
-            self.view.say(f"mission failed: {exc}")
+            # the sentence itself is the command's error line (printed once, by the caller)
+            self.view.say(f"mission failed ({type(exc).__name__}): returning every drone to "
+                          "launch")
         finally:
             self._executor.shutdown(wait=False, cancel_futures=True)
         problems = return_all_to_launch(self.hub, self.sysids, self.view.say)
