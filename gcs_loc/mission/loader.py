@@ -273,5 +273,7 @@ def load_mission(path: str | Path, scope: CheckScope = CheckScope(),
 
 
 def mission_schema() -> str:
-    """JSON Schema of the mission file, for editors."""
-    return json.dumps(Mission.model_json_schema(), indent=2)
+    """JSON Schema of the mission file, for editors (every key with its description)."""
+    from gcs_loc.mission.descriptions import describe_schema
+
+    return json.dumps(describe_schema(Mission.model_json_schema()), indent=2)

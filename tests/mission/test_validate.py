@@ -125,6 +125,13 @@ def test_schema_is_json(capsys):
     assert main(["validate", "--schema"]) == 0
     schema = json.loads(capsys.readouterr().out)
     assert "planner" in schema["properties"]
+    # every key of every section has a description (an editor's hover help)
+    models = {"Mission": schema, **schema["$defs"]}
+    undescribed = [f"{name}.{key}" for name, m in models.items()
+                   for key, prop in m.get("properties", {}).items()
+                   if not prop.get("description")]
+    assert undescribed == []
+    assert sum(len(m.get("properties", {})) for m in models.values()) >= 68  # all of them
 
 
 @pytest.mark.integration

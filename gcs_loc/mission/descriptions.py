@@ -1,0 +1,137 @@
+"""What each key of a mission file means: the descriptions of the JSON Schema that
+``gcs-loc validate --schema`` prints (an editor's hover help; ``docs/contracts.md`` §6.2).
+
+Kept beside the models rather than in them so that a model stays one line per key; a test
+checks that every key of every model has its sentence here.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = ["FIELD_DESCRIPTIONS", "describe_schema"]
+
+#: model name -> key -> one sentence (units in the key names are SI unless they say otherwise)
+FIELD_DESCRIPTIONS: dict[str, dict[str, str]] = {
+    "Mission": {
+        "name": "Mission name: letters, digits and _.- (at most 64); names the output folder.",
+        "origin": "Origin of the local East-North-Up frame (x east, y north, metres).",
+        "vehicles": "The drones, 1 to 250, each with a unique id and MAVLink system id.",
+        "emitter": "Path-loss model of the emitter's signal.",
+        "planner": "MPC planner: tick, horizon, objective and optimiser settings.",
+        "predictor": "Target-motion predictor used by the planner.",
+        "constraints": "Motion, separation, communication, obstacle and geofence limits.",
+        "duration_s": "Mission length in seconds of vehicle time; round(duration_s / tick_s) "
+                      "ticks, at least 1.",
+        "scenario": "The simulated emitter's motion (gcs-loc sim, sitl-sim, validate --crlb).",
+        "sim": "Settings of the built-in SITL swarm of gcs-loc sim.",
+        "signing_key": "MAVLink 2 signing key: 64 hex digits, or the path of a file holding "
+                       "them or the 32 raw bytes.",
+    },
+    "Origin": {
+        "lat_deg": "Latitude of the origin, degrees (WGS-84).",
+        "lon_deg": "Longitude of the origin, degrees (WGS-84).",
+        "alt_m": "Altitude of the origin above mean sea level, metres.",
+    },
+    "Vehicle": {
+        "id": "The drone's name in messages and outputs (letters, digits, _.-).",
+        "sysid": "MAVLink system id, 1..254 (255 is the ground station).",
+        "connection": "pymavlink connection string: udpin:HOST:PORT, udpout:HOST:PORT, "
+                      "tcp:HOST:PORT or /dev/ttyUSB0[,BAUD].",
+        "start_x_m": "Start position east of the origin, metres.",
+        "start_y_m": "Start position north of the origin, metres.",
+        "altitude_m": "Flight altitude above home, metres.",
+    },
+    "Emitter": {
+        "p0_dbm": "Received power at 1 m, dBm, or 'unknown' to estimate it.",
+        "p0_guess_dbm": "Starting guess of p0 when p0_dbm is 'unknown', dBm.",
+        "gamma": "Path-loss exponent.",
+        "alpha": "Exponent of the distance in the noise variance sigma0^2 * d^alpha.",
+        "sigma0_db": "Noise standard deviation at 1 m, dB.",
+        "rss_name": "NAMED_VALUE_FLOAT name that carries the RSS, 1 to 10 characters.",
+    },
+    "Planner": {
+        "tick_s": "Planning tick, seconds of vehicle time.",
+        "horizon": "Planning horizon, ticks.",
+        "decay": "Weight of each further step of the horizon (0 < decay <= 1).",
+        "samples": "Predicted emitter samples per horizon step.",
+        "optimizer": "Optimiser: hpso, pso, ipso or hpso8020.",
+        "particles": "Swarm size of the optimiser.",
+        "iterations": "Optimiser iterations per tick.",
+        "groups": "HPSO groups (at most particles).",
+        "t_m": "HPSO: iterations between refreshes of each group's best.",
+        "t_h": "HPSO: iterations between refreshes of the best of the groups' bests.",
+        "t_g": "HPSO: iterations between regroupings.",
+        "seed": "Seed of the ground station's random stream.",
+    },
+    "Predictor": {
+        "method": "nn (the CNN+RNN), imm or cv.",
+        "weights": "Weights file of nn (from gcs-loc train); default the shipped weights.",
+        "window": "Fixes kept and given to the predictor.",
+    },
+    "Obstacle": {
+        "x_m": "Centre east of the origin, metres.",
+        "y_m": "Centre north of the origin, metres.",
+        "radius_m": "Radius of the no-fly circle, metres.",
+    },
+    "Constraints": {
+        "vmax_mps": "Highest ground speed, m/s (also sent to the autopilots).",
+        "vmin_mps": "Lowest ground speed, m/s.",
+        "dvmax_mps": "Largest change of velocity per tick, m/s.",
+        "dheading_max_deg": "Largest heading change per tick, degrees.",
+        "min_separation_m": "Smallest distance between two drones, metres.",
+        "comm_range_m": "Communication range between drones, metres.",
+        "comm_mode": "any: each drone within range of another; connected: the swarm a "
+                     "connected graph.",
+        "standoff_m": "Smallest distance to the emitter estimate, metres.",
+        "obstacle_margin_m": "Margin kept around every obstacle, metres.",
+        "obstacles": "Circular no-fly zones in the local frame.",
+        "geofence": "Polygon [[x, y], ...] in the local frame (3 to 1000 vertices, simple) that "
+                    "the drones stay in.",
+    },
+    "EmitterStart": {
+        "x_m": "Start east of the origin, metres.",
+        "y_m": "Start north of the origin, metres.",
+        "speed_mps": "Initial speed, m/s.",
+        "heading_deg": "Initial compass heading, degrees (0 north, 90 east).",
+    },
+    "Segment": {
+        "mode": "cv (constant velocity), ct (constant turn) or ca (constant acceleration).",
+        "duration_s": "Length of the segment, seconds.",
+        "turn_rate_dps": "Turn rate of a ct segment, degrees/s (positive clockwise).",
+        "accel_mps2": "Acceleration of a ca segment, m/s^2.",
+    },
+    "Scenario": {
+        "emitter_start": "Where the emitter starts and how it moves at first.",
+        "segments": "Motion segments in order; after the last, constant velocity.",
+    },
+    "SimSettings": {
+        "speedup": "How much faster than real time the built-in swarm runs.",
+        "rss_rate_hz": "RSS samples per second per drone.",
+        "seed": "Seed of the swarm's noise.",
+    },
+}
+
+
+def describe_schema(schema: dict[str, Any], root: str = "Mission") -> dict[str, Any]:
+    """Add each key's sentence as its ``description`` in a pydantic JSON Schema (in place).
+
+    Parameters
+    ----------
+    schema : dict
+        ``Mission.model_json_schema()``: the root model's ``properties`` and ``$defs``.
+    root : str
+        The root model's name.
+
+    Returns
+    -------
+    dict
+        ``schema``.
+    """
+    models = {root: schema, **schema.get("$defs", {})}
+    for name, model in models.items():
+        for key, prop in model.get("properties", {}).items():
+            text = FIELD_DESCRIPTIONS.get(name, {}).get(key)
+            if text is not None:
+                prop.setdefault("description", text)
+    return schema
