@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import stats
 
-__all__ = ["mean_ci95", "band", "write_csv", "plot_bands", "write_markdown", "write_json",
+__all__ = ["mean_ci95", "ci_text", "band", "write_csv", "plot_bands", "write_markdown", "write_json",
            "finite_or_none"]
 
 
@@ -31,7 +31,8 @@ def mean_ci95(values: ArrayLike) -> tuple[float, float, float]:
     Returns
     -------
     (mean, lo, hi) : floats
-        NaN when there is no finite value; ``lo == hi == mean`` for a single value.
+        NaN when there is no finite value; ``lo`` and ``hi`` NaN for a single value (one run
+        has no interval).
     """
     x = np.asarray(values, dtype=np.float64).ravel()
     x = x[np.isfinite(x)]
@@ -39,9 +40,16 @@ def mean_ci95(values: ArrayLike) -> tuple[float, float, float]:
         return math.nan, math.nan, math.nan
     mean = float(x.mean())
     if x.size == 1:
-        return mean, mean, mean
+        return mean, math.nan, math.nan
     half = float(stats.t.ppf(0.975, x.size - 1) * x.std(ddof=1) / math.sqrt(x.size))
     return mean, mean - half, mean + half
+
+
+def ci_text(lo: float, hi: float, digits: int = 1) -> str:
+    """``[lo, hi]`` for a table, or ``— (1 run)`` when there is no interval."""
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return "— (1 run)"
+    return f"[{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
 def band(values: ArrayLike) -> tuple[NDArray, NDArray, NDArray]:

@@ -17,7 +17,14 @@ import numpy as np
 
 from gcs_loc.experiments.base import Experiment, ExperimentOptions, RunTask, seed_sequence
 from gcs_loc.experiments.definitions.predictors import PREDICTOR_LABELS, build_named_predictor
-from gcs_loc.experiments.report import band, mean_ci95, plot_bands, write_csv, write_markdown
+from gcs_loc.experiments.report import (
+    band,
+    ci_text,
+    mean_ci95,
+    plot_bands,
+    write_csv,
+    write_markdown,
+)
 
 __all__ = ["Fig11PredictionError", "HORIZON"]
 
@@ -129,8 +136,7 @@ class Fig11PredictionError(Experiment):
         rows = []
         for m, s in methods.items():
             rows.append([PREDICTOR_LABELS[m], *[f"{v:.1f}" for v in s["rmse_per_step_m"]],
-                         f"{s['rmse_mean_m']:.1f} [{s['rmse_ci95_m'][0]:.1f}, "
-                         f"{s['rmse_ci95_m'][1]:.1f}]"])
+                         f"{s['rmse_mean_m']:.1f} {ci_text(*s['rmse_ci95_m'])}"])
         write_markdown(out_dir / "table.md", f"{self.title} ({n} runs per method)",
                        ["method", *[f"step {k}" for k in steps], "mean (95 % CI)"], rows,
                        ["RMSE (m) of the point prediction on held-out windows (30-60 s ticks).",

@@ -26,6 +26,7 @@ from gcs_loc.errors import InputError
 from gcs_loc.experiments.base import Experiment, ExperimentOptions, RunTask, repo_root
 from gcs_loc.experiments.report import (
     band,
+    ci_text,
     mean_ci95,
     plot_bands,
     write_csv,
@@ -237,10 +238,10 @@ class MissionExperiment(Experiment):
         rows = []
         for m, s in methods.items():
             rows.append([LABELS.get(m, m), f"{s['rmse_mean_m']:.1f}",
-                         f"[{s['rmse_ci95_m'][0]:.1f}, {s['rmse_ci95_m'][1]:.1f}]",
+                         ci_text(*s["rmse_ci95_m"]),
                          f"{s['rmse_median_m']:.1f}",
                          f"{s['final_error_mean_m']:.1f}",
-                         f"[{s['final_error_ci95_m'][0]:.1f}, {s['final_error_ci95_m'][1]:.1f}]",
+                         ci_text(*s["final_error_ci95_m"]),
                          f"{s['final_error_median_m']:.1f}",
                          f"{s['diverged_runs']}/{s['n']}",
                          f"{s['crlb_rmse_mean_m']:.1f}", f"{s['time_per_point_s']:.3f}",

@@ -22,7 +22,14 @@ import numpy as np
 from gcs_loc.experiments.base import Experiment, ExperimentOptions, RunTask, seed_sequence
 from gcs_loc.experiments.definitions.missions import load_experiment_mission
 from gcs_loc.experiments.definitions.predictors import PREDICTOR_LABELS, build_named_predictor
-from gcs_loc.experiments.report import band, mean_ci95, plot_bands, write_csv, write_markdown
+from gcs_loc.experiments.report import (
+    band,
+    ci_text,
+    mean_ci95,
+    plot_bands,
+    write_csv,
+    write_markdown,
+)
 
 __all__ = ["Fig10ModeRecognition", "TRAJ_NOISE_M"]
 
@@ -136,9 +143,9 @@ class Fig10ModeRecognition(Experiment):
                    "fraction of runs with a wrong mode", f"{self.title} on the paper trajectory: "
                    f"{n} runs, 95 % band", marks=marks)
         rows = [[PREDICTOR_LABELS[m], f"{s['accuracy_mean']:.4f}",
-                 f"[{s['accuracy_ci95'][0]:.4f}, {s['accuracy_ci95'][1]:.4f}]",
+                 ci_text(*s["accuracy_ci95"], digits=4),
                  f"{s['trajectory_errors_mean']:.2f}",
-                 f"[{s['trajectory_errors_ci95'][0]:.2f}, {s['trajectory_errors_ci95'][1]:.2f}]",
+                 ci_text(*s["trajectory_errors_ci95"], digits=2),
                  f"{s['time_per_point_s'] * 1e6:.1f}"] for m, s in methods.items()]
         n_win = len(t_min)
         write_markdown(out_dir / "table.md", f"{self.title} ({n} runs per method)",
