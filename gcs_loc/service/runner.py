@@ -22,6 +22,7 @@ binds, and a lagging vehicle is never made to sprint.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -43,7 +44,22 @@ from gcs_loc.service.outputs import RunOutputs, TrackRow
 from gcs_loc.service.preflight import PreflightSettings, run_preflight
 from gcs_loc.service.tick import TickCore, TickInput, TickSolution
 
-__all__ = ["MissionRunner", "RunnerSettings", "RunResult", "LAG_LIMIT_S"]
+__all__ = ["MissionRunner", "RunnerSettings", "RunResult", "LAG_LIMIT_S", "name_drones"]
+
+# "drone 3" in the planner's and the guard's sentences: the drone's 0-based index in the mission
+_DRONE_INDEX = re.compile(r"\bdrone (\d+)\b")
+
+
+def name_drones(text: str, vehicles: Any) -> str:
+    """The planner's sentences number drones by their 0-based index in the mission
+    (``drone 1``); an operator knows them by id and sysid: ``uav2 (sysid 2)``."""
+    def name(m: re.Match[str]) -> str:
+        i = int(m.group(1))
+        if not 0 <= i < len(vehicles):
+            return m.group(0)
+        return f"{vehicles[i].id} (sysid {vehicles[i].sysid})"
+
+    return _DRONE_INDEX.sub(name, text)
 
 Truth = Callable[[float], tuple[float, float]]
 # A tick closes once every live drone has reported its end (plus the grace), but waits for a
@@ -222,11 +238,13 @@ class MissionRunner:
             lost = bool(self.hub.state(s).lost)
             if lost and self.alive[i]:
                 self.lost_ever.add(s)
-                self.view.say(f"vehicle {s} lost: it leaves the plan and holds")
+                self.view.say(f"{self.mission.vehicles[i].id} (sysid {s}) lost: it leaves the plan "
+                              "and holds")
                 t_s = self.clock.now_s()
                 self.core.hold(i, self._here_m(t_s), t_s)
             elif not lost and not self.alive[i] and self.ticks_done > 0:
-                self.view.say(f"vehicle {s} regained: it rejoins the plan")
+                self.view.say(f"{self.mission.vehicles[i].id} (sysid {s}) regained: it rejoins the "
+                              "plan")
             self.alive[i] = not lost
 
     def _reported_xy(self, i: int) -> NDArray[np.float64]:
@@ -288,6 +306,9 @@ class MissionRunner:
                 return pending
 
     # ------------------------------------------------------------------ ticks
+    def _by_sysid(self, text: str) -> str:
+        return name_drones(text, self.mission.vehicles)
+
     def _apply(self, t_s: float, pending: _Pending) -> None:
         """The worker finished a tick: write its row, vet its plan and fly it (or hold)."""
         sol: TickSolution = pending.future.result()  # the solver keeps GcsLocErrors inside
@@ -302,9 +323,10 @@ class MissionRunner:
             alive, start = self.alive.copy(), here
         decision = self.core.apply(sol, here, t_s, alive, start)
         if decision.fallback:
-            self.view.say(f"planner fallback: {decision.fallback}")
+            self.view.say(f"planner fallback: {self._by_sysid(str(decision.fallback))}")
         if decision.reasons:
-            self.view.say("refusing the plan (" + "; ".join(decision.reasons) + "): holding")
+            self.view.say("refusing the plan (" + "; ".join(map(self._by_sysid, decision.reasons))
+                          + "): holding")
         if decision.action == "hold" and decision.why is not None:
             self.view.say(f"{decision.why}: the swarm holds")
         self._stream(t_s)  # the new step goes out at once, before the outputs are written

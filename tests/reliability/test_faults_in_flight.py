@@ -35,7 +35,7 @@ def test_mission_completes_safely_under_fault(tmp_path, name: str) -> None:
     said = "\n".join(view.messages)
     if name == "one_silent_5_ticks":
         assert s["vehicles_lost"] == 1
-        assert "vehicle 3 lost" in said and "vehicle 3 regained" in said
+        assert "uav3 (sysid 3) lost" in said and "uav3 (sysid 3) regained" in said
     else:
         assert s["vehicles_lost"] == 0, said
     print(f"{name}: rmse {s['rmse_m']:.1f} m, final {s['final_error_m']:.1f} m")

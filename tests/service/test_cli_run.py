@@ -131,3 +131,27 @@ def test_waiting_for_dead_ports_says_which_and_fails_once_naming_them(tmp_path):
     assert s["status"] == "failed" and "sysid 2 on" in s["error"]
     # the end of the run still names the folder and the (missing) answer
     assert f"outputs in {out}" in proc.stdout and "no emitter fix" in proc.stdout
+
+
+def test_planner_sentences_name_drones_by_id_and_sysid():
+    import numpy as np
+
+    from gcs_loc.mission import load_mission
+    from gcs_loc.planning import check_positions
+    from gcs_loc.planning.constraints import ConstraintArrays
+    from gcs_loc.service.runner import name_drones
+
+    m = load_mission(QUICK)
+    m = m.model_copy(update={"vehicles": [v.model_copy(update={"sysid": v.sysid + 10})
+                                          for v in m.vehicles]})
+    # a real sentence of the guard: the second drone (index 1) leaves the geofence
+    prev = np.array([[v.start_x_m, v.start_y_m] for v in m.vehicles])
+    nxt = prev.copy()
+    nxt[1] = (9000.0, 0.0)
+    reasons = check_positions(prev, nxt, ConstraintArrays.from_mission(m.constraints),
+                              np.ones(len(prev), bool))
+    assert reasons and any("drone 1" in r for r in reasons)
+    named = [name_drones(r, m.vehicles) for r in reasons]
+    assert any("uav2 (sysid 12)" in r for r in named), named
+    assert not any("drone 1" in r for r in named)
+    assert name_drones("drone 99 and drones", m.vehicles) == "drone 99 and drones"

@@ -118,7 +118,7 @@ def test_a_drone_silent_in_flight_leaves_the_plan_and_rejoins(tmp_path) -> None:
     assert result.status == "completed", s.get("error")
     assert s["vehicles_lost"] == 1
     said = "\n".join(view.messages)
-    assert "vehicle 3 lost" in said and "vehicle 3 regained" in said
+    assert "uav3 (sysid 3) lost" in said and "uav3 (sysid 3) regained" in said
     rows = _rows(tmp_path / "run" / "track.csv")
     assert len(rows) == mission.ticks
     # planning went on while it was away (plans made on ticks inside the silent window)
