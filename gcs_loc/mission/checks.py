@@ -77,27 +77,34 @@ def connection_problem(connection: str) -> str | None:
         if not host and kind in ("udpout", "tcp"):
             return f"{connection!r} names no host to send to"
         if host and not _valid_host(host):
-            return f"host {host!r} of {connection!r} is neither an IP address nor a host name"
+            return f"host {host!r} of {connection!r} is neither an IPv4 address nor a host name"
         return None
     device, _, baud = connection.partition(",")
     if baud and not (baud.isdigit() and int(baud) in _BAUDS):
         return f"baud rate {baud!r} of {connection!r} is not one of {', '.join(map(str, _BAUDS))}"
     try:
-        mode = os.stat(device).st_mode
+        st = os.stat(device)
     except (OSError, ValueError):
         return (f"{connection!r} is neither udpin:/udpout:/tcp:HOST:PORT nor an existing serial "
                 "device")
-    if not stat.S_ISCHR(mode):
+    if not stat.S_ISCHR(st.st_mode):
         return f"{device} is not a serial device (not a character device)"
+    # Linux says which class a character device is in without opening it (opening a serial
+    # port can reset an autopilot); pseudo-terminals have no entry and pass
+    cls = Path(f"/sys/dev/char/{os.major(st.st_rdev)}:{os.minor(st.st_rdev)}/subsystem")
+    if cls.exists() and cls.resolve().name != "tty":
+        return f"{device} is not a serial device (a {cls.resolve().name} device)"
     return None
 
 
 def _valid_host(host: str) -> bool:
+    """An IPv4 address or a host name (the link opens IPv4 sockets only)."""
     try:
-        ipaddress.ip_address(host)
+        ipaddress.IPv4Address(host)
         return True
     except ValueError:
-        return bool(_HOST.match(host)) and len(host) <= 253
+        return (bool(_HOST.match(host)) and len(host) <= 253
+                and not host.replace(".", "").isdigit())  # 300.1.2.3 is no name either
 
 
 def signing_key_bytes(value: str | None) -> bytes | None:

@@ -98,9 +98,9 @@ class Emitter(_Strict):
 
     p0_dbm: float | Literal["unknown"] = 30.0
     p0_guess_dbm: Annotated[float, Field(ge=-100, le=100, allow_inf_nan=False)] = 30.0
-    gamma: Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)] = 2.5
+    gamma: Annotated[float, Field(ge=1e-6, le=10, allow_inf_nan=False)] = 2.5
     alpha: Annotated[float, Field(ge=0, le=4, allow_inf_nan=False)] = 1.0
-    sigma0_db: Annotated[float, Field(gt=0, le=20, allow_inf_nan=False)] = 0.13
+    sigma0_db: Annotated[float, Field(ge=1e-9, le=20, allow_inf_nan=False)] = 0.13
     rss_name: Annotated[str, Field(min_length=1, max_length=10)] = "RSS"
 
     @field_validator("p0_dbm")
@@ -203,7 +203,7 @@ class Segment(_Strict):
     """One scripted motion segment: ``cv``, ``ct`` (turn rate) or ``ca`` (acceleration)."""
 
     mode: Literal["cv", "ct", "ca"]
-    duration_s: Annotated[float, Field(gt=0, le=1e6, allow_inf_nan=False)]
+    duration_s: Annotated[float, Field(ge=1e-9, le=1e6, allow_inf_nan=False)]
     turn_rate_dps: Annotated[float, Field(ge=-180, le=180, allow_inf_nan=False)] = 0.0
     accel_mps2: Annotated[float, Field(ge=-10, le=10, allow_inf_nan=False)] = 0.0
 
@@ -230,8 +230,9 @@ class Scenario(_Strict):
 class SimSettings(_Strict):
     """Settings of the built-in SITL swarm used by ``gcs-loc sim``."""
 
-    speedup: Annotated[float, Field(gt=0, le=10000, allow_inf_nan=False)] = 60.0
-    rss_rate_hz: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 1.0
+    # the ranges of sitl-sim, which runs this swarm
+    speedup: Annotated[float, Field(ge=1e-3, le=10000, allow_inf_nan=False)] = 60.0
+    rss_rate_hz: Annotated[float, Field(ge=1e-3, le=100, allow_inf_nan=False)] = 1.0
     seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
 
 

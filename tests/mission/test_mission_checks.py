@@ -53,13 +53,19 @@ HAND_CASES = [
     ("no-port", lambda d: _set(d, "vehicles.1.connection", "udpout:127.0.0.1"),
      "vehicles[1].connection", "must be of the form"),
     ("bad-host", lambda d: _set(d, "vehicles.2.connection", "udpout:no host!:14550"),
-     "vehicles[2].connection", "neither an IP address nor a host name"),
+     "vehicles[2].connection", "neither an IPv4 address nor a host name"),
+    ("ipv6-host", lambda d: _set(d, "vehicles.2.connection", "udpout:::1:14550"),
+     "vehicles[2].connection", "neither an IPv4 address"),
+    ("bad-ipv4", lambda d: _set(d, "vehicles.2.connection", "udpin:300.1.2.3:14550"),
+     "vehicles[2].connection", "neither an IPv4 address"),
     ("missing-serial", lambda d: _set(d, "vehicles.0.connection", "/dev/ttyNOPE0,57600"),
      "vehicles[0].connection", "nor an existing serial device"),
     ("not-a-serial-device", lambda d: _set(d, "vehicles.0.connection", str(ROOT / "README.md")),
      "vehicles[0].connection", "not a serial device"),
     ("bad-baud", lambda d: _set(d, "vehicles.0.connection", "/dev/null,12345"),
      "vehicles[0].connection", "baud rate"),
+    ("not-a-tty", lambda d: _set(d, "vehicles.0.connection", "/dev/null"),
+     "vehicles[0].connection", "not a serial device (a mem device)"),
     ("unsupported-kind", lambda d: _set(d, "vehicles.0.connection", "tcpin:0.0.0.0:5760"),
      "vehicles[0].connection", "not supported"),
     ("bad-signing-key", lambda d: {**d, "signing_key": "zz" * 32},
@@ -261,3 +267,13 @@ def test_a_1mb_mission_is_refused_or_parsed_within_a_second(tmp_path, shape):
         assert len(exc.problems) < 10  # a few sentences, not one per element
     assert time.perf_counter() - t0 < 1.0
     assert outcome == ("parsed" if shape == "comment" else "refused")
+
+
+def test_a_pseudo_terminal_is_a_serial_device(tmp_path):
+    master, slave = os.openpty()
+    try:
+        d = _set(_quick(), "vehicles.0.connection", f"{os.ttyname(slave)},115200")
+        assert load_mission(_write(tmp_path, d)).vehicles[0].connection.endswith(",115200")
+    finally:
+        os.close(master)
+        os.close(slave)
