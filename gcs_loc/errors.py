@@ -66,7 +66,8 @@ class MissionError(InputError):
         self.path = path
         self.problems = list(problems)
         first = self.problems[0] if self.problems else ("", "invalid")
-        more = f" (and {len(self.problems) - 1} more)" if len(self.problems) > 1 else ""
+        more = (f" (and {len(self.problems) - 1} more: gcs-loc validate lists them)"
+                if len(self.problems) > 1 else "")
         loc = f"{first[0]}: " if first[0] else ""
         super().__init__(f"{path}: {loc}{first[1]}{more}")
 
