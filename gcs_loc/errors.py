@@ -111,7 +111,7 @@ class CommandRejected(VehicleError):
         self.result = int(result)
         self.command = int(command)
         self.sysid = sysid
-        who = f"vehicle {sysid} " if sysid is not None else ""
+        who = f"vehicle sysid {sysid} " if sysid is not None else ""
         what = name or f"command {command}"
         super().__init__(f"{who}rejected {what} (MAV_RESULT {result})")
 

@@ -93,7 +93,7 @@ def return_all_to_launch(
             continue
         try:
             hub.rtl(sysid)
-            say(f"vehicle {sysid}: RTL confirmed")
+            say(f"vehicle sysid {sysid}: RTL confirmed")
         except GcsLocError as exc:
-            problems.append(f"vehicle {sysid}: RTL not confirmed ({exc})")
+            problems.append(f"vehicle sysid {sysid}: RTL not confirmed ({exc})")
     return problems

@@ -125,7 +125,7 @@ class CommandLongSender:
                 result = reg.wait_ack(sysid, command, mark, self.in_progress_s)
                 if result is None:
                     raise VehicleTimeout(
-                        f"vehicle {sysid} reported {label} in progress but gave no final answer "
+                        f"vehicle sysid {sysid} reported {label} in progress but gave no final answer "
                         f"within {self.in_progress_s:g} s"
                     )
             if result is None:
@@ -134,6 +134,6 @@ class CommandLongSender:
                 raise CommandRejected(result, command, sysid, name=label)
             return result
         raise VehicleTimeout(
-            f"vehicle {sysid} did not acknowledge {label} after {sends} sends over "
+            f"vehicle sysid {sysid} did not acknowledge {label} after {sends} sends over "
             f"{sends * self.resend_s:g} s"
         )

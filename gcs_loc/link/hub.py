@@ -461,7 +461,7 @@ class LinkHub:
             ``"vehicle N did not <what> within T s"``.
         """
         if not self.registry.wait_state(predicate, sysid, timeout_s):
-            raise VehicleTimeout(f"vehicle {sysid} did not {what} within {timeout_s:g} s")
+            raise VehicleTimeout(f"vehicle sysid {sysid} did not {what} within {timeout_s:g} s")
         return self.registry.state(sysid)
 
     def flush_tlog(self) -> None:

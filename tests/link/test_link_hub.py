@@ -94,7 +94,7 @@ def test_denied_command_raises_command_rejected():
         with pytest.raises(CommandRejected) as ei:
             hub.arm(1)
     assert (ei.value.result, ei.value.command, ei.value.sysid) == (4, 400, 1)
-    assert "vehicle 1 rejected arming" in str(ei.value)
+    assert "vehicle sysid 1 rejected arming" in str(ei.value)
 
 
 def test_in_progress_then_accepted_is_one_send():

@@ -175,7 +175,7 @@ def test_ctrl_c_at_a_terminal_returns_every_drone_and_exits_130(tmp_path: Path) 
         assert proc.wait(60) == 130, "".join(said)
     text = "".join(said)
     n = len(yaml.safe_load(mpath.read_text())["vehicles"])
-    assert all(f"vehicle {i}: RTL confirmed" in text for i in range(1, n + 1)), text
+    assert all(f"vehicle sysid {i}: RTL confirmed" in text for i in range(1, n + 1)), text
     assert json.loads((out / "summary.json").read_text())["status"] == "aborted"
 
 
