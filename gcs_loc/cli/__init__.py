@@ -93,6 +93,10 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("missions", nargs="*", type=Path, metavar="MISSION.yaml")
     v.add_argument("--schema", action="store_true", help="print the mission JSON Schema")
     v.add_argument("--crlb", action="store_true", help="also print the CRLB of the start geometry")
+    v.add_argument("--connection", type=_sysid_connection, action="append", default=[],
+                   metavar="SYSID=CONN", help="check the mission as fly --connection flies it")
+    v.add_argument("--base-port", type=_port, default=None, metavar="P",
+                   help="check the mission as fly --base-port flies it")
 
     for name, help_ in (
         ("fly", "fly the mission against real (or externally started SITL) drones"),
@@ -152,7 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
-    from gcs_loc.mission import load_mission, mission_schema
+    from gcs_loc.mission import CheckScope, ConnectionOverrides, load_mission, mission_schema
 
     if args.schema:
         print(mission_schema())
@@ -160,9 +164,12 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     if not args.missions:
         raise InputError("gcs-loc validate: give at least one MISSION.yaml (or --schema)")
     bad = 0
+    overrides = None
+    if args.connection or args.base_port is not None:
+        overrides = ConnectionOverrides(args.base_port, dict(args.connection))
     for path in args.missions:
         try:
-            mission = load_mission(path)
+            mission = load_mission(path, CheckScope(), overrides)
         except MissionError as exc:
             bad += 1
             for line in exc.lines():

@@ -84,6 +84,14 @@ def test_override_to_a_bad_port_is_refused_like_the_file(capsys, tmp_path):
     assert main(["fly", str(QUICK), "--base-port", "65530", "--out", str(tmp_path / "o")]) == 2
     assert "not in 1..65535" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+    # validate checks the same overrides, and lists every problem
+    assert main(["validate", str(QUICK), "--base-port", "65530", "--connection",
+                 "9=udp:1.2.3.4:5"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert f"{QUICK}: vehicles[1].connection: port 65540 of 'udpout:127.0.0.1:65540' is not in " \
+           "1..65535" in err
+    assert f"{QUICK}: --connection 9=udp:1.2.3.4:5: no vehicle has sysid 9" in err
+    assert main(["validate", str(QUICK), "--base-port", "14550"]) == 0
 
 
 def test_mode_names():
@@ -155,3 +163,28 @@ def test_planner_sentences_name_drones_by_id_and_sysid():
     assert any("uav2 (sysid 12)" in r for r in named), named
     assert not any("drone 1" in r for r in named)
     assert name_drones("drone 99 and drones", m.vehicles) == "drone 99 and drones"
+
+
+@pytest.mark.integration
+def test_quiet_sim_prints_the_answer_and_the_folder_and_a_rerun_is_refused(tmp_path):
+    d = yaml.safe_load(QUICK.read_text())
+    d["duration_s"] = 60.0
+    d["planner"].update(particles=12, iterations=10, groups=2, samples=16)
+    mission = tmp_path / "m.yaml"
+    mission.write_text(yaml.safe_dump(d))
+    out = tmp_path / "out"
+    argv = [sys.executable, "-c", "import sys; from gcs_loc.cli import main; sys.exit(main())",
+            "sim", str(mission), "--out", str(out), "--quiet"]
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads((out / "summary.json").read_text())
+    fin = s["final_estimate"]
+    assert fin["lat_deg"] is not None
+    assert proc.stdout.splitlines() == [
+        f"quick: completed after {s['ticks']} ticks; emitter at {fin['lat_deg']:.6f}, "
+        f"{fin['lon_deg']:.6f} (local {fin['x_m']:.0f}, {fin['y_m']:.0f} m); outputs in {out}"]
+    before = (out / "telemetry.tlog").read_bytes()
+    again = subprocess.run(argv, capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert again.returncode == 2
+    assert "already holds a run" in again.stderr and "--overwrite" in again.stderr
+    assert (out / "telemetry.tlog").read_bytes() == before
