@@ -79,10 +79,11 @@ def read_bounded(path: str | Path, max_bytes: int = MAX_MISSION_BYTES,
             raise _refuse(name, "cannot read file: it is a directory")
         chunks: list[bytes] = []
         total = 0
+        poller = select.poll()  # no descriptor-number limit, unlike select()
+        poller.register(fd, select.POLLIN | select.POLLHUP | select.POLLERR)
         while True:
             # readable: data, end of file, or (a FIFO) a writer that came and went
-            ready, _, _ = select.select([fd], [], [], timeout_s)
-            if not ready:
+            if not poller.poll(max(0, int(timeout_s * 1000))):
                 raise _refuse(name, f"nothing to read for {timeout_s:g} s (a FIFO or device "
                                     "nobody writes to?)")
             try:
