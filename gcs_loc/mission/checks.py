@@ -248,6 +248,26 @@ def _self_intersection(poly_m: NDArray[np.float64]) -> tuple[int, int] | None:
     return None
 
 
+def _fence_problem(geofence: Sequence[tuple[float, float]]
+                   ) -> tuple[NDArray[np.float64] | None, Problem | None]:
+    """The usable fence polygon, or the reason it is not one."""
+    poly = _fence_array(geofence)
+    crossing = _self_intersection(poly) if len(poly) >= 4 else None
+    if crossing is not None:
+        i, j = crossing
+        v = len(poly)
+        return None, ("constraints.geofence",
+                      f"is not a simple polygon: edge {i} (vertices [{i}]-[{(i + 1) % v}]) meets "
+                      f"edge {j} (vertices [{j}]-[{(j + 1) % v}]) (indices after dropping "
+                      "repeated vertices)")
+    x, y = poly[:, 0], poly[:, 1]
+    area_m2 = 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+    if len(poly) < 3 or not abs(area_m2) > 0.0:
+        return None, ("constraints.geofence",
+                      "encloses no area (its vertices are collinear or repeated)")
+    return poly, None
+
+
 def geometry_problems(
     vehicles: Sequence[tuple[int, Vehicle]],
     constraints: Constraints | None,
@@ -260,53 +280,35 @@ def geometry_problems(
     vehicles : sequence of (index, Vehicle)
         The vehicles that are valid on their own, with their index in ``vehicles``.
     constraints : Constraints or None
-        ``None`` when the section itself is invalid (then nothing here is checked).
+        Its ``geofence`` and ``obstacles`` are used; ``None`` when they are invalid (then
+        nothing here is checked).
     scenario : Scenario or None
     """
     if constraints is None:
         return []
     out: list[Problem] = []
-    starts = np.array([[v.start_x_m, v.start_y_m] for _, v in vehicles],
-                      dtype=np.float64).reshape(-1, 2)
     fence = None
     if constraints.geofence is not None:
-        poly = _fence_array(constraints.geofence)
-        x, y = poly[:, 0], poly[:, 1]
-        area_m2 = 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
-        crossing = _self_intersection(poly) if len(poly) >= 4 else None
-        if crossing is not None:
-            i, j = crossing
-            out.append(("constraints.geofence",
-                        f"is not a simple polygon: edge {i} (vertices [{i}]-[{(i + 1) % len(poly)}]) "
-                        f"meets edge {j} (vertices [{j}]-[{(j + 1) % len(poly)}]) (indices after "
-                        "dropping repeated vertices)"))
-        elif len(poly) < 3 or not abs(area_m2) > 0.0:
-            out.append(("constraints.geofence", "encloses no area (its vertices are collinear "
-                                                "or repeated)"))
-        else:
-            fence = poly
-    if fence is not None and len(starts):
-        inside = _inside(starts, fence)
-        for (idx, v), ok in zip(vehicles, inside, strict=True):
-            if not ok:
-                out.append((f"vehicles[{idx}]", f"start ({v.start_x_m:g}, {v.start_y_m:g}) m is "
-                                                "outside constraints.geofence"))
+        fence, problem = _fence_problem(constraints.geofence)
+        out += [problem] if problem is not None else []
+    starts_m = np.array([[v.start_x_m, v.start_y_m] for _, v in vehicles],
+                        dtype=np.float64).reshape(-1, 2)                       # (S, 2)
     obs = np.array([[o.x_m, o.y_m, o.radius_m] for o in constraints.obstacles],
-                   dtype=np.float64).reshape(-1, 3)
-    if len(obs) and len(starts):
-        d_m = np.hypot(starts[:, None, 0] - obs[None, :, 0], starts[:, None, 1] - obs[None, :, 1])
-        within = d_m < obs[None, :, 2]
-        for row, (idx, v) in enumerate(vehicles):
-            if within[row].any():
-                k = int(np.argmax(within[row]))
-                out.append((f"vehicles[{idx}]",
-                            f"start ({v.start_x_m:g}, {v.start_y_m:g}) m is inside "
-                            f"constraints.obstacles[{k}] (radius {obs[k, 2]:g} m)"))
-    # a start inside the fence and clear of every obstacle is room to fly: no need to search
-    room = fence is not None and len(starts) and bool(np.any(
-        _inside(starts, fence) & np.all(np.hypot(starts[:, None, 0] - obs[None, :, 0],
-                                                 starts[:, None, 1] - obs[None, :, 1])
-                                        >= obs[None, :, 2], axis=1)))
+                   dtype=np.float64).reshape(-1, 3)                            # (O, 3)
+    in_fence = (_inside(starts_m, fence) if fence is not None
+                else np.ones(len(starts_m), dtype=bool))                       # (S,)
+    within = (np.hypot(starts_m[:, None, 0] - obs[None, :, 0],
+                       starts_m[:, None, 1] - obs[None, :, 1]) < obs[None, :, 2])  # (S, O)
+    for row, (idx, v) in enumerate(vehicles):
+        where = f"start ({v.start_x_m:g}, {v.start_y_m:g}) m is"
+        if not in_fence[row]:
+            out.append((f"vehicles[{idx}]", f"{where} outside constraints.geofence"))
+        if within[row].any():
+            k = int(np.argmax(within[row]))
+            out.append((f"vehicles[{idx}]", f"{where} inside constraints.obstacles[{k}] "
+                                            f"(radius {obs[k, 2]:g} m)"))
+    # a start inside the fence and clear of every obstacle is room to fly: no search needed
+    room = bool(np.any(in_fence & ~within.any(axis=1)))
     if fence is not None and len(obs) and not room and _covered(fence, obs):
         out.append(("constraints.obstacles",
                     f"cover the whole geofence (every point of a {COVER_GRID} x {COVER_GRID} grid "
