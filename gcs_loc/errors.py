@@ -64,7 +64,8 @@ class MissionError(InputError):
 
     def __init__(self, path: str, problems: Sequence[tuple[str, str]]):
         self.path = path
-        self.problems = list(problems)
+        # one line each, whatever the file held: control characters shown escaped
+        self.problems = [(_printable(k), _printable(m)) for k, m in problems]
         first = self.problems[0] if self.problems else ("", "invalid")
         more = (f" (and {len(self.problems) - 1} more: gcs-loc validate lists them)"
                 if len(self.problems) > 1 else "")
@@ -74,6 +75,10 @@ class MissionError(InputError):
     def lines(self) -> list[str]:
         """Every problem as ``file: key.path: message``."""
         return [f"{self.path}: {k}: {m}" if k else f"{self.path}: {m}" for k, m in self.problems]
+
+
+def _printable(text: str) -> str:
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(text))
 
 
 class LogError(InputError):

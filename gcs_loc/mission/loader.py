@@ -41,6 +41,7 @@ from gcs_loc.mission.reading import (
     MAX_MISSION_BYTES,
     MAX_YAML_NODES,
     READ_TIMEOUT_S,
+    key_text,
     load_yaml,
     read_bounded,
 )
@@ -80,7 +81,7 @@ def _key_path(loc: tuple[Any, ...]) -> str:
         if isinstance(part, int):
             out += f"[{part}]"
         else:
-            out += ("." if out else "") + str(part)
+            out += ("." if out else "") + key_text(part)
     return out
 
 

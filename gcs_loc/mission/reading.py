@@ -27,6 +27,7 @@ __all__ = [
     "YamlDocument",
     "read_bounded",
     "load_yaml",
+    "key_text",
 ]
 
 # A mission is a few kB; anything this large is a mistake (or a YAML bomb in disguise).
@@ -118,10 +119,18 @@ class YamlDocument:
     duplicates: list[tuple[str, str]]
 
 
+def key_text(part: object) -> str:
+    """A key as it appears in a key path: as written, or quoted when it is empty, has spaces,
+    dots, brackets or control characters (``origin.'\\r'``)."""
+    text = str(part)
+    plain = text and text.isprintable() and not any(c in text for c in " .[]'\"")
+    return text if plain else repr(text)
+
+
 def _join(prefix: str, part: str | int) -> str:
     if isinstance(part, int):
         return f"{prefix}[{part}]"
-    return f"{prefix}.{part}" if prefix else part
+    return f"{prefix}.{key_text(part)}" if prefix else key_text(part)
 
 
 class _Collection:

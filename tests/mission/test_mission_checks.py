@@ -277,3 +277,12 @@ def test_a_pseudo_terminal_is_a_serial_device(tmp_path):
     finally:
         os.close(master)
         os.close(slave)
+
+
+def test_a_key_with_control_characters_stays_on_one_line(tmp_path, capsys):
+    # found by test_mission_properties: a key "\r" split validate's line in two
+    text = QUICK_TEXT.replace("origin: {", 'origin: {"\\r": 0, "a b": 1, ')
+    path = _write(tmp_path, text)
+    assert main(["validate", str(path)]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err == [f"{path}: origin.'\\r': unknown key", f"{path}: origin.'a b': unknown key"]
