@@ -107,7 +107,7 @@ class SoakView:
 
 def main(argv: list[str] | None = None) -> int:
     import gcs_loc.link as link
-    from gcs_loc.mission import load_mission
+    from gcs_loc.mission import CheckScope, load_mission
     from gcs_loc.service.session import sim_mission
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -128,8 +128,10 @@ def main(argv: list[str] | None = None) -> int:
     link.LinkHub = RecordedLinkHub
     try:
         with tempfile.TemporaryDirectory() as tmp:
+            # a sim mission: its placeholder connections are replaced by the swarm's
             mission = load_mission(soak_mission(Path(tmp) / "soak.yaml", args.drones,
-                                                args.hours * 3600.0, args.tick_s))
+                                                args.hours * 3600.0, args.tick_s),
+                                   CheckScope(links=False))
             budget = mission.planner.tick_s / args.speedup
             view = SoakView(hubs, budget)
             rss0 = vm_rss_mb()
