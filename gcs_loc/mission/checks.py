@@ -213,38 +213,45 @@ def _inside_block(pts_m: NDArray[np.float64], poly_m: NDArray[np.float64]) -> ND
     return odd | on_edge
 
 
+def _cross(px: NDArray, py: NDArray, qx: NDArray, qy: NDArray, rx: NDArray,
+           ry: NDArray) -> NDArray:
+    """Sign of the turn p -> q -> r, broadcasting."""
+    return np.sign((qx - px) * (ry - py) - (qy - py) * (rx - px))
+
+
+def _in_box(px: NDArray, py: NDArray, qx: NDArray, qy: NDArray, rx: NDArray,
+            ry: NDArray) -> NDArray:
+    """r within the bounding box of p-q (the collinear case of a touch), broadcasting."""
+    return ((np.minimum(px, qx) <= rx) & (rx <= np.maximum(px, qx))
+            & (np.minimum(py, qy) <= ry) & (ry <= np.maximum(py, qy)))
+
+
 def _self_intersection(poly_m: NDArray[np.float64]) -> tuple[int, int] | None:
-    """The first pair of non-adjacent edges (i, j) that touch or cross, or ``None``."""
+    """The first pair of non-adjacent edges (i, j), i < j, that touch or cross, or ``None``.
+
+    All pairs at once, in blocks of edges i so that no temporary exceeds ~1e6 pairs.
+    """
     v = len(poly_m)
-    a, b = poly_m, np.roll(poly_m, -1, axis=0)
-
-    def orient(p, q, r):  # sign of the turn p -> q -> r
-        return np.sign((q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1])
-                       - (q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0]))
-
-    def on_seg(p, q, r):  # r within the box of p-q (collinear case)
-        return ((np.minimum(p[..., 0], q[..., 0]) <= r[..., 0])
-                & (r[..., 0] <= np.maximum(p[..., 0], q[..., 0]))
-                & (np.minimum(p[..., 1], q[..., 1]) <= r[..., 1])
-                & (r[..., 1] <= np.maximum(p[..., 1], q[..., 1])))
-
-    for i in range(v - 2):
-        j = np.arange(i + 2, v)
-        if i == 0:
-            j = j[j != v - 1]  # the last edge shares vertex 0 with edge 0
-        if j.size == 0:
-            continue
-        p1, q1 = a[i][None, :], b[i][None, :]
-        p2, q2 = a[j], b[j]
-        o1, o2 = orient(p1, q1, p2), orient(p1, q1, q2)
-        o3, o4 = orient(p2, q2, p1), orient(p2, q2, q1)
-        hit = (o1 != o2) & (o3 != o4) & (o1 != 0) & (o2 != 0) & (o3 != 0) & (o4 != 0)
-        hit |= (o1 == 0) & on_seg(p1, q1, p2)
-        hit |= (o2 == 0) & on_seg(p1, q1, q2)
-        hit |= (o3 == 0) & on_seg(p2, q2, p1)
-        hit |= (o4 == 0) & on_seg(p2, q2, q1)
+    ax, ay = poly_m[:, 0], poly_m[:, 1]                    # edge k runs a[k] -> b[k]
+    bx, by = np.roll(ax, -1), np.roll(ay, -1)
+    x2, y2, u2, w2 = ax[None, :], ay[None, :], bx[None, :], by[None, :]   # (1, V)
+    jj = np.arange(v)[None, :]
+    block = max(1, 1_000_000 // max(v, 1))
+    for start in range(0, v, block):
+        ii = np.arange(start, min(start + block, v))[:, None]             # (B, 1)
+        x1, y1, u1, w1 = ax[ii], ay[ii], bx[ii], by[ii]
+        o1, o2 = _cross(x1, y1, u1, w1, x2, y2), _cross(x1, y1, u1, w1, u2, w2)
+        o3, o4 = _cross(x2, y2, u2, w2, x1, y1), _cross(x2, y2, u2, w2, u1, w1)
+        hit = (o1 * o2 < 0) & (o3 * o4 < 0)
+        hit |= (o1 == 0) & _in_box(x1, y1, u1, w1, x2, y2)
+        hit |= (o2 == 0) & _in_box(x1, y1, u1, w1, u2, w2)
+        hit |= (o3 == 0) & _in_box(x2, y2, u2, w2, x1, y1)
+        hit |= (o4 == 0) & _in_box(x2, y2, u2, w2, u1, w1)
+        # only pairs i < j that share no vertex: j >= i + 2, and not (0, V-1)
+        hit &= (jj >= ii + 2) & ~((ii == 0) & (jj == v - 1))
         if hit.any():
-            return i, int(j[np.argmax(hit)])
+            r, c = np.argwhere(hit)[0]
+            return int(ii[r, 0]), int(c)
     return None
 
 

@@ -176,6 +176,7 @@ class _Builder:
         self.anchors: dict[str, tuple[Any, int]] = {}
         self.duplicates: list[tuple[str, str]] = []
         self.root: Any = None
+        self.scalars: dict[tuple[Any, ...], Any] = {}
 
     def _grow(self, n: int) -> None:
         self.count += n
@@ -210,13 +211,22 @@ class _Builder:
         top.obj[key] = value
 
     def _scalar(self, ev: yaml.ScalarEvent) -> Any:
+        # scalars are immutable once constructed: a document repeats the same keys and
+        # numbers, so each (tag, text, style) is resolved and constructed once
+        memo = (ev.tag, ev.value, ev.implicit, ev.style)
+        if memo in self.scalars:
+            return self.scalars[memo]
         tag = ev.tag
         if tag is None or tag == "!":
             tag = self.loader.resolve(yaml.ScalarNode, ev.value, ev.implicit)
         if tag == "tag:yaml.org,2002:merge":
-            return "<<"
-        node = yaml.ScalarNode(tag, ev.value, ev.start_mark, ev.end_mark, ev.style)
-        return self.loader.construct_object(node, deep=True)
+            value: Any = "<<"
+        else:
+            node = yaml.ScalarNode(tag, ev.value, ev.start_mark, ev.end_mark, ev.style)
+            ctors = self.loader.yaml_constructors  # the safe loader's; None: unknown tag
+            value = (ctors.get(tag) or ctors[None])(self.loader, node)
+        self.scalars[memo] = value
+        return value
 
     def feed(self, ev: yaml.Event) -> None:
         line = ev.start_mark.line + 1 if ev.start_mark is not None else 0

@@ -246,13 +246,16 @@ def test_anchors_aliases_and_merges_still_work():
     assert dict(exc.value.problems) == {"defaults": "unknown key"}
 
 
-@pytest.mark.parametrize("shape", ["comment", "fence", "obstacles", "segments", "strings"])
+@pytest.mark.parametrize("shape", ["comment", "fence", "obstacles", "distinct", "segments",
+                                   "strings"])
 def test_a_1mb_mission_is_refused_or_parsed_within_a_second(tmp_path, shape):
     pad = 1_000_000 - len(QUICK_TEXT)
     body = {
         "comment": "#" + "x" * pad,
         "fence": "bulk: [" + ",".join(["[1.5,2.5]"] * (pad // 10)) + "]",
         "obstacles": "bulk: [" + ",".join(["{x_m: 1, y_m: 2, radius_m: 3}"] * (pad // 30)) + "]",
+        "distinct": "bulk: [" + ",".join(f"{{x_m: {i}, y_m: {i + 0.5}, radius_m: {3 * i}}}"
+                                         for i in range(pad // 40)) + "]",
         "segments": "bulk: [" + ",".join(["{mode: cv, duration_s: 1}"] * (pad // 26)) + "]",
         "strings": "bulk: '" + "y" * (pad - 10) + "'",
     }[shape]
@@ -286,3 +289,56 @@ def test_a_key_with_control_characters_stays_on_one_line(tmp_path, capsys):
     assert main(["validate", str(path)]) == 2
     err = capsys.readouterr().err.splitlines()
     assert err == [f"{path}: origin.'\\r': unknown key", f"{path}: origin.'a b': unknown key"]
+
+
+def test_the_largest_valid_mission_is_read_and_checked_within_a_second(tmp_path):
+    import math
+
+    d = _quick()
+    d["vehicles"] = [{"id": f"u{i}", "sysid": i + 1, "connection": f"udpout:127.0.0.1:{20000 + i}",
+                      "start_x_m": 40.0 * (i % 25), "start_y_m": 40.0 * (i // 25)}
+                     for i in range(250)]
+    d["constraints"]["obstacles"] = [{"x_m": -2000.0 + 3.0 * i, "y_m": -2500.0, "radius_m": 1.0}
+                                     for i in range(1000)]
+    d["constraints"]["geofence"] = [[8000 * math.cos(2 * math.pi * k / 1000),
+                                     8000 * math.sin(2 * math.pi * k / 1000)] for k in range(1000)]
+    d["scenario"]["segments"] = [{"mode": "cv", "duration_s": 1.0}] * 1000
+    path = _write(tmp_path, d)
+    t0 = time.perf_counter()
+    m = load_mission(path)
+    assert time.perf_counter() - t0 < 1.0
+    assert len(m.vehicles) == 250 and len(m.constraints.obstacles) == 1000
+
+
+def test_self_intersection_agrees_with_a_pair_by_pair_check():
+    import numpy as np
+
+    from gcs_loc.mission.checks import _self_intersection
+
+    def brute(p):
+        def turn(a, b, c):
+            return np.sign((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
+
+        def box(a, b, c):
+            return (min(a[0], b[0]) <= c[0] <= max(a[0], b[0])
+                    and min(a[1], b[1]) <= c[1] <= max(a[1], b[1]))
+
+        v = len(p)
+        for i in range(v):
+            for j in range(i + 2, v):
+                if i == 0 and j == v - 1:
+                    continue
+                p1, q1, p2, q2 = p[i], p[(i + 1) % v], p[j], p[(j + 1) % v]
+                o = turn(p1, q1, p2), turn(p1, q1, q2), turn(p2, q2, p1), turn(p2, q2, q1)
+                if ((o[0] * o[1] < 0 and o[2] * o[3] < 0) or (o[0] == 0 and box(p1, q1, p2))
+                        or (o[1] == 0 and box(p1, q1, q2)) or (o[2] == 0 and box(p2, q2, p1))
+                        or (o[3] == 0 and box(p2, q2, q1))):
+                    return i, j
+        return None
+
+    rng = np.random.default_rng(17)
+    polys = [rng.integers(0, 5, size=(int(rng.integers(4, 9)), 2)).astype(float)
+             for _ in range(300)]
+    found = [_self_intersection(p) for p in polys]
+    assert found == [brute(p) for p in polys]
+    assert sum(f is None for f in found) > 5 and sum(f is not None for f in found) > 5
