@@ -34,13 +34,44 @@ __all__ = [
     "Segment",
     "SimSettings",
     "Channel",
+    "MAX_TICKS",
+    "identity_problem",
+    "ticks_problem",
 ]
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 # Coordinates beyond this (m) from the origin are not a local mission any more.
 MAX_LOCAL_M = 1.0e6
+# A mission of more ticks than this is a unit mistake (a tick of microseconds), not a plan.
+MAX_TICKS = 1_000_000
+# Distances (m) and speeds (m/s) beyond these are not a drone mission; they would overflow
+# the planner's squares and products.
+MAX_RANGE_M = 1.0e7
+MAX_SPEED_MPS = 1000.0
+Speed = Annotated[float, Field(gt=0, le=MAX_SPEED_MPS, allow_inf_nan=False)]
+Dist = Annotated[float, Field(ge=0, le=MAX_RANGE_M, allow_inf_nan=False)]
+Coord = Annotated[float, Field(ge=-MAX_LOCAL_M, le=MAX_LOCAL_M, allow_inf_nan=False)]
+
+
+def identity_problem(ids: list[str], sysids: list[int]) -> str | None:
+    """The first problem with the vehicles' ids and sysids (repeats, the GCS's 255), or None."""
+    dup = sorted({i for i in ids if ids.count(i) > 1})
+    if dup:
+        return f"vehicle ids must be unique, repeated: {', '.join(dup)}"
+    dups = sorted({i for i in sysids if sysids.count(i) > 1})
+    if dups:
+        return f"vehicle sysids must be unique, repeated: {dups}"
+    if 255 in sysids:
+        return "sysid 255 is the ground station's"
+    return None
+
+
+def ticks_problem(duration_s: float, tick_s: float) -> str | None:
+    """Why ``duration_s / tick_s`` is not a usable number of ticks, or None."""
+    n = duration_s / tick_s
+    if not math.isfinite(n) or n > MAX_TICKS:
+        return (f"duration_s / planner.tick_s = {n:.3g} ticks: at most {MAX_TICKS} "
+                "(is tick_s in seconds?)")
+    return None
 
 
 class _Strict(BaseModel):
@@ -71,9 +102,9 @@ class Emitter(_Strict):
 
     p0_dbm: float | Literal["unknown"] = 30.0
     p0_guess_dbm: Annotated[float, Field(ge=-100, le=100, allow_inf_nan=False)] = 30.0
-    gamma: Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)] = 2.5
+    gamma: Annotated[float, Field(ge=1e-6, le=10, allow_inf_nan=False)] = 2.5
     alpha: Annotated[float, Field(ge=0, le=4, allow_inf_nan=False)] = 1.0
-    sigma0_db: Annotated[float, Field(gt=0, le=20, allow_inf_nan=False)] = 0.13
+    sigma0_db: Annotated[float, Field(ge=1e-9, le=20, allow_inf_nan=False)] = 0.13
     rss_name: Annotated[str, Field(min_length=1, max_length=10)] = "RSS"
 
     @field_validator("p0_dbm")
@@ -164,7 +195,7 @@ class Estimator(_Strict):
     speed_sd_mps: Annotated[float, Field(gt=0, le=300, allow_inf_nan=False)] = 2.0
     static_fraction: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.0
     n_eff_max: Annotated[float, Field(ge=1, le=1e6, allow_inf_nan=False)] | None = None
-    region: Annotated[list[tuple[Finite, Finite]], Field(min_length=3, max_length=10000)] | None = None
+    region: Annotated[list[tuple[Coord, Coord]], Field(min_length=3, max_length=1000)] | None = None
     region_margin_m: Annotated[float, Field(gt=0, le=MAX_LOCAL_M, allow_inf_nan=False)] = 5000.0
     plan_on: Literal["posterior", "track"] = "posterior"
     seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
@@ -181,17 +212,17 @@ class Obstacle(_Strict):
 class Constraints(_Strict):
     """Motion, obstacle, communication and collision constraints (paper §5.2)."""
 
-    vmax_mps: Pos = 200.0 / 60.0
-    vmin_mps: NonNeg = 0.0
-    dvmax_mps: Pos = 2.0
+    vmax_mps: Speed = 200.0 / 60.0
+    vmin_mps: Annotated[float, Field(ge=0, le=MAX_SPEED_MPS, allow_inf_nan=False)] = 0.0
+    dvmax_mps: Speed = 2.0
     dheading_max_deg: Annotated[float, Field(gt=0, le=180, allow_inf_nan=False)] = 90.0
-    min_separation_m: NonNeg = 30.0
-    comm_range_m: Pos = 3000.0
+    min_separation_m: Dist = 30.0
+    comm_range_m: Annotated[float, Field(gt=0, le=MAX_RANGE_M, allow_inf_nan=False)] = 3000.0
     comm_mode: Literal["any", "connected"] = "any"
-    standoff_m: NonNeg = 0.0
-    obstacle_margin_m: NonNeg = 20.0
+    standoff_m: Dist = 0.0
+    obstacle_margin_m: Dist = 20.0
     obstacles: Annotated[list[Obstacle], Field(max_length=1000)] = []
-    geofence: Annotated[list[tuple[Finite, Finite]], Field(max_length=10000)] | None = None
+    geofence: Annotated[list[tuple[Coord, Coord]], Field(max_length=1000)] | None = None
 
     @model_validator(mode="after")
     def _ranges(self) -> Constraints:
@@ -215,7 +246,7 @@ class Segment(_Strict):
     """One scripted motion segment: ``cv``, ``ct`` (turn rate) or ``ca`` (acceleration)."""
 
     mode: Literal["cv", "ct", "ca"]
-    duration_s: Annotated[float, Field(gt=0, le=1e6, allow_inf_nan=False)]
+    duration_s: Annotated[float, Field(ge=1e-9, le=1e6, allow_inf_nan=False)]
     turn_rate_dps: Annotated[float, Field(ge=-180, le=180, allow_inf_nan=False)] = 0.0
     accel_mps2: Annotated[float, Field(ge=-10, le=10, allow_inf_nan=False)] = 0.0
 
@@ -238,13 +269,15 @@ class Scenario(_Strict):
     emitter_start: EmitterStart = EmitterStart()
     segments: Annotated[list[Segment], Field(min_length=1, max_length=10000)]
     channel: Channel = Channel()        # the simulated RF channel (docs/contracts.md §6.5)
+    segments: Annotated[list[Segment], Field(min_length=1, max_length=1000)]
 
 
 class SimSettings(_Strict):
     """Settings of the built-in SITL swarm used by ``gcs-loc sim``."""
 
-    speedup: Annotated[float, Field(gt=0, le=10000, allow_inf_nan=False)] = 60.0
-    rss_rate_hz: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 1.0
+    # the ranges of sitl-sim, which runs this swarm
+    speedup: Annotated[float, Field(ge=1e-3, le=10000, allow_inf_nan=False)] = 60.0
+    rss_rate_hz: Annotated[float, Field(ge=1e-3, le=100, allow_inf_nan=False)] = 1.0
     seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
 
 
@@ -266,16 +299,10 @@ class Mission(_Strict):
 
     @model_validator(mode="after")
     def _unique(self) -> Mission:
-        ids = [v.id for v in self.vehicles]
-        dup = sorted({i for i in ids if ids.count(i) > 1})
-        if dup:
-            raise ValueError(f"vehicle ids must be unique, repeated: {', '.join(dup)}")
-        sysids = [v.sysid for v in self.vehicles]
-        dups = sorted({i for i in sysids if sysids.count(i) > 1})
-        if dups:
-            raise ValueError(f"vehicle sysids must be unique, repeated: {dups}")
-        if 255 in sysids:
-            raise ValueError("sysid 255 is the ground station's")
+        msg = identity_problem([v.id for v in self.vehicles], [v.sysid for v in self.vehicles])
+        msg = msg or ticks_problem(self.duration_s, self.planner.tick_s)
+        if msg is not None:
+            raise ValueError(msg)
         return self
 
     @property

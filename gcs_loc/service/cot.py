@@ -1,4 +1,4 @@
-"""Cursor-on-Target events of ``--cot URL`` (``docs/contracts.md`` §4.5): every tick, one
+"""Cursor-on-Target events of ``--cot URL`` (``docs/contracts.md`` §4.6): every tick, one
 event for each drone (an air track) and one for the emitter estimate with its 95 % ellipse.
 
 Plain CoT 2.0 XML (``<event>`` with ``<point>`` and ``<detail>``), one event per datagram; the
