@@ -20,6 +20,8 @@ FIELD_DESCRIPTIONS: dict[str, dict[str, str]] = {
         "emitter": "Path-loss model of the emitter's signal.",
         "planner": "MPC planner: tick, horizon, objective and optimiser settings.",
         "predictor": "Target-motion predictor used by the planner.",
+        "estimator": "The emitter estimator: particle filter (default) or ml-kalman, and what "
+                     "of the channel it learns.",
         "constraints": "Motion, separation, communication, obstacle and geofence limits.",
         "duration_s": "Mission length in seconds of vehicle time; round(duration_s / tick_s) "
                       "ticks, at least 1.",
@@ -27,6 +29,73 @@ FIELD_DESCRIPTIONS: dict[str, dict[str, str]] = {
         "sim": "Settings of the built-in SITL swarm of gcs-loc sim.",
         "signing_key": "MAVLink 2 signing key: 64 hex digits, or the path of a file holding "
                        "them or the 32 raw bytes.",
+    },
+    "Estimator": {
+        "method": "particle: Rao-Blackwellised particle filter that learns the channel "
+                  "(default); ml-kalman: per-tick ML fix + constant-velocity Kalman (baseline).",
+        "particles": "Particles of the filter, N.",
+        "gamma": "known: emitter.gamma is the path-loss exponent; unknown: it is estimated "
+                 "around it.",
+        "gamma_sd": "Prior sd of the path-loss exponent when gamma is unknown.",
+        "sigma": "known: emitter.sigma0_db is the noise; unknown: its scale is estimated.",
+        "p0_sd_db": "Prior sd of p0 (dB) around emitter.p0_guess_dbm when p0_dbm is unknown.",
+        "receiver_offset_sd_db": "Prior sd of each drone's receiver offset, dB; 0: "
+                                 "calibrated receivers.",
+        "accel_sd_mps2": "White-acceleration sd of the emitter's motion model, m/s^2.",
+        "vmax_mps": "Speed cap of the emitter, m/s.",
+        "speed_sd_mps": "Prior sd of each component of the emitter's velocity, m/s.",
+        "static_fraction": "Prior probability that the emitter does not move (0..1).",
+        "n_eff_max": "A group of one drone's consecutive samples counts as at most this many "
+                     "independent samples (correlated shadowing); none: all count.",
+        "region": "Polygon [[x_m, y_m], ...] where the emitter may be (the prior); default the "
+                  "geofence.",
+        "region_margin_m": "Without region and geofence: a square this far around the drones' "
+                           "starts, m.",
+        "plan_on": "posterior: the planner's target samples carry the posterior's spread; "
+                   "track: the predictor's samples alone.",
+        "seed": "Seed of the filter's own random stream.",
+    },
+    "Channel": {
+        "preset": "off or realistic (6 dB / 100 m shadowing, dipole, ±3 dB offsets, 1 dB "
+                  "steps, -110 dBm floor); explicit keys override it.",
+        "carrier_hz": "Carrier frequency, Hz (two-ray ground reflection, fading).",
+        "shadowing": "Spatially correlated log-normal shadowing.",
+        "fading": "Small-scale Rician fading.",
+        "antenna": "The drones' antenna gain pattern in their body frame.",
+        "two_ray": "Ground-reflection (two-ray) propagation.",
+        "receiver": "Imperfect receivers: offsets, quantisation, floor, dropouts.",
+        "interferer": "A second, stationary emitter on the same channel.",
+    },
+    "Shadowing": {
+        "sigma_db": "Shadowing standard deviation, dB.",
+        "decorrelation_m": "Distance over which the shadowing correlation falls to 1/e, m.",
+        "sinusoids": "Sinusoids summed to draw the random field.",
+    },
+    "Fading": {
+        "k_factor": "Rician K factor (linear; 0: Rayleigh).",
+        "environment_speed_mps": "Speed of the scatterers, m/s (coherence of a hovering drone).",
+    },
+    "Antenna": {
+        "pattern": "isotropic, dipole or patch.",
+        "boresight": "forward or down (the patch's main direction in the body frame).",
+        "front_to_back_db": "Patch front-to-back ratio, dB.",
+        "rear_loss_db": "Airframe loss when the emitter is behind the drone, dB.",
+    },
+    "TwoRay": {
+        "emitter_height_m": "Emitter antenna height above the ground, m.",
+        "reflection": "Ground reflection coefficient, -1..1.",
+    },
+    "Receiver": {
+        "offset_db": "Each drone's receiver offset is drawn uniform in ±offset_db, dB.",
+        "quantisation_db": "Readings are rounded to this step, dB (0: none).",
+        "sensitivity_dbm": "No sample below this power is received, dBm.",
+        "dropout_prob": "Probability that a sample is lost.",
+    },
+    "Interferer": {
+        "x_m": "East position of the interferer, m.",
+        "y_m": "North position of the interferer, m.",
+        "p0_dbm": "Interferer power at 1 m, dBm.",
+        "gamma": "Interferer path-loss exponent.",
     },
     "Origin": {
         "lat_deg": "Latitude of the origin, degrees (WGS-84).",
@@ -104,6 +173,8 @@ FIELD_DESCRIPTIONS: dict[str, dict[str, str]] = {
     "Scenario": {
         "emitter_start": "Where the emitter starts and how it moves at first.",
         "segments": "Motion segments in order; after the last, constant velocity.",
+        "channel": "The simulated RF channel (shadowing, fading, antenna, receivers); off by "
+                   "default.",
     },
     "SimSettings": {
         "speedup": "How much faster than real time the built-in swarm runs.",

@@ -1,4 +1,4 @@
-"""``--cot URL`` (docs/contracts.md §4.5): Cursor-on-Target events, valid against the CoT
+"""``--cot URL`` (docs/contracts.md §4.6): Cursor-on-Target events, valid against the CoT
 event schema, one per drone and one for the emitter every tick; received by a UDP listener
 from a real ``gcs-loc sim`` and ``gcs-loc replay``."""
 
