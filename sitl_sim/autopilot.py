@@ -7,8 +7,9 @@ gives the same answer (clients resend on a lost ACK).
 
 Semantics kept from ArduCopter (documented differences in ``docs/sitl.md``):
 
-* arming is allowed in STABILIZE, GUIDED and LOITER, not in AUTO, RTL or LAND, and not with an
-  empty battery; disarming in the air is denied unless forced;
+* arming is allowed in STABILIZE, GUIDED and LOITER, not in AUTO, RTL or LAND, not with an
+  empty battery and not without navigation (``nav_ok``: a 3D GPS fix and a healthy EKF);
+  disarming in the air is denied unless forced;
 * NAV_TAKEOFF needs GUIDED and armed; a repeat while taking off (or hovering at the altitude
   it just reached) is accepted, another takeoff in the air is denied;
 * position targets (SET_POSITION_TARGET_*, DO_REPOSITION) are honoured in GUIDED only, and only
@@ -19,7 +20,9 @@ Semantics kept from ArduCopter (documented differences in ``docs/sitl.md``):
   without velocity holds until replaced;
 * LAND descends at ``WPNAV_SPEED_DN`` down to ``LAND_ALT_LOW`` then at ``LAND_SPEED`` and disarms
   on touchdown; RTL climbs to ``RTL_ALT`` (if lower), flies home, then lands;
-* AUTO flies the uploaded mission from item 1 (item 0 is home) and holds after the last item.
+* AUTO flies the uploaded mission from item 1 (item 0 is home) and holds after the last item;
+* battery failsafes (in the air): below ``BATT_LOW_MAH`` remaining (when > 0) the low failsafe
+  runs ``BATT_FS_LOW_ACT`` once (0 none, 1 LAND, 2 RTL); an empty battery LANDs.
 """
 
 from __future__ import annotations
@@ -131,6 +134,8 @@ class CopterAutopilot:
         self.mission_seq = 0
         self.wait_until_s: float | None = None
         self.failsafe = False
+        self.battery_low = False              # the low-battery failsafe has run (it runs once)
+        self.nav_ok = True                    # 3D GPS fix and healthy EKF (pre-arm)
         self.t_s = 0.0
         self.apply_params()
 
@@ -168,6 +173,9 @@ class CopterAutopilot:
 
     def battery_empty(self) -> bool:
         return float(self.model.consumed_mah[self.i]) >= float(self.model.battery_mah[self.i])
+
+    def battery_remaining_mah(self) -> float:
+        return max(0.0, float(self.model.battery_mah[self.i] - self.model.consumed_mah[self.i]))
 
     # -- physics commands ---------------------------------------------------------------------------
     def _hold(self, up_m: float | None = None) -> None:
@@ -207,7 +215,8 @@ class CopterAutopilot:
     def arm(self, force: bool = False) -> int:
         if self.armed:
             return ACCEPTED
-        if not force and (self.mode not in ARMABLE_MODES or self.battery_empty()):
+        if not force and (self.mode not in ARMABLE_MODES or self.battery_empty()
+                          or not self.nav_ok):
             return DENIED
         self.armed = True
         self.model.armed[self.i] = True
@@ -468,6 +477,16 @@ class CopterAutopilot:
             self.failsafe = True
             self.set_mode(LAND)
             self.events.on_autopilot_event("statustext", {"text": "Battery failsafe: LAND"})
+            return
+        low_mah = self.params["BATT_LOW_MAH"]
+        if not self.battery_low and 0 < low_mah and self.battery_remaining_mah() < low_mah:
+            self.battery_low = True
+            act = int(self.params["BATT_FS_LOW_ACT"])
+            if act and self.mode not in (RTL, LAND):
+                self.failsafe = True
+                self.set_mode(LAND if act == 1 else RTL)
+            self.events.on_autopilot_event(
+                "statustext", {"text": f"Battery failsafe: low, {('none', 'LAND', 'RTL')[act]}"})
             return
         fs = int(self.params["FS_GCS_ENABLE"])
         if fs and gcs_silent_s is not None and gcs_silent_s > self.params["FS_GCS_TIMEOUT"]:

@@ -56,6 +56,13 @@ class FaultConfig:
     refuse_modes : tuple of int
         Copter custom modes (e.g. 4, GUIDED) this vehicle refuses to enter: DO_SET_MODE and
         SET_MODE for them are answered MAV_RESULT_DENIED.
+    gps_fix_type : int
+        ``GPS_RAW_INT.fix_type`` the vehicle reports (``GPS_FIX_TYPE``: 0 no GPS, 1 no fix,
+        2 2D, 3 3D, ... 6 RTK fixed). Below 3 the vehicle has no home (no HOME_POSITION), its
+        SYS_STATUS GPS health bit and pre-arm bit are clear, and arming is denied.
+    ekf_unhealthy : bool
+        The navigation filter is bad: EKF_STATUS_REPORT flags only attitude, SYS_STATUS's AHRS
+        health and pre-arm bits are clear, and arming is denied.
     """
 
     loss_pct: float = 0.0
@@ -68,6 +75,8 @@ class FaultConfig:
     rss_outlier_fraction: float = 0.0
     rss_outlier_db: float = 20.0
     refuse_modes: tuple[int, ...] = ()
+    gps_fix_type: int = 3
+    ekf_unhealthy: bool = False
 
     def __post_init__(self) -> None:
         _finite("loss_pct", self.loss_pct, 0.0, 100.0)
@@ -88,6 +97,15 @@ class FaultConfig:
         _finite("rss_outlier_fraction", self.rss_outlier_fraction, 0.0, 1.0)
         _finite("rss_outlier_db", self.rss_outlier_db, -200.0, 200.0)
         object.__setattr__(self, "refuse_modes", tuple(int(m) for m in self.refuse_modes))
+        if isinstance(self.gps_fix_type, bool) or self.gps_fix_type not in range(7):
+            raise SitlConfigError(f"gps_fix_type must be an integer in 0..6, got {self.gps_fix_type!r}")
+        if not isinstance(self.ekf_unhealthy, bool):
+            raise SitlConfigError("ekf_unhealthy must be True or False")
+
+    @property
+    def nav_ok(self) -> bool:
+        """A 3D fix and a healthy EKF (what ArduCopter's pre-arm checks want)."""
+        return self.gps_fix_type >= 3 and not self.ekf_unhealthy
 
     def silent_at(self, t_s: float) -> bool:
         """True inside the silent window."""
@@ -117,6 +135,11 @@ class VehicleConfig:
         Vertical speed limits.
     battery_mah : float
         Capacity; hovering draws ``hover_current_a``.
+    battery_start_pct : float
+        Charge at the start, % of ``battery_mah`` (100: full).
+    battery_low_mah : float
+        ``BATT_LOW_MAH``: in the air, when the remaining charge falls below it the low-battery
+        failsafe runs ``BATT_FS_LOW_ACT`` (RTL by default) once; 0 disables it.
     signing_key : bytes or str or None
         Per-vehicle 32-byte key (overrides the swarm's).
     faults : FaultConfig
@@ -131,6 +154,8 @@ class VehicleConfig:
     descent_rate_mps: float = 1.5
     battery_mah: float = 20000.0
     hover_current_a: float = 12.0
+    battery_start_pct: float = 100.0
+    battery_low_mah: float = 0.0
     signing_key: bytes | str | None = None
     faults: FaultConfig = field(default_factory=FaultConfig)
 
@@ -145,6 +170,8 @@ class VehicleConfig:
         _finite("descent_rate_mps", self.descent_rate_mps, 0.1, 50.0)
         _finite("battery_mah", self.battery_mah, 1.0, 1e7)
         _finite("hover_current_a", self.hover_current_a, 0.0, 1e4)
+        _finite("battery_start_pct", self.battery_start_pct, 0.0, 100.0)
+        _finite("battery_low_mah", self.battery_low_mah, 0.0, 1e7)
         object.__setattr__(self, "signing_key", parse_signing_key(self.signing_key))
         if not isinstance(self.faults, FaultConfig):
             raise SitlConfigError("faults must be a FaultConfig")

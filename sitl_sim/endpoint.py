@@ -94,6 +94,14 @@ class VehicleWorld:
     def refuses_mode(self, custom_mode: int) -> bool:
         return custom_mode in self._sim.faults[self.i].refuse_modes
 
+    @property
+    def gps_fix_type(self) -> int:
+        return self._sim.faults[self.i].gps_fix_type
+
+    @property
+    def ekf_healthy(self) -> bool:
+        return not self._sim.faults[self.i].ekf_unhealthy
+
     def stream_changed(self, msgid: int) -> None:
         self._sim.schedule_stream(self.i, msgid)
 

@@ -32,6 +32,7 @@ _DEFS: dict[str, tuple[float, int, float, float]] = {
     "GUID_TIMEOUT": (3, REAL32, 0.1, 5),
     "BATT_CAPACITY": (20000, INT32, 0, 1e7),
     "BATT_LOW_MAH": (0, REAL32, 0, 1e7),
+    "BATT_FS_LOW_ACT": (2, INT8, 0, 2),
     "DISARM_DELAY": (10, INT8, 0, 127),
     "SR0_POSITION": (2, INT16, 0, 50),
 }

@@ -97,9 +97,12 @@ class SwarmWorld:
                                  "WPNAV_ACCEL": v.max_accel_mps2 * 100,
                                  "WPNAV_SPEED_UP": v.climb_rate_mps * 100,
                                  "WPNAV_SPEED_DN": v.descent_rate_mps * 100,
-                                 "BATT_CAPACITY": round(v.battery_mah)})
+                                 "BATT_CAPACITY": round(v.battery_mah),
+                                 "BATT_LOW_MAH": v.battery_low_mah})
+            self.model.consumed_mah[i] = v.battery_mah * (1.0 - v.battery_start_pct / 100.0)
             ap = CopterAutopilot(i, self.model, self.frame, params, v.max_speed_mps,
                                  v.max_accel_mps2)
+            ap.nav_ok = v.faults.nav_ok
             ep = MavlinkVehicleEndpoint(i, v.sysid, self, ap, params, cfg.key_for(v),
                                         lambda buf, i=i: self.transmit(i, buf))
             ap.events = ep                      # the endpoint reports the autopilot's events

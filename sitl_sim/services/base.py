@@ -86,6 +86,14 @@ class World(Protocol):
     def refuses_mode(self, custom_mode: int) -> bool:
         """True when a fault makes the vehicle refuse to enter ``custom_mode``."""
 
+    @property
+    def gps_fix_type(self) -> int:
+        """The GPS fix type the vehicle reports (``GPS_FIX_TYPE``; a fault may lower it)."""
+
+    @property
+    def ekf_healthy(self) -> bool:
+        """Whether the navigation filter is healthy (a fault may make it bad)."""
+
     def stream_changed(self, msgid: int) -> None:
         """The interval of stream ``msgid`` changed: reschedule it."""
 

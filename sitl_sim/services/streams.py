@@ -14,6 +14,7 @@ from sitl_sim.services.base import Handlers, World
 from sitl_sim.services.telemetry import (
     ATTITUDE,
     BATTERY_STATUS,
+    EKF_STATUS_REPORT,
     EXTENDED_SYS_STATE,
     GLOBAL_POSITION_INT,
     GPS_RAW_INT,
@@ -33,7 +34,7 @@ DEFAULT_INTERVALS_S: dict[int, float | None] = {
     SYS_STATUS: 1.0, SYSTEM_TIME: 5.0, GPS_RAW_INT: 1.0, ATTITUDE: 1.0,
     LOCAL_POSITION_NED: 1.0, GLOBAL_POSITION_INT: 0.5, MISSION_CURRENT: 1.0, VFR_HUD: 1.0,
     POSITION_TARGET_GLOBAL_INT: 0.5, BATTERY_STATUS: 1.0, HOME_POSITION: 5.0,
-    EXTENDED_SYS_STATE: 1.0,
+    EXTENDED_SYS_STATE: 1.0, EKF_STATUS_REPORT: 1.0,
 }
 # Time-stamped data consumed per sim time: never rate-capped (see SwarmWorld.effective_interval_s)
 SIM_TIME_STREAMS = frozenset({GLOBAL_POSITION_INT, LOCAL_POSITION_NED, POSITION_TARGET_GLOBAL_INT})
@@ -45,7 +46,7 @@ STREAM_GROUPS: dict[int, tuple[int, ...]] = {
     6: (GLOBAL_POSITION_INT, LOCAL_POSITION_NED),
     10: (ATTITUDE,),
     11: (VFR_HUD,),
-    12: (BATTERY_STATUS, EXTENDED_SYS_STATE, SYSTEM_TIME),
+    12: (BATTERY_STATUS, EXTENDED_SYS_STATE, SYSTEM_TIME, EKF_STATUS_REPORT),
 }
 STREAM_GROUPS[0] = tuple(sorted({m for g in STREAM_GROUPS.values() for m in g}))
 MIN_INTERVAL_S = 0.02

@@ -15,13 +15,14 @@ from pymavlink.dialects.v20 import ardupilotmega as mav2
 from sitl_sim.autopilot import AUTO, GUIDED, LAND, RTL
 from sitl_sim.services.base import Handlers, World
 
-__all__ = ["Telemetry", "SENSORS_PRESENT", "CAPABILITIES"]
+__all__ = ["Telemetry", "SENSORS_PRESENT", "CAPABILITIES", "EKF_GOOD_FLAGS"]
 
 # MAVLink message ids the vehicle produces
 HEARTBEAT, SYS_STATUS, SYSTEM_TIME, GPS_RAW_INT = 0, 1, 2, 24
 ATTITUDE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT = 30, 32, 33
 MISSION_CURRENT, VFR_HUD, POSITION_TARGET_GLOBAL_INT = 42, 74, 87
 BATTERY_STATUS, AUTOPILOT_VERSION, HOME_POSITION, EXTENDED_SYS_STATE = 147, 148, 242, 245
+EKF_STATUS_REPORT = 193
 
 # SYS_STATUS sensor bits
 _S = mav2
@@ -34,6 +35,10 @@ SENSORS_PRESENT = (_S.MAV_SYS_STATUS_SENSOR_3D_GYRO | _S.MAV_SYS_STATUS_SENSOR_3
                    | _S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | _S.MAV_SYS_STATUS_AHRS
                    | _S.MAV_SYS_STATUS_SENSOR_BATTERY | _S.MAV_SYS_STATUS_GEOFENCE
                    | _S.MAV_SYS_STATUS_PREARM_CHECK)
+# EKF_STATUS_REPORT flags of a healthy filter with a GPS (ArduPilot reports these in flight)
+EKF_GOOD_FLAGS = (_S.EKF_ATTITUDE | _S.EKF_VELOCITY_HORIZ | _S.EKF_VELOCITY_VERT
+                  | _S.EKF_POS_HORIZ_REL | _S.EKF_POS_HORIZ_ABS | _S.EKF_POS_VERT_ABS
+                  | _S.EKF_PRED_POS_HORIZ_REL | _S.EKF_PRED_POS_HORIZ_ABS)
 CAPABILITIES = (_S.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | _S.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | _S.MAV_PROTOCOL_CAPABILITY_MISSION_INT | _S.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | _S.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
@@ -63,7 +68,7 @@ class Telemetry:
             MISSION_CURRENT: self._mission_current, VFR_HUD: self._vfr_hud,
             POSITION_TARGET_GLOBAL_INT: self._position_target, BATTERY_STATUS: self._battery,
             AUTOPILOT_VERSION: self._autopilot_version, HOME_POSITION: self._home,
-            EXTENDED_SYS_STATE: self._ext_state,
+            EXTENDED_SYS_STATE: self._ext_state, EKF_STATUS_REPORT: self._ekf_status,
         }
 
     def handlers(self) -> Handlers:
@@ -134,6 +139,10 @@ class Telemetry:
         remaining, volt, cur, _ = self._battery_values()
         if ap.battery_empty():
             health &= ~(mav2.MAV_SYS_STATUS_PREARM_CHECK | mav2.MAV_SYS_STATUS_SENSOR_BATTERY)
+        if self.w.gps_fix_type < 3:
+            health &= ~(mav2.MAV_SYS_STATUS_PREARM_CHECK | mav2.MAV_SYS_STATUS_SENSOR_GPS)
+        if not self.w.ekf_healthy:
+            health &= ~(mav2.MAV_SYS_STATUS_PREARM_CHECK | mav2.MAV_SYS_STATUS_AHRS)
         return self.w.tx.sys_status_encode(SENSORS_PRESENT, enabled, health, 150, volt, cur,
                                            int(round(remaining * 100)), 0, 0, 0, 0, 0, 0)
 
@@ -146,9 +155,10 @@ class Telemetry:
         v = w.kinematics()[1]
         gs = math.hypot(v[0], v[1])
         cog = int(math.degrees(math.atan2(v[0], v[1])) % 360 * 100) if gs > 0.2 else 0
-        return w.tx.gps_raw_int_encode(w.time_boot_ms * 1000, 3, int(round(lat * 1e7)),
+        fix = w.gps_fix_type
+        return w.tx.gps_raw_int_encode(w.time_boot_ms * 1000, fix, int(round(lat * 1e7)),
                                        int(round(lon * 1e7)), int(round(alt * 1000)), 80, 120,
-                                       int(gs * 100), cog, 14)
+                                       int(gs * 100), cog, 14 if fix >= 3 else 3)
 
     def _global_position(self):
         w = self.w
@@ -183,6 +193,8 @@ class Telemetry:
         return w.tx.vfr_hud_encode(gs, gs, hdg, thr, alt, v[2])
 
     def _home(self):
+        if self.w.gps_fix_type < 3:     # ArduCopter sets home on the first 3D fix
+            return None
         lat, lon, alt = self.home_geodetic()
         return self.w.tx.home_position_encode(int(round(lat * 1e7)), int(round(lon * 1e7)),
                                               int(round(alt * 1000)), 0.0, 0.0, 0.0,
@@ -191,6 +203,13 @@ class Telemetry:
 
     def _ext_state(self):
         return self.w.tx.extended_sys_state_encode(0, self.w.ap.landed_state)
+
+    def _ekf_status(self):
+        if self.w.ekf_healthy:
+            flags, var = EKF_GOOD_FLAGS, 0.05
+        else:
+            flags, var = mav2.EKF_ATTITUDE, 1.2
+        return self.w.tx.ekf_status_report_encode(flags, var, var, var, var, 0.0)
 
     def _battery(self):
         remaining, volt, cur, used = self._battery_values()
