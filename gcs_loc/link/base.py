@@ -133,6 +133,18 @@ class VehicleState:
         SYS_STATUS ``battery_remaining`` (-1 when unknown).
     last_heartbeat_age_s : float
         Seconds since the last heartbeat (inf when never heard).
+    landed_state : int
+        EXTENDED_SYS_STATE ``landed_state`` (``MAV_LANDED_STATE``: 1 on ground, 2 in air,
+        3 taking off, 4 landing); -1 unknown.
+    gps_fix_type : int
+        GPS_RAW_INT ``fix_type`` (``GPS_FIX_TYPE``: 3 = 3D); -1 unknown.
+    ekf_flags : int
+        EKF_STATUS_REPORT ``flags`` (``EKF_STATUS_FLAGS``); -1 unknown.
+    sensors_health : int
+        SYS_STATUS ``onboard_control_sensors_health`` (``MAV_SYS_STATUS_SENSOR`` bits); -1
+        unknown.
+    home_lat_deg, home_lon_deg : float
+        HOME_POSITION, degrees (nan until the vehicle reports a home).
     """
 
     sysid: int
@@ -153,6 +165,12 @@ class VehicleState:
     battery_voltage_v: float
     battery_remaining_pct: int
     last_heartbeat_age_s: float
+    landed_state: int = -1
+    gps_fix_type: int = -1
+    ekf_flags: int = -1
+    sensors_health: int = -1
+    home_lat_deg: float = float("nan")
+    home_lon_deg: float = float("nan")
 
 
 class RssSample(NamedTuple):

@@ -169,7 +169,8 @@ class FakeLink:
             position_time_boot_ms=ms, lat_deg=float(lat), lon_deg=float(lon),
             alt_amsl_m=float(alt), relative_alt_m=float(pos[2]), vn_mps=float(vel[1]),
             ve_mps=float(vel[0]), vd_mps=float(-vel[2]), battery_voltage_v=16.0,
-            battery_remaining_pct=100, last_heartbeat_age_s=0.0)
+            battery_remaining_pct=100, last_heartbeat_age_s=0.0,
+            landed_state=2 if self.armed[i] else 1, gps_fix_type=3)
 
     def drain_rss(self) -> list[RssSample]:
         out, self._rss = self._rss, []
@@ -200,7 +201,10 @@ class FakeLink:
         self._command("takeoff", sysid)
 
     def rtl(self, sysid: int) -> None:
-        self.mode[self._command("rtl", sysid)] = COPTER_RTL
+        """RTL; the fake drone is home at once, landed and disarmed (it does not fly back)."""
+        i = self._command("rtl", sysid)
+        self.mode[i] = COPTER_RTL
+        self.armed[i] = False
 
     def set_speed_limit(self, sysid: int, speed_mps: float) -> None:
         self._command("speed", sysid)

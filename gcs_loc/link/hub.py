@@ -24,7 +24,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from gcs_loc.errors import VehicleError, VehicleTimeout
+from gcs_loc.errors import OutputError, VehicleError, VehicleTimeout
 from gcs_loc.link.base import (
     AUTOPILOT_COMPID,
     GCS_COMPID,
@@ -163,6 +163,9 @@ class LinkHub:
         self._started = False
         # the last problems the reader threads met (a frame that broke a handler, a dead port)
         self.reader_errors: deque[str] = deque(maxlen=100)
+        # the first failure to write the tlog (a full disk): logging stops, the link goes on,
+        # and flush_tlog raises it (docs/contracts.md §5.2)
+        self.tlog_error: OutputError | None = None
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -235,8 +238,11 @@ class LinkHub:
                 s.close()
         self._wake_r = self._wake_w = None
         if self._tlog is not None:
-            self._tlog.close()
-            self._tlog = None
+            tlog, self._tlog = self._tlog, None
+            try:
+                tlog.close()
+            except OSError as exc:
+                self._tlog_failed(exc)
 
     def __enter__(self) -> LinkHub:
         return self.start()
@@ -307,8 +313,7 @@ class LinkHub:
             if str(getattr(m, "reason", "")).startswith(SIGNATURE_REASON):
                 self.registry.count("messages_unsigned")
             return
-        if self._tlog is not None:
-            self._tlog.write(m.get_msgbuf(), t_unix, conn.link_id)
+        self._log(m.get_msgbuf(), t_unix, conn.link_id)
         sysid = m.get_srcSystem()
         if (
             addr is not None
@@ -343,9 +348,25 @@ class LinkHub:
             buf = msg.pack(conn.tx)
             conn.tx.seq = (conn.tx.seq + 1) % 256
             conn.port.write(buf, addr)
-            if self._tlog is not None:
-                self._tlog.write(buf, time.time(), conn.link_id)
+            self._log(buf, time.time(), conn.link_id)
         self.registry.count("messages_tx")
+
+    def _log(self, buf: bytes | bytearray, t_unix: float, link_id: int) -> None:
+        """Append a frame to the tlog. A failure (a full disk) is kept in ``tlog_error`` and
+        stops logging; it never stops a frame from being sent or taken in."""
+        tlog = self._tlog
+        if tlog is None or self.tlog_error is not None:
+            return
+        try:
+            tlog.write(buf, t_unix, link_id)
+        except (OSError, OutputError) as exc:
+            self._tlog_failed(exc)
+
+    def _tlog_failed(self, exc: BaseException) -> None:
+        if self.tlog_error is None:
+            self.tlog_error = exc if isinstance(exc, OutputError) else OutputError(
+                f"cannot write telemetry log {self.tlog_path}: "
+                f"{getattr(exc, 'strerror', None) or exc}")
 
     def _send_to(self, sysid: int, msg: Any) -> None:
         conn = self._conn(sysid)
@@ -447,9 +468,20 @@ class LinkHub:
         return self.registry.state(sysid)
 
     def flush_tlog(self) -> None:
-        """Flush the telemetry log (call once per tick)."""
-        if self._tlog is not None:
-            self._tlog.flush()
+        """Flush the telemetry log (call once per tick).
+
+        Raises
+        ------
+        OutputError
+            The log could not be written, now or since an earlier write (``tlog_error``).
+        """
+        if self.tlog_error is None and self._tlog is not None:
+            try:
+                self._tlog.flush()
+            except OutputError as exc:
+                self._tlog_failed(exc)
+        if self.tlog_error is not None:
+            raise self.tlog_error
 
     def command_long(self, sysid: int, command: int, params: Iterable[float] = (), name: str = "") -> int:
         """Send a COMMAND_LONG until acknowledged (see :class:`CommandLongSender`)."""

@@ -76,6 +76,12 @@ class _Vehicle:
     vd_mps: float = _NAN
     battery_voltage_v: float = _NAN
     battery_remaining_pct: int = -1
+    landed_state: int = -1
+    gps_fix_type: int = -1
+    ekf_flags: int = -1
+    sensors_health: int = -1
+    home_lat_deg: float = _NAN
+    home_lon_deg: float = _NAN
     echo: _Echo | None = None
     heartbeats: int = 0
     # command id -> (number of acks seen, last result)
@@ -196,6 +202,17 @@ class VehicleRegistry:
             elif mtype == "SYS_STATUS":
                 v.battery_voltage_v = msg.voltage_battery * 1e-3 if msg.voltage_battery != 65535 else _NAN
                 v.battery_remaining_pct = int(msg.battery_remaining)
+                v.sensors_health = int(msg.onboard_control_sensors_health)
+            elif mtype == "EXTENDED_SYS_STATE":
+                v.landed_state = int(msg.landed_state)
+            elif mtype == "GPS_RAW_INT":
+                v.gps_fix_type = int(msg.fix_type)
+            elif mtype == "EKF_STATUS_REPORT":
+                v.ekf_flags = int(msg.flags)
+            elif mtype == "HOME_POSITION":
+                if abs(msg.latitude) <= _LAT_MAX_E7 and abs(msg.longitude) <= _LON_MAX_E7:
+                    v.home_lat_deg = msg.latitude * 1e-7
+                    v.home_lon_deg = msg.longitude * 1e-7
             elif mtype == "COMMAND_ACK":
                 target = getattr(msg, "target_system", 0)
                 if target not in (0, GCS_SYSID):
@@ -325,6 +342,12 @@ class VehicleRegistry:
             battery_voltage_v=v.battery_voltage_v,
             battery_remaining_pct=v.battery_remaining_pct,
             last_heartbeat_age_s=self._clock() - v.last_hb_mono_s,
+            landed_state=v.landed_state,
+            gps_fix_type=v.gps_fix_type,
+            ekf_flags=v.ekf_flags,
+            sensors_health=v.sensors_health,
+            home_lat_deg=v.home_lat_deg,
+            home_lon_deg=v.home_lon_deg,
         )
 
     def drain_rss(self) -> list[RssSample]:

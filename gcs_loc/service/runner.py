@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 from gcs_loc.errors import GcsLocError
 from gcs_loc.estimation import InterpolatingRssIngest
 from gcs_loc.geo import LocalFrame
-from gcs_loc.guidance import return_all_to_launch
+from gcs_loc.guidance.ending import DroneEnd, EndingSettings, return_and_land
 from gcs_loc.link.protocol import VehicleLink
 from gcs_loc.mission import Mission
 from gcs_loc.planning import SwarmState
@@ -78,6 +78,8 @@ class RunnerSettings:
     stall_timeout_s : float
         Wall seconds vehicle time may stand still before the mission fails.
     preflight : PreflightSettings
+    ending : EndingSettings
+        The return-and-land sequence at every ending (time-outs, staggered altitudes).
     solver_process : bool
         Run the numeric tick in a worker process of its own
         (:class:`gcs_loc.service.worker.ProcessTickSolver`), away from the link's MAVLink
@@ -96,6 +98,7 @@ class RunnerSettings:
     echo_tol_m: float = 1.0
     stall_timeout_s: float = 10.0
     preflight: PreflightSettings = field(default_factory=PreflightSettings)
+    ending: EndingSettings = field(default_factory=EndingSettings)
     solver_process: bool = True
     sim_swarm_nice: int = 10
 
@@ -201,6 +204,7 @@ class MissionRunner:
         self._t_catch = math.nan  # start of the oldest tick not yet cut (NaN: no RSS yet)
         self.status = "running"
         self.error: str | None = None
+        self.ends: list[DroneEnd] | None = None  # set by the return-and-land sequence
         self._executor: Any = (_InlineExecutor() if inline else
                                ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner"))
 
@@ -447,10 +451,33 @@ class MissionRunner:
 
     # ------------------------------------------------------------------ run
     def summary(self, status: str, error: str | None = None) -> dict[str, Any]:
-        """The ``summary.json`` object as of now."""
-        return self.core.summary(status, mission=self.mission.name, frame=self.frame,
-                                 vehicles_lost=len(self.lost_ever),
-                                 counters=dict(self.hub.counters), error=error)
+        """The ``summary.json`` object as of now; after the return, with ``vehicles_landed``
+        and each drone's end (``vehicle_end_states``, docs/contracts.md §5.4)."""
+        out = self.core.summary(status, mission=self.mission.name, frame=self.frame,
+                                vehicles_lost=len(self.lost_ever),
+                                counters=dict(self.hub.counters), error=error)
+        if self.ends is not None:
+            out["vehicles_landed"] = sum(e.state == "landed" for e in self.ends)
+            out["vehicle_end_states"] = [e.as_dict() for e in self.ends]
+        return out
+
+    def _return_and_land(self) -> BaseException | None:
+        """Every drone home, landed and disarmed (or timed out): the same at every ending.
+        Writes nothing; returns a stop signal that came while waiting (the wait went on)."""
+        ends, late = return_and_land(
+            self.hub, self.clock, self.sysids, self.frame, float(self.mission.constraints.vmax_mps),
+            self.view.say, self.settings.ending, altitude_m=self.altitude_m)
+        self.ends = ends
+        landed = sum(e.state == "landed" for e in ends)
+        self.view.say(f"{landed} of {self.m} drones landed and disarmed")
+        return late
+
+    def _record_outputs_error(self, status: str, err: BaseException | None,
+                              exc: BaseException) -> tuple[str, BaseException | None]:
+        self.view.say(str(exc))
+        if status != "failed":
+            return "failed", exc
+        return status, err
 
     def run(self) -> RunResult:
         """Fly the mission; always ends with RTL for every drone and a final summary.
@@ -480,18 +507,26 @@ class MissionRunner:
             self.view.say(f"mission failed: {exc}")
         finally:
             self._executor.shutdown(wait=False, cancel_futures=True)
-        problems = return_all_to_launch(self.hub, self.sysids, self.view.say)
+        late = self._return_and_land()
+        if late is not None and status == "completed":
+            status, err = "aborted", late
+        # only now the files: a full disk is recorded after the drones are down, never instead
+        try:
+            self.hub.flush_tlog()
+        except (GcsLocError, OSError) as exc:
+            status, err = self._record_outputs_error(status, err, exc)
         error = None
         if status == "failed":
             error = str(err) if isinstance(err, GcsLocError) else f"{type(err).__name__}: {err}"
-        if problems:
-            self.view.say("; ".join(problems))
         summary = self.summary(status, error)
-        self.hub.flush_tlog()
-        self.outputs.write_summary(summary)
+        try:
+            self.outputs.write_summary(summary)
+        except (GcsLocError, OSError) as exc:
+            status, err = self._record_outputs_error(status, err, exc)
+            summary["status"] = status
         try:
             self.outputs.write_report(self.mission.constraints, f"{self.mission.name} ({status})")
-        except GcsLocError as exc:
+        except (GcsLocError, OSError) as exc:
             self.view.say(str(exc))
         self.view.close()
         return RunResult(status, summary, err)
