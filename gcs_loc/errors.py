@@ -115,6 +115,11 @@ class CommandRejected(VehicleError):
         super().__init__(f"{who}rejected {what} (MAV_RESULT {result})")
 
 
+class PreflightRefused(VehicleError):
+    """The pre-flight refused to arm: a drone failed a check (GPS fix, EKF, battery, home,
+    geofence, distance from its start; the sentence names it), or the operator declined."""
+
+
 class EstimationError(GcsLocError):
     """Localisation cannot produce a fix from what it was given."""
 

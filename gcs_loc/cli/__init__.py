@@ -71,6 +71,10 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "sim":
             c.add_argument("--speedup", type=_positive_float, default=None)
             c.add_argument("--seed", type=_non_negative_int, default=None)
+        if name == "fly":
+            c.add_argument("--yes", action="store_true",
+                           help="arm without asking the operator to confirm the plan (needed "
+                                "when stdin is not a terminal; docs/contracts.md §4.1)")
 
     r = sub.add_parser("replay", help="rerun estimation on a recorded tlog")
     r.add_argument("log", type=Path, metavar="LOG.tlog")

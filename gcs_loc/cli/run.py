@@ -13,6 +13,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from gcs_loc.errors import InputError
 from gcs_loc.mission import load_mission
 from gcs_loc.service.live import NullView, PrintView, RichLiveView
 from gcs_loc.service.outputs import default_out_dir
@@ -63,12 +64,34 @@ def _exit_code(result: RunResult) -> int:
     return EXIT_ABORTED if result.status == "aborted" else 0
 
 
+def _stdin_is_terminal() -> bool:
+    try:
+        return sys.stdin is not None and sys.stdin.isatty()
+    except (OSError, ValueError):
+        return False
+
+
+def _ask_operator(plan: str) -> bool:
+    """The operator's yes to ``plan`` on the terminal (anything but y/yes is a no)."""
+    sys.stderr.write(f"{plan}.\nArm and fly? [y/N] ")
+    sys.stderr.flush()
+    try:
+        answer = sys.stdin.readline()
+    except (OSError, ValueError):
+        return False
+    return answer.strip().lower() in ("y", "yes")
+
+
 def cmd_fly(args: argparse.Namespace) -> int:
-    """``gcs-loc fly MISSION.yaml [--out DIR] [--quiet]``."""
+    """``gcs-loc fly MISSION.yaml [--out DIR] [--quiet] [--yes]``."""
     mission = load_mission(args.mission)
     out = args.out if args.out is not None else default_out_dir(mission.name)
+    if not args.yes and not _stdin_is_terminal():
+        raise InputError("fly asks the operator to confirm before arming, and stdin is not a "
+                         "terminal: pass --yes to fly without asking")
     _stop_on_signals()
-    result = fly_mission(mission, out, _view(args.quiet, f"gcs-loc fly {mission.name}"))
+    result = fly_mission(mission, out, _view(args.quiet, f"gcs-loc fly {mission.name}"),
+                         confirm=None if args.yes else _ask_operator)
     _report(result, out, args.quiet)
     return _exit_code(result)
 

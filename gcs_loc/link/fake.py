@@ -36,6 +36,7 @@ __all__ = ["FakeLink", "SimWorld"]
 COPTER_GUIDED = 4
 COPTER_RTL = 6
 MAV_RESULT_DENIED = 2
+EKF_GOOD = 0x1 | 0x2 | 0x4 | 0x8 | 0x10 | 0x20  # attitude, velocities, positions (EKF_STATUS_FLAGS)
 _COMMAND_IDS = {"mode": MAV_CMD_DO_SET_MODE, "arm": MAV_CMD_COMPONENT_ARM_DISARM,
                 "takeoff": MAV_CMD_NAV_TAKEOFF, "rtl": MAV_CMD_NAV_RETURN_TO_LAUNCH,
                 "speed": MAV_CMD_DO_CHANGE_SPEED}
@@ -104,6 +105,8 @@ class FakeLink:
         self.armed = np.ones(m, dtype=bool)
         pos = world.positions_m()
         self._target_m = pos[:, :2].copy()
+        home_lat, home_lon, _ = frame.to_geodetic(pos[:, 0], pos[:, 1], 0.0)
+        self._home = (np.atleast_1d(home_lat), np.atleast_1d(home_lon))  # where they start
         self._ff_mps = np.zeros((m, 2))
         self._steps = 0
         self._rss: list[RssSample] = []
@@ -170,7 +173,8 @@ class FakeLink:
             alt_amsl_m=float(alt), relative_alt_m=float(pos[2]), vn_mps=float(vel[1]),
             ve_mps=float(vel[0]), vd_mps=float(-vel[2]), battery_voltage_v=16.0,
             battery_remaining_pct=100, last_heartbeat_age_s=0.0,
-            landed_state=2 if self.armed[i] else 1, gps_fix_type=3)
+            landed_state=2 if self.armed[i] else 1, gps_fix_type=3, ekf_flags=EKF_GOOD,
+            home_lat_deg=float(self._home[0][i]), home_lon_deg=float(self._home[1][i]))
 
     def drain_rss(self) -> list[RssSample]:
         out, self._rss = self._rss, []
@@ -208,6 +212,9 @@ class FakeLink:
 
     def set_speed_limit(self, sysid: int, speed_mps: float) -> None:
         self._command("speed", sysid)
+
+    def request_home(self, sysid: int) -> None:
+        """Every fake drone has its home where it started."""
 
     def send_position_target(self, sysid: int, lat_deg: float, lon_deg: float, rel_alt_m: float,
                              vn_mps: float = 0.0, ve_mps: float = 0.0,

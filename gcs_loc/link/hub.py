@@ -33,6 +33,7 @@ from gcs_loc.link.base import (
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_CMD_DO_CHANGE_SPEED,
     MAV_CMD_DO_SET_MODE,
+    MAV_CMD_GET_HOME_POSITION,
     MAV_CMD_NAV_LAND,
     MAV_CMD_NAV_RETURN_TO_LAUNCH,
     MAV_CMD_NAV_TAKEOFF,
@@ -522,6 +523,11 @@ class LinkHub:
     def rtl(self, sysid: int) -> None:
         """Return to launch (MAV_CMD_NAV_RETURN_TO_LAUNCH)."""
         self.command_long(sysid, MAV_CMD_NAV_RETURN_TO_LAUNCH)
+
+    def request_home(self, sysid: int) -> None:
+        """Ask for HOME_POSITION (MAV_CMD_GET_HOME_POSITION); a vehicle without a home refuses
+        (ArduPilot answers FAILED), raising :class:`CommandRejected`."""
+        self.command_long(sysid, MAV_CMD_GET_HOME_POSITION, name="home position request")
 
     def land(self, sysid: int) -> None:
         """Land here (MAV_CMD_NAV_LAND)."""

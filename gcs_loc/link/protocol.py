@@ -60,6 +60,10 @@ class VehicleLink(Protocol):
 
     def set_speed_limit(self, sysid: int, speed_mps: float) -> None: ...
 
+    def request_home(self, sysid: int) -> None:
+        """Ask the drone for its home (HOME_POSITION); raises if it has none."""
+        ...
+
     def send_position_target(self, sysid: int, lat_deg: float, lon_deg: float, rel_alt_m: float,
                              vn_mps: float = 0.0, ve_mps: float = 0.0,
                              vd_mps: float = 0.0) -> None:

@@ -18,6 +18,7 @@ from pydantic import (
 )
 
 __all__ = [
+    "Safety",
     "Mission",
     "Origin",
     "Vehicle",
@@ -204,6 +205,15 @@ class SimSettings(_Strict):
     seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
 
 
+class Safety(_Strict):
+    """The pre-flight's checks and the return home (docs/contracts.md §6.2, ``safety``)."""
+
+    min_battery_pct: Annotated[float, Field(ge=0, le=100, allow_inf_nan=False)] = 50.0
+    max_start_distance_m: Annotated[float, Field(gt=0, le=MAX_LOCAL_M, allow_inf_nan=False)] = \
+        1000.0
+    return_stagger_m: Annotated[float, Field(ge=0, le=100, allow_inf_nan=False)] = 0.0
+
+
 class Mission(_Strict):
     """A whole mission file."""
 
@@ -218,6 +228,7 @@ class Mission(_Strict):
     scenario: Scenario | None = None
     sim: SimSettings = SimSettings()
     signing_key: Annotated[str, Field(min_length=1, max_length=4096)] | None = None
+    safety: Safety = Safety()
 
     @model_validator(mode="after")
     def _unique(self) -> Mission:

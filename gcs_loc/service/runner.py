@@ -21,6 +21,7 @@ binds, and a lagging vehicle is never made to sprint.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -162,6 +163,8 @@ class MissionRunner:
         Run each tick's numeric work on the calling thread instead of a worker thread (a
         deterministic run against a fake link; never over a real link, whose setpoint stream
         must not stop while the planner thinks).
+    confirm : callable, optional
+        ``confirm(plan_text) -> bool``, the operator's go before arming; None does not ask.
     """
 
     def __init__(
@@ -176,6 +179,7 @@ class MissionRunner:
         settings: RunnerSettings = RunnerSettings(),
         warm_up: Callable[[], None] | None = None,
         inline: bool = False,
+        confirm: Callable[[str], bool] | None = None,
     ) -> None:
         self.mission = mission
         self.hub = link
@@ -186,6 +190,7 @@ class MissionRunner:
         self.truth = truth
         self.settings = settings
         self._warm_up = warm_up
+        self._confirm = confirm
         self.frame = LocalFrame(mission.origin.lat_deg, mission.origin.lon_deg,
                                 mission.origin.alt_m)
         self.sysids = [v.sysid for v in mission.vehicles]
@@ -464,9 +469,12 @@ class MissionRunner:
     def _return_and_land(self) -> BaseException | None:
         """Every drone home, landed and disarmed (or timed out): the same at every ending.
         Writes nothing; returns a stop signal that came while waiting (the wait went on)."""
+        ending = self.settings.ending
+        if self.mission.safety.return_stagger_m > 0:
+            ending = dataclasses.replace(ending, stagger_m=self.mission.safety.return_stagger_m)
         ends, late = return_and_land(
             self.hub, self.clock, self.sysids, self.frame, float(self.mission.constraints.vmax_mps),
-            self.view.say, self.settings.ending, altitude_m=self.altitude_m)
+            self.view.say, ending, altitude_m=self.altitude_m)
         self.ends = ends
         landed = sum(e.state == "landed" for e in ends)
         self.view.say(f"{landed} of {self.m} drones landed and disarmed")
@@ -494,7 +502,7 @@ class MissionRunner:
             self._executor.submit(self._warm_up)
         try:
             run_preflight(self.hub, self.mission, self.clock, self._pump_preflight,
-                          self.view.say, self.settings.preflight)
+                          self.view.say, self.settings.preflight, self._confirm)
             self._pump()
             self._mission_loop()
             status = "completed"

@@ -68,8 +68,12 @@ def fly_mission(
     truth: Callable[[float], tuple[float, float]] | None = None,
     settings: RunnerSettings = RunnerSettings(),
     solver: Any = None,
+    confirm: Callable[[str], bool] | None = None,
 ) -> RunResult:
     """Connect to the mission's drones and fly it; the outputs go to ``out_dir``.
+
+    ``confirm(plan_text) -> bool`` is asked after the pre-flight checks, before anything is
+    armed (``fly`` without ``--yes``); None does not ask.
 
     ``solver`` is an already started (and warm) numeric tick (:func:`build_solver_for`), owned
     by the caller; without one it is built here and closed at the end (a worker process is
@@ -98,7 +102,8 @@ def fly_mission(
                 runner = MissionRunner(
                     mission, hub, core, outputs, clock, view=view, truth=truth,
                     settings=settings,
-                    warm_up=(lambda: warm(*start_of(mission))) if warm is not None else None)
+                    warm_up=(lambda: warm(*start_of(mission))) if warm is not None else None,
+                    confirm=confirm)
                 return runner.run()
         finally:
             outputs.close()

@@ -14,7 +14,7 @@ from collections.abc import Callable
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-from sitl_sim.autopilot import ACCEPTED, AUTO, DENIED, UNSUPPORTED
+from sitl_sim.autopilot import ACCEPTED, AUTO, DENIED, FAILED, UNSUPPORTED
 from sitl_sim.services.base import AMSL_FRAMES, GLOBAL_INT_FRAMES, INT32_MIN, Handlers, World
 from sitl_sim.services.streams import Streams
 from sitl_sim.services.telemetry import AUTOPILOT_VERSION, HOME_POSITION, Telemetry
@@ -146,6 +146,8 @@ class Commands:
         return ACCEPTED
 
     def _home_position(self, p: Params, frame: int | None) -> int:
+        if self.w.gps_fix_type < 3:          # no home yet (ArduPilot answers FAILED)
+            return FAILED
         self._post_ack = lambda: self.telemetry.emit(HOME_POSITION)
         return ACCEPTED
 

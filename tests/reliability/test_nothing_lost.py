@@ -127,7 +127,7 @@ def test_an_unwritable_out_is_reported_before_take_off(tmp_path: Path, capsys) -
     with start_swarm(cfg) as swarm:
         mpath = _external_swarm_mission(tmp_path, list(swarm.ports))
         for what, out in _unwritable_outs(tmp_path):
-            code = main(["fly", str(mpath), "--out", str(out), "--quiet"])
+            code = main(["fly", str(mpath), "--out", str(out), "--quiet", "--yes"])
             err = capsys.readouterr().err.strip()
             assert code in (1, 2), what
             assert err and len(err.splitlines()) == 1 and "Traceback" not in err, (what, err)
@@ -196,7 +196,7 @@ def test_a_stop_signal_sends_every_drone_home_as_ctrl_c_does(tmp_path: Path, sig
         mpath = _external_swarm_mission(tmp_path, list(swarm.ports))
         out = tmp_path / "run"
         said: list[str] = []
-        with _gcs_loc(["fly", str(mpath), "--out", str(out)]) as proc:
+        with _gcs_loc(["fly", str(mpath), "--out", str(out), "--yes"]) as proc:
             _read_until(proc, "tick 1/", said)
             assert any(swarm.vehicle(i).armed for i in range(5)), "".join(said)
             proc.send_signal(sig)  # to gcs-loc alone, as docker stop and timeout do

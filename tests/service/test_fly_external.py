@@ -53,7 +53,7 @@ def test_fly_against_an_externally_started_sitl_sim(tmp_path) -> None:
             v["connection"] = f"udpout:127.0.0.1:{ports[v['sysid']]}"
         (tmp_path / "fly.yaml").write_text(yaml.safe_dump(d))
         out = tmp_path / "out"
-        assert main(["fly", str(tmp_path / "fly.yaml"), "--out", str(out), "--quiet"]) == 0
+        assert main(["fly", str(tmp_path / "fly.yaml"), "--out", str(out), "--quiet", "--yes"]) == 0
     finally:
         sim.send_signal(signal.SIGINT)
         try:
