@@ -109,11 +109,17 @@ def _needs_rtl(st: Any) -> bool:
     return st.heard and (st.armed or st.lost)
 
 
+# a drone is at its return altitude within this; the altitudes are spaced 2x this further apart
+# than asked, so two drones that each stop within it are still ``stagger_m`` apart
+STAGGER_TOL_M = 0.5
+
+
 def stagger_altitudes_m(altitude_m: Sequence[float], stagger_m: float) -> np.ndarray:
-    """(M,) return altitudes: the i-th drone (mission order) ``i * stagger_m`` above the highest
-    mission altitude, so no two drones return at the same height."""
+    """(M,) return altitudes, m above home: the i-th drone (mission order) ``i * (stagger_m +
+    2 STAGGER_TOL_M)`` above the highest mission altitude, so no two drones return closer than
+    ``stagger_m`` in height."""
     alt = np.asarray(altitude_m, dtype=np.float64)
-    return float(np.max(alt)) + stagger_m * np.arange(alt.size)
+    return float(np.max(alt)) + (stagger_m + 2 * STAGGER_TOL_M) * np.arange(alt.size)
 
 
 def _time_limit_s(st: Any, frame: LocalFrame, speed_mps: float, s: EndingSettings) -> float:
@@ -223,7 +229,7 @@ class _Return:
         while moving:
             for s, (lat, lon, alt) in list(moving.items()):
                 st = self.hub.state(s)
-                if st.lost or abs(st.relative_alt_m - alt) < 2.0 or not st.armed:
+                if st.lost or abs(st.relative_alt_m - alt) < STAGGER_TOL_M or not st.armed:
                     del moving[s]
                     continue
                 try:

@@ -6,13 +6,17 @@ is done, and ``summary.json`` says so (``vehicles_landed``, each drone's end sta
 from __future__ import annotations
 
 import contextlib
+import csv
+import dataclasses
 import errno
 import json
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
+import yaml
 
 from gcs_loc.link.tlog import TlogWriter
 from gcs_loc.mission import load_mission
@@ -30,13 +34,16 @@ class _Truth:
     """``start_swarm`` for :func:`sim_mission`: the swarm in this process, and each vehicle's
     true state at the moment the service let go of it (before the swarm stops)."""
 
-    def __init__(self) -> None:
+    def __init__(self, truth_csv: Path | None = None) -> None:
         self.at_exit: list[Any] = []
+        self.truth_csv = truth_csv
 
     @contextlib.contextmanager
     def __call__(self, cfg: Any) -> Iterator[Any]:
         from sitl_sim import start_swarm
 
+        if self.truth_csv is not None:
+            cfg = dataclasses.replace(cfg, truth_csv=self.truth_csv)
         with start_swarm(cfg) as swarm:
             yield swarm
             self.at_exit = [swarm.vehicle(i) for i in range(len(cfg.vehicles))]
@@ -141,3 +148,75 @@ def test_a_full_disk_during_the_final_rtl_is_recorded_after_every_drone_landed(
     assert s["status"] == "failed" and "telemetry log" in s["error"], s.get("error")
     assert s["vehicles_landed"] == n
     assert all(e["rtl"] == "confirmed" for e in s["vehicle_end_states"])
+
+
+def _return_min_separation_m(truth_csv: Path, sysids: list[int], t_from_s: float) -> float:
+    """Smallest true 3-D distance between two airborne drones (above 1 m) from ``t_from_s``
+    on, from the SITL's truth CSV."""
+    with open(truth_csv, newline="") as fh:
+        rows = [r for r in csv.DictReader(fh) if float(r["t_s"]) >= t_from_s]
+    p = np.array([[[float(r[f"uav{k}_{c}"]) for c in ("x_m", "y_m", "alt_m")] for k in sysids]
+                  for r in rows])                                     # (T, M, 3)
+    d = np.linalg.norm(p[:, :, None] - p[:, None, :], axis=-1)      # (T, M, M)
+    up = p[:, :, 2] > 1.0
+    both = up[:, :, None] & up[:, None, :]
+    d[~both] = np.inf
+    d[:, np.arange(len(sysids)), np.arange(len(sysids))] = np.inf
+    return float(d.min())
+
+
+# homes swapped across the origin (2 <-> 4, 3 <-> 5): the straight-line returns meet head-on
+SWAPPED_HOMES = {2: 4, 4: 2, 3: 5, 5: 3}
+
+
+class _SwappedHomes(_Truth):
+    """The swarm with each drone spawned (its home) at another drone's mission start."""
+
+    @contextlib.contextmanager
+    def __call__(self, cfg: Any) -> Iterator[Any]:
+        by = {v.sysid: v for v in cfg.vehicles}
+        vs = tuple(dataclasses.replace(v, start_x_m=by[SWAPPED_HOMES.get(v.sysid, v.sysid)].start_x_m,
+                                       start_y_m=by[SWAPPED_HOMES.get(v.sysid, v.sysid)].start_y_m)
+                   for v in cfg.vehicles)
+        with super().__call__(dataclasses.replace(cfg, vehicles=vs)) as swarm:
+            yield swarm
+
+
+def _crossing_return(tmp_path: Path, seed: int, stagger_m: float) -> tuple[float, Any, _View]:
+    """A one-tick flight whose returns cross; the true minimum separation of the return."""
+    mpath = small_mission(tmp_path, 30.0)
+    d = yaml.safe_load(mpath.read_text())
+    d["safety"] = {"return_stagger_m": stagger_m}
+    d["sim"]["rss_rate_hz"] = 5.0  # truth rows at 5 Hz
+    mpath.write_text(yaml.safe_dump(d))
+    mission = load_mission(mpath)
+    truth = _SwappedHomes(tmp_path / "truth.csv")
+    view = _View()
+    out = tmp_path / "run"
+    result = sim_mission(mission, out, speedup=30.0, seed=seed, view=view, settings=SETTINGS,
+                         start_swarm=truth)
+    assert result.status == "completed", view.said
+    _assert_all_down(truth, len(mission.vehicles), view.said)
+    assert _summary(out)["vehicles_landed"] == len(mission.vehicles)
+    with open(out / "track.csv", newline="") as fh:
+        t_end = float(list(csv.DictReader(fh))[-1]["t_s"])
+    sep = _return_min_separation_m(truth.truth_csv, [v.sysid for v in mission.vehicles], t_end)
+    return sep, mission, view
+
+
+@pytest.mark.parametrize("seed", [3, 4, 5])
+def test_staggered_return_altitudes_keep_the_separation_by_the_truth_log(tmp_path: Path,
+                                                                         seed: int) -> None:
+    """``safety.return_stagger_m`` = the separation limit, homes placed so the returns cross:
+    over the whole return (the truth CSV from the last tick on, 5 Hz) no two airborne drones
+    come closer than the limit."""
+    sep, mission, view = _crossing_return(tmp_path, seed, 30.0)
+    assert any(t.startswith("return altitudes:") for t in view.said), view.said
+    assert sep >= mission.constraints.min_separation_m, sep
+
+
+def test_without_the_stagger_those_returns_collide(tmp_path: Path) -> None:
+    """The control of the test above: the same flight returning at one altitude comes far
+    inside the limit (so the staggered case measures something)."""
+    sep, mission, _ = _crossing_return(tmp_path, 3, 0.0)
+    assert sep < mission.constraints.min_separation_m / 2, sep
