@@ -212,6 +212,7 @@ class Safety(_Strict):
     max_start_distance_m: Annotated[float, Field(gt=0, le=MAX_LOCAL_M, allow_inf_nan=False)] = \
         1000.0
     return_stagger_m: Annotated[float, Field(ge=0, le=100, allow_inf_nan=False)] = 0.0
+    return_battery_pct: Annotated[float, Field(ge=0, le=100, allow_inf_nan=False)] = 0.0
 
 
 class Mission(_Strict):

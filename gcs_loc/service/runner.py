@@ -34,7 +34,13 @@ from numpy.typing import NDArray
 from gcs_loc.errors import GcsLocError
 from gcs_loc.estimation import InterpolatingRssIngest
 from gcs_loc.geo import LocalFrame
-from gcs_loc.guidance.ending import DroneEnd, EndingSettings, return_and_land
+from gcs_loc.guidance.ending import (
+    COPTER_LAND,
+    COPTER_RTL,
+    DroneEnd,
+    EndingSettings,
+    return_and_land,
+)
 from gcs_loc.link.protocol import VehicleLink
 from gcs_loc.mission import Mission
 from gcs_loc.planning import SwarmState
@@ -200,6 +206,10 @@ class MissionRunner:
         self.ingest = InterpolatingRssIngest(self.frame, self.sysids)
         self.alive = np.zeros(self.m, dtype=bool)
         self.lost_ever: set[int] = set()
+        # drones that went home alone mid-mission (their own failsafe, or a low battery): out of
+        # the plan and no longer commanded; the others fly on (docs/contracts.md §3.6)
+        self.retired: set[int] = set()
+        self._flying = False
         self._last_sent: list[tuple[float, float, float] | None] = [None] * self.m
         self.echo_misses = 0
         self.plans_skipped = 0
@@ -223,12 +233,38 @@ class MissionRunner:
         return self.core.last_track
 
     # ------------------------------------------------------------------ I/O helpers
+    def _goes_home(self, st: Any) -> bool:
+        """Whether the drone leaves the mission now: it flies RTL/LAND on its own (a failsafe),
+        or its battery fell below ``safety.return_battery_pct`` (then it is sent RTL here)."""
+        if st.armed and st.custom_mode in (COPTER_RTL, COPTER_LAND):
+            self.view.say(f"vehicle {st.sysid} returns home on its own (mode {st.custom_mode}): "
+                          f"it leaves the plan, the other drones fly on")
+            return True
+        limit = self.mission.safety.return_battery_pct
+        if st.armed and 0 <= st.battery_remaining_pct < limit:
+            self.view.say(f"vehicle {st.sysid}: battery {st.battery_remaining_pct} % < "
+                          f"{limit:g} %: sending it home alone, the other drones fly on")
+            try:
+                self.hub.rtl(st.sysid)
+            except GcsLocError as exc:
+                self.view.say(f"vehicle {st.sysid}: RTL not confirmed ({exc})")
+            return True
+        return False
+
     def _pump(self) -> None:
         """Drain the link's samples into the ingest; follow the drones' links."""
         self.ingest.add_positions(self.hub.drain_positions())
         self.ingest.add_rss(self.hub.drain_rss())
         for i, s in enumerate(self.sysids):
-            lost = bool(self.hub.state(s).lost)
+            st = self.hub.state(s)
+            lost = bool(st.lost)
+            if i in self.retired or (self._flying and not lost and self._goes_home(st)):
+                if i not in self.retired:
+                    self.retired.add(i)
+                    t_s = self.clock.now_s()
+                    self.core.hold(i, self._here_m(t_s), t_s)
+                self.alive[i] = False
+                continue
             if lost and self.alive[i]:
                 self.lost_ever.add(s)
                 self.view.say(f"vehicle {s} lost: it leaves the plan and holds")
@@ -262,7 +298,7 @@ class MissionRunner:
         lat, lon, _ = self.frame.to_geodetic(pos[:, 0], pos[:, 1], 0.0)
         lat, lon = np.atleast_1d(lat), np.atleast_1d(lon)
         for i, s in enumerate(self.sysids):
-            if not self.core.pursuit.has_cmd[i]:
+            if not self.core.pursuit.has_cmd[i] or i in self.retired:
                 continue
             last = self._last_sent[i]
             if last is not None and self.alive[i] and not self.hub.echo_matches(
@@ -428,6 +464,7 @@ class MissionRunner:
 
     def _mission_loop(self) -> None:
         tick = self.tick_s
+        self._flying = True
         t_now = self.clock.now_s()
         self.t_mission_start_s = t_now
         here = self._here_m(t_now)
@@ -472,6 +509,7 @@ class MissionRunner:
         ending = self.settings.ending
         if self.mission.safety.return_stagger_m > 0:
             ending = dataclasses.replace(ending, stagger_m=self.mission.safety.return_stagger_m)
+        self._flying = False
         ends, late = return_and_land(
             self.hub, self.clock, self.sysids, self.frame, float(self.mission.constraints.vmax_mps),
             self.view.say, ending, altitude_m=self.altitude_m)

@@ -10,6 +10,7 @@ import csv
 import dataclasses
 import errno
 import json
+import re
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -18,7 +19,7 @@ import numpy as np
 import pytest
 import yaml
 
-from gcs_loc.link.tlog import TlogWriter
+from gcs_loc.link.tlog import TlogWriter, read_tlog
 from gcs_loc.mission import load_mission
 from gcs_loc.service.runner import RunnerSettings
 from gcs_loc.service.session import sim_mission
@@ -220,3 +221,89 @@ def test_without_the_stagger_those_returns_collide(tmp_path: Path) -> None:
     inside the limit (so the staggered case measures something)."""
     sep, mission, _ = _crossing_return(tmp_path, 3, 0.0)
     assert sep < mission.constraints.min_separation_m / 2, sep
+
+
+class _LowBattery(_Truth):
+    """The swarm with drone ``sysid``'s pack small, its low-battery failsafe (RTL) set."""
+
+    def __init__(self, truth_csv: Path, sysid: int, battery_mah: float, low_mah: float) -> None:
+        super().__init__(truth_csv)
+        self.sysid, self.battery_mah, self.low_mah = sysid, battery_mah, low_mah
+
+    @contextlib.contextmanager
+    def __call__(self, cfg: Any) -> Iterator[Any]:
+        vs = tuple(dataclasses.replace(v, battery_mah=self.battery_mah,
+                                       battery_low_mah=self.low_mah)
+                   if v.sysid == self.sysid else v for v in cfg.vehicles)
+        with super().__call__(dataclasses.replace(cfg, vehicles=vs)) as swarm:
+            yield swarm
+
+
+@pytest.mark.parametrize(("low_mah", "return_pct", "said"), [
+    (1500.0, 0.0, r"vehicle 2 returns home on its own \(mode 6\)"),
+    (0.0, 75.0, r"vehicle 2: battery 7[0-4] % < 75 %: sending it home alone"),
+], ids=["vehicle-failsafe", "mission-threshold"])
+def test_a_low_battery_drone_returns_alone_while_the_others_fly_on(
+        tmp_path: Path, low_mah: float, return_pct: float, said: str) -> None:
+    """Drone 2's battery runs low mid-mission — its own failsafe (BATT_LOW_MAH: RTL), or the
+    mission's ``safety.return_battery_pct`` (the service sends it RTL): it flies home and lands
+    alone while the other four fly the mission (planned without it) to its end; then they all
+    land. Judged by the truth CSV (altitudes, motion), the vehicles at exit and the tlog."""
+    mpath = small_mission(tmp_path, 330.0)
+    d = yaml.safe_load(mpath.read_text())
+    d["safety"] = {"return_battery_pct": return_pct}
+    mpath.write_text(yaml.safe_dump(d))
+    mission = load_mission(mpath)
+    # ~3.5 mAh per sim second in flight: 500 mAh (25 %) go ~140 s after take-off
+    truth = _LowBattery(tmp_path / "truth.csv", 2, battery_mah=2000.0, low_mah=low_mah)
+    view = _View()
+    out = tmp_path / "run"
+    result = sim_mission(mission, out, speedup=30.0, view=view, settings=SETTINGS,
+                         start_swarm=truth)
+    assert result.status == "completed", view.said
+    n = len(mission.vehicles)
+    _assert_all_down(truth, n, view.said)
+    assert any(re.match(said, t) for t in view.said), view.said
+    with open(out / "track.csv", newline="") as fh:
+        track = list(csv.DictReader(fh))
+    assert len(track) == mission.ticks
+    t_end = float(track[-1]["t_s"])
+    with open(truth.truth_csv, newline="") as fh:
+        rows = [r for r in csv.DictReader(fh)]
+    t = np.array([float(r["t_s"]) for r in rows])
+    alt = {k: np.array([float(r[f"uav{k}_alt_m"]) for r in rows]) for k in range(1, n + 1)}
+    xy = {k: np.array([[float(r[f"uav{k}_x_m"]), float(r[f"uav{k}_y_m"])] for r in rows])
+          for k in range(1, n + 1)}
+    t_start = float(track[0]["t_s"]) - mission.planner.tick_s
+    flying = (t >= t_start) & (t <= t_end)
+    # drone 2 was down (landed) well before the mission's end...
+    down2 = flying & (alt[2] < 0.2)
+    assert down2.any(), "drone 2 never landed during the mission"
+    t_down2 = float(t[down2][0])
+    assert t_down2 < t_end - mission.planner.tick_s, (t_down2, t_end)
+    home2 = xy[2][0]
+    assert np.hypot(*(xy[2][down2][0] - home2)) < 1.5   # at its home
+    # ...while the others stayed up and kept moving until the end
+    after = (t >= t_down2) & (t <= t_end)
+    for k in (1, 3, 4, 5):
+        assert alt[k][after].min() > 50.0, k
+        path = np.sum(np.hypot(*np.diff(xy[k][after], axis=0).T))
+        assert path > 50.0, (k, path)
+    s = _summary(out)
+    assert s["ticks"] == mission.ticks and s["vehicles_landed"] == n
+    # the service stopped commanding drone 2 once it went home (the plan is for the other
+    # four), and kept commanding them: setpoints in the tlog after drone 2's first RTL heartbeat
+    sent: dict[int, int] = {k: 0 for k in range(1, n + 1)}
+    home_bound = False
+    for rec in read_tlog(out / "telemetry.tlog"):
+        m = rec.msg
+        if m is None:
+            continue
+        kind = m.get_type()
+        if kind == "HEARTBEAT" and m.get_srcSystem() == 2 and m.custom_mode == 6:
+            home_bound = True
+        elif kind == "SET_POSITION_TARGET_GLOBAL_INT" and home_bound:
+            sent[m.target_system] += 1
+    assert home_bound
+    assert sent[2] <= 2, sent               # at most what was in flight as it was noticed
+    assert all(sent[k] > 100 for k in (1, 3, 4, 5)), sent
