@@ -11,7 +11,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -205,12 +204,9 @@ def test_a_stop_signal_sends_every_drone_home_as_ctrl_c_does(tmp_path: Path, sig
                 proc.send_signal(sig)
             said.extend(proc.stderr)
             assert proc.wait(60) == 128 + sig, "".join(said)
-        assert json.loads((out / "summary.json").read_text())["status"] == "aborted"
-        modes = [swarm.vehicle(i).custom_mode for i in range(5)]
-        assert all(m == 6 or not swarm.vehicle(i).armed for i, m in enumerate(modes)), modes
-        deadline = time.monotonic() + 60.0  # wall s; at 20x the return and landing take ~10 s
-        while time.monotonic() < deadline and any(swarm.vehicle(i).armed for i in range(5)):
-            time.sleep(0.2)
+        # the moment gcs-loc has exited, by the vehicles' own state: every drone down, disarmed
         snaps = [swarm.vehicle(i) for i in range(5)]
         assert not any(s.armed for s in snaps), snaps
-        assert all(s.pos_m[2] < 1.0 for s in snaps), snaps
+        assert all(s.pos_m[2] < 0.2 for s in snaps), snaps
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["status"] == "aborted" and summary["vehicles_landed"] == 5, summary
