@@ -6,7 +6,7 @@ SIGHUP, any error, a full disk. It
 1. optionally staggers the drones' altitudes (each climbs or descends to its own return altitude
    in GUIDED, so that straight-line returns home at different heights cannot collide);
 2. sends RTL to every drone that needs it (ACK-confirmed, and re-sent to a drone found flying in
-   another mode);
+   another mode), and disarms one armed on the ground;
 3. waits, on vehicle time, until each drone reports landed (``EXTENDED_SYS_STATE`` on ground, or
    below 1 m without one) and disarmed (heartbeat), each drone with its own time-out from its
    distance home and its altitude;
@@ -109,6 +109,16 @@ def _needs_rtl(st: Any) -> bool:
     return st.heard and (st.armed or st.lost)
 
 
+def _armed_on_ground(st: Any) -> bool:
+    """Armed but on the ground (a pre-flight stopped between arming and take-off): it needs a
+    disarm, not an RTL."""
+    if st.lost or not st.armed:
+        return False
+    if st.landed_state >= 0:
+        return st.landed_state == LANDED_ON_GROUND
+    return bool(st.relative_alt_m < 0.5)
+
+
 # a drone is at its return altitude within this; the altitudes are spaced 2x this further apart
 # than asked, so two drones that each stop within it are still ``stagger_m`` apart
 STAGGER_TOL_M = 0.5
@@ -174,7 +184,9 @@ class _Return:
             st = self.hub.state(s)
             if not st.heard:
                 continue
-            if _needs_rtl(st):
+            if _armed_on_ground(st):
+                self.send_disarm(s, self.t0)
+            elif _needs_rtl(st):
                 self.send_rtl(s, self.t0)
             self.deadline[s] = self.t0 + _time_limit_s(self.hub.state(s), frame, speed_mps,
                                                        self.s)
@@ -195,9 +207,24 @@ class _Return:
                 self.pending.discard(s)
                 self.say(f"vehicle {s}: not landed within {self.deadline[s] - self.t0:.0f} s "
                          f"({end.state})")
-            elif (st.armed and st.custom_mode not in (COPTER_RTL, COPTER_LAND)
-                  and t - self.last_try.get(s, -math.inf) >= self.s.resend_s):
+            elif t - self.last_try.get(s, -math.inf) < self.s.resend_s:
+                continue
+            elif _armed_on_ground(st):
+                self.send_disarm(s, t)
+            elif st.armed and st.custom_mode not in (COPTER_RTL, COPTER_LAND):
                 self.send_rtl(s, t)
+
+    def send_disarm(self, sysid: int, t_s: float) -> None:
+        self.last_try[sysid] = t_s
+        try:
+            self.hub.disarm(sysid)
+        except KeyboardInterrupt as exc:
+            self.interrupted = exc
+        except (GcsLocError, OSError) as exc:
+            self.say(f"vehicle {sysid}: disarm on the ground not confirmed ({exc})")
+        else:
+            self.ends[sysid].rtl = "not_needed"
+            self.say(f"vehicle {sysid}: on the ground, disarmed")
 
     def wait(self, t_s: float) -> float | None:
         """Vehicle time one step on; None when every drone fell silent (the clock stalled)."""

@@ -39,7 +39,7 @@ MAV_RESULT_DENIED = 2
 EKF_GOOD = 0x1 | 0x2 | 0x4 | 0x8 | 0x10 | 0x20  # attitude, velocities, positions (EKF_STATUS_FLAGS)
 _COMMAND_IDS = {"mode": MAV_CMD_DO_SET_MODE, "arm": MAV_CMD_COMPONENT_ARM_DISARM,
                 "takeoff": MAV_CMD_NAV_TAKEOFF, "rtl": MAV_CMD_NAV_RETURN_TO_LAUNCH,
-                "speed": MAV_CMD_DO_CHANGE_SPEED}
+                "speed": MAV_CMD_DO_CHANGE_SPEED, "disarm": MAV_CMD_COMPONENT_ARM_DISARM}
 
 
 class SimWorld(Protocol):
@@ -212,6 +212,9 @@ class FakeLink:
 
     def set_speed_limit(self, sysid: int, speed_mps: float) -> None:
         self._command("speed", sysid)
+
+    def disarm(self, sysid: int, force: bool = False) -> None:
+        self.armed[self._command("disarm", sysid)] = False
 
     def request_home(self, sysid: int) -> None:
         """Every fake drone has its home where it started."""
