@@ -73,7 +73,8 @@ def _stdin_is_terminal() -> bool:
 
 def _ask_operator(plan: str) -> bool:
     """The operator's yes to ``plan`` on the terminal (anything but y/yes is a no)."""
-    sys.stderr.write(f"{plan}.\nArm and fly? [y/N] ")
+    # whole lines: the live view passes stderr through line by line
+    sys.stderr.write(f"{plan}.\nArm and fly? Type y and Enter to arm, anything else stops [y/N]\n")
     sys.stderr.flush()
     try:
         answer = sys.stdin.readline()

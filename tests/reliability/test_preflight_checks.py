@@ -124,3 +124,47 @@ def test_the_operator_sees_the_plan_and_a_no_arms_nothing(tmp_path: Path) -> Non
         assert "climbs to 100 m" in plan and "60 s at up to 8 m/s" in plan, plan
         for i in range(5):
             assert not swarm.vehicle(i).armed
+
+
+@pytest.mark.parametrize("answer", ["n", ""], ids=["no", "just-enter"])
+def test_fly_at_a_terminal_asks_and_anything_but_yes_arms_nothing(tmp_path: Path,
+                                                                  answer: str) -> None:
+    """``gcs-loc fly`` with its stdin a terminal (a pty): the plan and the question come on
+    stderr after the checks; the answer ``n`` (or just Enter) stops it, exit 3, nothing armed."""
+    import os
+    import pty
+    import subprocess
+    import sys
+
+    from sitl_sim import start_swarm
+
+    root = Path(__file__).resolve().parents[2]
+    with start_swarm(_swarm_cfg()) as swarm:
+        mpath = _mission_for(tmp_path, list(swarm.ports))
+        master, slave = pty.openpty()
+        proc = subprocess.Popen(
+            [sys.executable, "-c", "import sys; from gcs_loc.cli import main; sys.exit(main())",
+             "fly", str(mpath), "--out", str(tmp_path / "run"), "--quiet"],
+            cwd=root, stdin=slave, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        os.close(slave)
+        try:
+            said = []
+            assert proc.stderr is not None
+            for line in proc.stderr:
+                said.append(line)
+                if line.startswith("Arm and fly?"):
+                    break
+            assert any("about to arm 5 drone(s)" in t for t in said), said
+            assert not any(swarm.vehicle(i).armed for i in range(5))
+            os.write(master, (answer + "\n").encode())
+            said.extend(proc.stderr)
+            assert proc.wait(30) == 3, said
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(10)
+            if proc.stderr is not None:
+                proc.stderr.close()
+            os.close(master)
+        assert "did not confirm" in said[-1], said
+        assert not any(swarm.vehicle(i).armed for i in range(5))
