@@ -105,6 +105,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="reported position jumps by (DX east, DY north) m at T for DUR s")
     f.add_argument("--rss-outliers", default=None, metavar="FRACTION,DB",
                    help="add DB dB to this fraction of RSS samples")
+    f.add_argument("--gps-fix-type", type=_int_range(0, 6), default=3,
+                   help="GPS_RAW_INT fix_type reported (below 3: no home, arming denied)")
+    f.add_argument("--ekf-bad", action="store_true", help="EKF unhealthy (arming denied)")
+    b = p.add_argument_group("battery (every vehicle)")
+    b.add_argument("--battery-mah", type=_pos_float, default=20000.0, help="capacity, mAh")
+    b.add_argument("--battery-start-pct", type=_nonneg_float, default=100.0,
+                   help="charge at the start, %%")
+    b.add_argument("--battery-low-mah", type=_nonneg_float, default=0.0,
+                   help="BATT_LOW_MAH: low-battery failsafe (RTL) below this remaining; 0 off")
     p.add_argument("--quiet", action="store_true", help="print only errors")
     return p
 
@@ -173,7 +182,9 @@ def config_from_args(a: argparse.Namespace) -> SwarmConfig:
             fault_ids = {int(x) for x in a.fault_sysids.split(",")}
         except ValueError:
             raise SitlConfigError(f"sitl-sim: --fault-sysids: not integers: {a.fault_sysids!r}") from None
-    vehicles = [VehicleConfig(sysid=s, start_x_m=x, start_y_m=y,
+    vehicles = [VehicleConfig(sysid=s, start_x_m=x, start_y_m=y, battery_mah=a.battery_mah,
+                              battery_start_pct=a.battery_start_pct,
+                              battery_low_mah=a.battery_low_mah,
                               faults=faults if fault_ids is None or s in fault_ids else FaultConfig())
                 for s, x, y in starts]
     return SwarmConfig(origin_lat_deg=origin[0], origin_lon_deg=origin[1], origin_alt_m=origin[2],
@@ -184,7 +195,8 @@ def config_from_args(a: argparse.Namespace) -> SwarmConfig:
 
 
 def _faults_from_args(a: argparse.Namespace) -> FaultConfig:
-    kw: dict = dict(loss_pct=a.loss_pct, latency_s=a.latency_s)
+    kw: dict = dict(loss_pct=a.loss_pct, latency_s=a.latency_s, gps_fix_type=a.gps_fix_type,
+                    ekf_unhealthy=a.ekf_bad)
     try:
         if a.silent:
             t1, t2 = _floats(a.silent, 2, 2, "--silent")

@@ -13,8 +13,6 @@ from sitl_client import MavTestClient
 from sitl_sim import FaultConfig, SitlConfigError, SwarmConfig, VehicleConfig, start_swarm
 from sitl_sim.services.telemetry import EKF_GOOD_FLAGS
 
-pytestmark = pytest.mark.integration
-
 ARM = mav2.MAV_CMD_COMPONENT_ARM_DISARM
 ORIGIN = (47.397742, 8.545594, 488.0)
 
@@ -23,6 +21,7 @@ def _one(vehicle: VehicleConfig, speedup: float = 20.0) -> SwarmConfig:
     return SwarmConfig(vehicles=[vehicle], speedup=speedup, base_port=0, seed=2)
 
 
+@pytest.mark.integration
 def test_a_healthy_vehicle_reports_3d_fix_good_ekf_home_and_arms():
     with start_swarm(_one(VehicleConfig(sysid=1))) as sw, MavTestClient(sw.ports[0]) as c:
         assert c.wait("GPS_RAW_INT").fix_type == 3
@@ -37,6 +36,7 @@ def test_a_healthy_vehicle_reports_3d_fix_good_ekf_home_and_arms():
         assert c.command(ARM, 1) == mav2.MAV_RESULT_ACCEPTED
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("faults", [FaultConfig(gps_fix_type=1), FaultConfig(gps_fix_type=2),
                                     FaultConfig(ekf_unhealthy=True)],
                          ids=["no-fix", "2d-fix", "ekf-bad"])
@@ -68,6 +68,7 @@ def test_bad_battery_and_gps_settings_are_refused():
         VehicleConfig(sysid=1, battery_low_mah=-1.0)
 
 
+@pytest.mark.integration
 def test_a_partly_charged_battery_reports_its_charge():
     v = VehicleConfig(sysid=1, battery_start_pct=40.0)
     with start_swarm(_one(v)) as sw, MavTestClient(sw.ports[0]) as c:
@@ -76,6 +77,7 @@ def test_a_partly_charged_battery_reports_its_charge():
         assert sw.vehicle(0).battery_remaining_pct == pytest.approx(40.0, abs=1.0)
 
 
+@pytest.mark.integration
 def test_low_battery_failsafe_returns_home_lands_and_disarms():
     # 12 A hover = 3.33 mAh per sim second: 1000 - 800 mAh is ~60 s of flight
     v = VehicleConfig(sysid=1, start_x_m=-20.0, start_y_m=30.0, battery_mah=1000.0,
@@ -99,6 +101,7 @@ def test_low_battery_failsafe_returns_home_lands_and_disarms():
         assert 0.0 < end.battery_remaining_pct < 80.0
 
 
+@pytest.mark.integration
 def test_land_descends_and_disarms_on_the_ground_reporting_landing_states():
     with start_swarm(_one(VehicleConfig(sysid=1))) as sw, MavTestClient(sw.ports[0]) as c:
         c.arm_takeoff(15.0)
@@ -112,3 +115,17 @@ def test_land_descends_and_disarms_on_the_ground_reporting_landing_states():
                timeout_s=5)
         v = sw.vehicle(0)
         assert not v.armed and v.pos_m[2] < 0.1
+
+
+def test_cli_navigation_and_battery_flags():
+    from sitl_sim.cli import build_parser, config_from_args
+
+    a = build_parser().parse_args([
+        "--vehicles", "2", "--gps-fix-type", "2", "--ekf-bad", "--fault-sysids", "2",
+        "--battery-mah", "3000", "--battery-start-pct", "80", "--battery-low-mah", "600"])
+    cfg = config_from_args(a)
+    assert cfg.vehicles[1].faults == FaultConfig(gps_fix_type=2, ekf_unhealthy=True)
+    assert cfg.vehicles[0].faults == FaultConfig() and cfg.vehicles[0].faults.nav_ok
+    assert not cfg.vehicles[1].faults.nav_ok
+    for v in cfg.vehicles:
+        assert (v.battery_mah, v.battery_start_pct, v.battery_low_mah) == (3000.0, 80.0, 600.0)
