@@ -13,6 +13,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from gcs_loc.errors import InputError
 from gcs_loc.mission import CheckScope, ConnectionOverrides, Mission, load_mission
 from gcs_loc.service.live import NullView, PrintView, RichLiveView
 from gcs_loc.service.outputs import claim_out_dir
@@ -93,18 +94,41 @@ def _settings(args: argparse.Namespace) -> RunnerSettings:
     return RunnerSettings(preflight=PreflightSettings(ready_timeout_s=args.connect_timeout))
 
 
+def _stdin_is_terminal() -> bool:
+    try:
+        return sys.stdin is not None and sys.stdin.isatty()
+    except (OSError, ValueError):
+        return False
+
+
+def _ask_operator(plan: str) -> bool:
+    """The operator's yes to ``plan`` on the terminal (anything but y/yes is a no)."""
+    # whole lines: the live view passes stderr through line by line
+    sys.stderr.write(f"{plan}.\nArm and fly? Type y and Enter to arm, anything else stops [y/N]\n")
+    sys.stderr.flush()
+    try:
+        answer = sys.stdin.readline()
+    except (OSError, ValueError):
+        return False
+    return answer.strip().lower() in ("y", "yes")
+
+
 def cmd_fly(args: argparse.Namespace) -> int:
     """``gcs-loc fly MISSION.yaml [--out DIR] [--overwrite] [--connection SYSID=CONN]...
-    [--base-port P] [--connect-timeout S] [--quiet] [--cot URL]``."""
+    [--base-port P] [--connect-timeout S] [--quiet] [--yes] [--cot URL]``."""
     overrides = ConnectionOverrides(getattr(args, "base_port", None),
                                     dict(getattr(args, "connection", None) or []))
     mission = load_mission(args.mission, CheckScope(), overrides)
+    if not args.yes and not _stdin_is_terminal():
+        raise InputError("fly asks the operator to confirm before arming, and stdin is not a "
+                         "terminal: pass --yes to fly without asking")
     out = claim_out_dir(args.out, mission.name, getattr(args, "overwrite", False))
     sender = _cot_sender(getattr(args, "cot", None))
     _stop_on_signals()
     try:
         view = _with_cot(_view(args.quiet, f"gcs-loc fly {mission.name}"), sender, mission)
-        result = fly_mission(mission, out, view, settings=_settings(args))
+        result = fly_mission(mission, out, view, settings=_settings(args),
+                             confirm=None if args.yes else _ask_operator)
     finally:
         if sender is not None:
             sender.close()

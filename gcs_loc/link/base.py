@@ -26,6 +26,7 @@ __all__ = [
     "MAV_CMD_NAV_TAKEOFF",
     "MAV_CMD_NAV_RETURN_TO_LAUNCH",
     "MAV_CMD_NAV_LAND",
+    "MAV_CMD_GET_HOME_POSITION",
     "MAV_CMD_SET_MESSAGE_INTERVAL",
     "MAV_CMD_DO_CHANGE_SPEED",
     "SETPOINT_TYPE_MASK",
@@ -43,6 +44,7 @@ MAV_RESULT_IN_PROGRESS = 5
 # MAV_CMD ids used by the hub.
 MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
 MAV_CMD_NAV_LAND = 21
+MAV_CMD_GET_HOME_POSITION = 410
 MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_DO_CHANGE_SPEED = 178
@@ -65,6 +67,7 @@ SETPOINT_TYPE_MASK = 64 | 128 | 256 | 1024 | 2048
 COMMAND_NAMES = {
     MAV_CMD_NAV_RETURN_TO_LAUNCH: "RTL (MAV_CMD_NAV_RETURN_TO_LAUNCH)",
     MAV_CMD_NAV_LAND: "land (MAV_CMD_NAV_LAND)",
+    MAV_CMD_GET_HOME_POSITION: "home position request (MAV_CMD_GET_HOME_POSITION)",
     MAV_CMD_NAV_TAKEOFF: "takeoff (MAV_CMD_NAV_TAKEOFF)",
     MAV_CMD_DO_SET_MODE: "mode change (MAV_CMD_DO_SET_MODE)",
     MAV_CMD_COMPONENT_ARM_DISARM: "arm/disarm (MAV_CMD_COMPONENT_ARM_DISARM)",
@@ -133,6 +136,18 @@ class VehicleState:
         SYS_STATUS ``battery_remaining`` (-1 when unknown).
     last_heartbeat_age_s : float
         Seconds since the last heartbeat (inf when never heard).
+    landed_state : int
+        EXTENDED_SYS_STATE ``landed_state`` (``MAV_LANDED_STATE``: 1 on ground, 2 in air,
+        3 taking off, 4 landing); -1 unknown.
+    gps_fix_type : int
+        GPS_RAW_INT ``fix_type`` (``GPS_FIX_TYPE``: 3 = 3D); -1 unknown.
+    ekf_flags : int
+        EKF_STATUS_REPORT ``flags`` (``EKF_STATUS_FLAGS``); -1 unknown.
+    sensors_health : int
+        SYS_STATUS ``onboard_control_sensors_health`` (``MAV_SYS_STATUS_SENSOR`` bits); -1
+        unknown.
+    home_lat_deg, home_lon_deg : float
+        HOME_POSITION, degrees (nan until the vehicle reports a home).
     """
 
     sysid: int
@@ -153,6 +168,12 @@ class VehicleState:
     battery_voltage_v: float
     battery_remaining_pct: int
     last_heartbeat_age_s: float
+    landed_state: int = -1
+    gps_fix_type: int = -1
+    ekf_flags: int = -1
+    sensors_health: int = -1
+    home_lat_deg: float = float("nan")
+    home_lon_deg: float = float("nan")
 
 
 class RssSample(NamedTuple):

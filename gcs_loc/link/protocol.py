@@ -58,7 +58,13 @@ class VehicleLink(Protocol):
 
     def rtl(self, sysid: int) -> None: ...
 
+    def disarm(self, sysid: int, force: bool = False) -> None: ...
+
     def set_speed_limit(self, sysid: int, speed_mps: float) -> None: ...
+
+    def request_home(self, sysid: int) -> None:
+        """Ask the drone for its home (HOME_POSITION); raises if it has none."""
+        ...
 
     def send_position_target(self, sysid: int, lat_deg: float, lon_deg: float, rel_alt_m: float,
                              vn_mps: float = 0.0, ve_mps: float = 0.0,
