@@ -27,6 +27,7 @@ FIELD_DESCRIPTIONS: dict[str, dict[str, str]] = {
                       "ticks, at least 1.",
         "scenario": "The simulated emitter's motion (gcs-loc sim, sitl-sim, validate --crlb).",
         "sim": "Settings of the built-in SITL swarm of gcs-loc sim.",
+        "safety": "Pre-flight checks and the return home.",
         "signing_key": "MAVLink 2 signing key: 64 hex digits, or the path of a file holding "
                        "them or the 32 raw bytes.",
     },
@@ -96,6 +97,15 @@ FIELD_DESCRIPTIONS: dict[str, dict[str, str]] = {
         "y_m": "North position of the interferer, m.",
         "p0_dbm": "Interferer power at 1 m, dBm.",
         "gamma": "Interferer path-loss exponent.",
+    },
+    "Safety": {
+        "min_battery_pct": "A drone with less battery (%) is refused before arming.",
+        "max_start_distance_m": "A drone further than this from its mission start is refused "
+                                "before arming, m.",
+        "return_stagger_m": "Return altitudes are staggered by this per drone, m (0: all at "
+                            "the vehicles' RTL altitude).",
+        "return_battery_pct": "A drone below this battery (%) leaves the plan and returns "
+                              "alone (0: only the vehicle's own failsafe).",
     },
     "Origin": {
         "lat_deg": "Latitude of the origin, degrees (WGS-84).",

@@ -28,7 +28,7 @@ def test_an_out_folder_holding_a_run_is_refused_and_left_alone(tmp_path, capsys)
     out.mkdir()
     (out / "telemetry.tlog").write_bytes(b"a real flight")
     (out / "notes.txt").write_text("mine")
-    for argv in (["fly", str(QUICK)], ["sim", str(QUICK), "--quiet"]):
+    for argv in (["fly", str(QUICK), "--yes"], ["sim", str(QUICK), "--quiet"]):
         assert main([*argv, "--out", str(out)]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert err == [f"gcs-loc: error: --out {out} already holds a run (telemetry.tlog); give "
@@ -118,7 +118,7 @@ def test_waiting_for_dead_ports_says_which_and_fails_once_naming_them(tmp_path):
     out = tmp_path / "out"
     proc = subprocess.run(
         [sys.executable, "-c", "import sys; from gcs_loc.cli import main; sys.exit(main())",
-         "fly", str(mission), "--base-port", str(port), "--connect-timeout", "6",
+         "fly", str(mission), "--yes", "--base-port", str(port), "--connect-timeout", "6",
          "--out", str(out)],
         capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert proc.returncode == 3, proc.stderr
