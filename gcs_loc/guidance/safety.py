@@ -81,15 +81,19 @@ class SetpointGuard:
 def return_all_to_launch(
     hub: Any, sysids: Sequence[int], say: Callable[[str], None]
 ) -> list[str]:
-    """Command RTL (ACK-confirmed) to every armed, reachable drone; the failures as sentences.
+    """Command RTL (ACK-confirmed) to every drone this station took charge of, and to every
+    other armed or lost one; the failures as sentences.
 
-    A drone that is lost is still tried (its uplink may work); one never heard, or on the
-    ground and disarmed, needs no RTL.
+    A drone the station armed or put in a mode (``hub.engaged_sysids``) gets it whatever its
+    heartbeats say: a heartbeat can be replayed or spoofed, an RTL to a drone that really
+    landed costs a refusal (docs/contracts.md §3.6). A lost drone is still tried (its uplink may
+    work); one never commanded and never heard, or on the ground and disarmed, needs no RTL.
     """
     problems: list[str] = []
+    engaged = set(hub.engaged_sysids)
     for sysid in sysids:
         st = hub.state(sysid)
-        if not st.heard or (not st.armed and not st.lost):
+        if sysid not in engaged and (not st.heard or (not st.armed and not st.lost)):
             continue
         try:
             hub.rtl(sysid)

@@ -198,7 +198,12 @@ class PositionSample(NamedTuple):
 
 
 class LinkEvent(NamedTuple):
-    """A change of a drone's link: ``kind`` is ``"lost"`` or ``"regained"``.
+    """Something the link noticed about a drone (docs/contracts.md §3.6).
+
+    ``kind`` is ``"lost"`` or ``"regained"`` (its heartbeat), ``"duplicate"`` (a second source
+    claims its sysid: another connection, another address, another identity), ``"foreign_command"``
+    (another station commands it), ``"mode_change"`` or ``"disarmed"`` (it did what this station
+    did not command).
 
     Attributes
     ----------
@@ -206,8 +211,11 @@ class LinkEvent(NamedTuple):
     kind : str
     t_unix_s : float
         Wall-clock time the change was detected.
+    text : str
+        One sentence saying what happened ("" for ``regained``).
     """
 
     sysid: int
     kind: str
     t_unix_s: float
+    text: str = ""

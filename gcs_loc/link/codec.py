@@ -8,16 +8,25 @@ too.
 pymavlink's ``check_signature`` stores a stream's timestamp *before* it verifies the signature,
 so one forged packet with a far-future timestamp makes every later genuine packet of that
 stream look replayed. :class:`VerifiedSigningMAVLink` checks the signature first.
+
+MAVLink 2 signing keeps one timestamp per stream ``(link_id, sysid, compid)`` and requires it to
+grow. pymavlink keeps those per codec, so a genuine signed frame captured on one connection and
+replayed on another is the first of a "new stream" there and is accepted. The hub's receiving
+codecs share one :class:`SigningStreams` table (as the MAVLink C library's ``signing_streams``),
+so a frame replayed onto any other connection is as old as it is on its own and is refused
+(docs/contracts.md §3.1).
 """
 
 from __future__ import annotations
 
 import hashlib
+import threading
 import time
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-__all__ = ["mavlink2", "VerifiedSigningMAVLink", "make_codec", "SIGNATURE_REASON"]
+__all__ = ["mavlink2", "VerifiedSigningMAVLink", "SigningStreams", "make_codec",
+           "SIGNATURE_REASON"]
 
 # BAD_DATA reason pymavlink gives a packet refused by signing.
 SIGNATURE_REASON = "Invalid signature"
@@ -25,8 +34,46 @@ SIGNATURE_REASON = "Invalid signature"
 _NEW_STREAM_SLACK = 6000 * 1000
 
 
+class SigningStreams:
+    """The last timestamp of every signed stream ``(link_id, sysid, compid)`` heard on any of
+    the connections sharing it, and the newest timestamp seen; thread-safe (one reader thread
+    per connection).
+
+    Parameters
+    ----------
+    timestamp : int
+        Our clock at the start, 10 µs units since 2015-01-01 (a new stream may start at most
+        60 s behind the newest timestamp).
+    """
+
+    def __init__(self, timestamp: int):
+        self.lock = threading.Lock()
+        self.last: dict[tuple[int, int, int], int] = {}
+        self.timestamp = int(timestamp)
+
+    def admit(self, stream: tuple[int, int, int], timestamp: int) -> bool:
+        """Whether a correctly signed frame of ``stream`` with ``timestamp`` is fresh; if so it
+        becomes the stream's last."""
+        with self.lock:
+            last = self.last.get(stream)
+            if last is not None:
+                if timestamp <= last:
+                    return False
+            elif timestamp + _NEW_STREAM_SLACK < self.timestamp:
+                return False
+            self.last[stream] = timestamp
+            self.timestamp = max(self.timestamp, timestamp)
+            return True
+
+
 class VerifiedSigningMAVLink(mavlink2.MAVLink):
-    """``MAVLink`` codec whose incoming-signature check verifies before updating state."""
+    """``MAVLink`` codec whose incoming-signature check verifies before updating state.
+
+    ``streams`` (a :class:`SigningStreams`) holds the per-stream timestamps; codecs given the
+    same one refuse a frame already accepted by any of them.
+    """
+
+    streams: SigningStreams | None = None
 
     def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:  # noqa: N803
         assert self.signing.secret_key is not None
@@ -38,16 +85,9 @@ class VerifiedSigningMAVLink(mavlink2.MAVLink):
         h.update(msgbuf[:-6])
         if h.digest()[:6] != bytes(msgbuf[-6:]):
             return False
-        stream_key = (link_id, srcSystem, srcComponent)
-        last = self.signing.stream_timestamps.get(stream_key)
-        if last is not None:
-            if timestamp <= last:
-                return False
-        elif timestamp + _NEW_STREAM_SLACK < self.signing.timestamp:
-            return False
-        self.signing.stream_timestamps[stream_key] = timestamp
-        self.signing.timestamp = max(self.signing.timestamp, timestamp)
-        return True
+        if self.streams is None:
+            self.streams = SigningStreams(self.signing.timestamp)
+        return self.streams.admit((link_id, srcSystem, srcComponent), timestamp)
 
 
 def make_codec(
@@ -56,6 +96,7 @@ def make_codec(
     signing_key: bytes | None = None,
     link_id: int = 0,
     sign_outgoing: bool = True,
+    streams: SigningStreams | None = None,
 ) -> VerifiedSigningMAVLink:
     """A robust-parsing MAVLink 2 codec (no file attached: it only packs and parses).
 
@@ -70,6 +111,8 @@ def make_codec(
         Signing link id (0..255), distinct per connection.
     sign_outgoing : bool
         Sign what this codec packs.
+    streams : SigningStreams, optional
+        The replay table to share with other receiving codecs (default: one of its own).
     """
     mav = VerifiedSigningMAVLink(None, srcSystem=src_system, srcComponent=src_component)
     mav.robust_parsing = True
@@ -81,5 +124,11 @@ def make_codec(
         mav.signing.link_id = int(link_id) & 0xFF
         mav.signing.sign_outgoing = bool(sign_outgoing)
         # pymavlink's convention: 10 µs units since 2015-01-01 (what setup_signing uses).
-        mav.signing.timestamp = int((time.time() - 1420070400) * 100 * 1000)
+        mav.signing.timestamp = signing_timestamp_now()
+        mav.streams = streams
     return mav
+
+
+def signing_timestamp_now() -> int:
+    """pymavlink's signing clock: 10 µs units since 2015-01-01 (what ``setup_signing`` uses)."""
+    return int((time.time() - 1420070400) * 100 * 1000)

@@ -26,6 +26,7 @@ from gcs_loc.link.base import (
     MAV_CMD_DO_SET_MODE,
     MAV_CMD_NAV_RETURN_TO_LAUNCH,
     MAV_CMD_NAV_TAKEOFF,
+    LinkEvent,
     PositionSample,
     RssSample,
     VehicleState,
@@ -110,6 +111,10 @@ class FakeLink:
         self._pos: list[PositionSample] = []
         self.commands: list[tuple[str, int]] = []
         self.setpoints_sent = 0
+        # LinkEvents a test queues (what a LinkHub would have noticed), handed out by
+        # drain_events; the drones a mode, arming or take-off was accepted for
+        self.events: list[LinkEvent] = []
+        self._engaged: set[int] = set()
         self._report()
 
     # ------------------------------------------------------------------ the world's clock
@@ -137,6 +142,22 @@ class FakeLink:
                 if math.isfinite(float(rss[i])):
                     self._rss.append(RssSample(s, ms, float(rss[i])))
         self._report()
+
+    def wait_vehicle_time_or_event(self, t_boot_s: float, timeout_s: float,
+                                   seen_seq: int) -> tuple[float, int]:
+        """As :meth:`wait_vehicle_time` (a fake world never stalls); the events queued so far
+        count as the sequence number."""
+        return self.wait_vehicle_time(t_boot_s, timeout_s), len(self.events)
+
+    def drain_events(self) -> list[LinkEvent]:
+        """The events a test queued in :attr:`events` since the last call."""
+        out, self.events = self.events, []
+        return out
+
+    @property
+    def engaged_sysids(self) -> list[int]:
+        """The drones a mode change, arming or take-off was accepted for."""
+        return [s for s in self.sysids if s in self._engaged]
 
     def wait_vehicle_time(self, t_boot_s: float, timeout_s: float) -> float:
         """Step the world until its time reaches ``t_boot_s``; the world's time, s."""
@@ -192,12 +213,15 @@ class FakeLink:
 
     def set_mode(self, sysid: int, custom_mode: int) -> None:
         self.mode[self._command("mode", sysid)] = int(custom_mode)
+        self._engaged.add(int(sysid))
 
     def arm(self, sysid: int) -> None:
         self.armed[self._command("arm", sysid)] = True
+        self._engaged.add(int(sysid))
 
     def takeoff(self, sysid: int, alt_m: float) -> None:
         self._command("takeoff", sysid)
+        self._engaged.add(int(sysid))
 
     def rtl(self, sysid: int) -> None:
         self.mode[self._command("rtl", sysid)] = COPTER_RTL

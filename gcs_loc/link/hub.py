@@ -9,6 +9,15 @@ on the registry's ``threading.Condition``.
 
 Every frame sent and every good frame received is written to the tlog with its wall-clock time,
 the exact bytes on the wire (signature included).
+
+Trust (docs/contracts.md §3.6): a mission sysid's frames update its state only when they come on
+the connection it is configured on, and from the address it talks from there (a ``udpout``
+vehicle's own address; on a ``udpin`` connection the first address it was heard from, until it is
+lost). Anything else is a second source: refused, counted (``messages_refused``) and reported as a
+``duplicate`` event. With signing, the receiving codecs of all connections share one table of
+signed streams, so a signed frame replayed onto another connection is refused as a replay.
+Commands for our vehicles seen on the link (COMMAND_LONG/INT, SET_MODE, SET_POSITION_TARGET_*,
+and a vehicle's COMMAND_ACK to another station) are reported as ``foreign_command`` events.
 """
 
 from __future__ import annotations
@@ -48,7 +57,13 @@ from gcs_loc.link.base import (
     VehicleSpec,
     VehicleState,
 )
-from gcs_loc.link.codec import SIGNATURE_REASON, make_codec, mavlink2
+from gcs_loc.link.codec import (
+    SIGNATURE_REASON,
+    SigningStreams,
+    make_codec,
+    mavlink2,
+    signing_timestamp_now,
+)
 from gcs_loc.link.commands import CommandLongSender
 from gcs_loc.link.ports import Address, Port, open_port
 from gcs_loc.link.registry import VehicleRegistry
@@ -60,16 +75,26 @@ _EARTH_RADIUS_M = 6378137.0
 # Reader: at most this many reads per wake-up before looking at the stop flag again.
 _READ_BURST = 64
 _TCP_RECONNECT_S = 1.0
+# Messages by which a station commands a vehicle (reported when another station sends them).
+_COMMANDING = frozenset({
+    "COMMAND_LONG", "COMMAND_INT", "SET_MODE", "SET_POSITION_TARGET_GLOBAL_INT",
+    "SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET", "MANUAL_CONTROL",
+    "RC_CHANNELS_OVERRIDE", "MISSION_COUNT", "MISSION_SET_CURRENT",
+})
+COPTER_RTL = 6
+COPTER_LAND = 9
 
 
 class _Connection:
     """One port, its receive and send codecs, and its reader thread."""
 
-    def __init__(self, index: int, port: Port, signing_key: bytes | None):
+    def __init__(self, index: int, port: Port, signing_key: bytes | None,
+                 streams: SigningStreams | None = None):
         self.index = index
         self.port = port
         self.link_id = index
-        self.rx = make_codec(GCS_SYSID, GCS_COMPID, signing_key, link_id=index, sign_outgoing=False)
+        self.rx = make_codec(GCS_SYSID, GCS_COMPID, signing_key, link_id=index, sign_outgoing=False,
+                             streams=streams)
         self.tx = make_codec(GCS_SYSID, GCS_COMPID, signing_key, link_id=index, sign_outgoing=True)
         self.tx_lock = threading.Lock()
         self.addr_by_sysid: dict[int, Address] = {}
@@ -181,8 +206,10 @@ class LinkHub:
         try:
             if self.tlog_path is not None:
                 self._tlog = TlogWriter(self.tlog_path, fsync=self._tlog_fsync)
+            # one replay table for every connection (docs/contracts.md §3.6)
+            streams = SigningStreams(signing_timestamp_now()) if self._key is not None else None
             for i, conn_str in enumerate(self._strings):
-                self._conns.append(_Connection(i, open_port(conn_str), self._key))
+                self._conns.append(_Connection(i, open_port(conn_str), self._key, streams))
             by_str = {c.port.connection: c for c in self._conns}
             self._conn_of = {s.sysid: by_str[s.connection] for s in self.specs}
             self._wake_r, self._wake_w = socket.socketpair()
@@ -309,15 +336,59 @@ class LinkHub:
             return
         if self._tlog is not None:
             self._tlog.write(m.get_msgbuf(), t_unix, conn.link_id)
+        self._watch_commands(m, t_unix)
         sysid = m.get_srcSystem()
-        if (
-            addr is not None
-            and m.get_srcComponent() == AUTOPILOT_COMPID
-            and self.registry.has(sysid)
-            and self._conn_of.get(sysid) is conn
-        ):
-            conn.addr_by_sysid[sysid] = addr
+        if self.registry.has(sysid) and m.get_srcComponent() == AUTOPILOT_COMPID:
+            why = self._second_source(conn, sysid, addr)
+            if why is not None:
+                self.registry.refuse(sysid, f"vehicle {sysid} heard {why}: refused", t_unix,
+                                     key=why)
+                return
         self.registry.ingest(m, t_unix)
+
+    def _second_source(self, conn: _Connection, sysid: int, addr: Address | None) -> str | None:
+        """Why a frame of mission vehicle ``sysid`` is not from the vehicle on its own link; None
+        when it is (the first address heard on a ``udpin`` link registers the vehicle there)."""
+        own = self._conn_of[sysid]
+        if own is not conn:
+            return f"on {conn.port.connection}, not on its own link {own.port.connection}"
+        if addr is None:
+            return None
+        fixed = conn.port.peer_address
+        if fixed is not None:
+            return None if addr == fixed else f"from {addr[0]}:{addr[1]}, not {fixed[0]}:{fixed[1]}"
+        known = conn.addr_by_sysid.get(sysid)
+        if known is None or (known != addr and self.registry.state(sysid).lost):
+            conn.addr_by_sysid[sysid] = addr  # first heard, or the old source fell silent
+            return None
+        if known != addr:
+            return f"from {addr[0]}:{addr[1]} while it talks from {known[0]}:{known[1]}"
+        return None
+
+    def _watch_commands(self, m: Any, t_unix: float) -> None:
+        """Report another station commanding a mission vehicle (we never hear our own)."""
+        mtype = m.get_type()
+        src = f"{m.get_srcSystem()}/{m.get_srcComponent()}"
+        if mtype in _COMMANDING:
+            target = int(getattr(m, "target_system", 0))
+            what = mtype
+            if mtype.startswith("COMMAND_"):
+                what = f"{mtype} {m.command}"
+            targets = [target] if self.registry.has(target) else (
+                self.registry.sysids if target == 0 else [])
+            for s in targets:
+                if s == m.get_srcSystem():
+                    continue  # the vehicle's own companion computer
+                self.registry.report(s, "foreign_command",
+                                     f"{what} from system {src} for vehicle {s}, not sent by "
+                                     "this station", t_unix, key=f"{what} {src}")
+        elif mtype == "COMMAND_ACK" and self.registry.has(m.get_srcSystem()):
+            target = int(getattr(m, "target_system", 0))
+            if target not in (0, GCS_SYSID):
+                s = m.get_srcSystem()
+                self.registry.report(s, "foreign_command",
+                                     f"vehicle {s} answered command {m.command} of system "
+                                     f"{target}", t_unix, key=f"ack {m.command} {target}")
 
     def _kick_timer(self) -> None:
         self._timer_wake.set()
@@ -421,8 +492,22 @@ class LinkHub:
         return self.registry.drain_positions()
 
     def drain_events(self) -> list[LinkEvent]:
-        """``(sysid, "lost" | "regained", t_unix_s)`` events since the last call."""
+        """The :class:`LinkEvent` values (lost, regained, duplicate, foreign_command,
+        mode_change, disarmed) since the last call."""
         return self.registry.drain_events()
+
+    @property
+    def engaged_sysids(self) -> list[int]:
+        """The vehicles this station took charge of (a mode, arming or take-off accepted): the
+        closing RTL goes to each of them whatever their heartbeats say."""
+        return self.registry.engaged_sysids()
+
+    def wait_vehicle_time_or_event(self, t_boot_s: float, timeout_s: float,
+                                   seen_seq: int) -> tuple[float, int]:
+        """Block until vehicle time reaches ``t_boot_s`` s, an event newer than ``seen_seq``
+        arrives (a vehicle lost, a duplicate...), or ``timeout_s`` wall seconds; (the newest live
+        vehicle time in s, -inf when none is alive; the event sequence number)."""
+        return self.registry.wait_vehicle_time_or_event(t_boot_s, timeout_s, seen_seq)
 
     def wait_vehicle_time(self, t_boot_s: float, timeout_s: float) -> float:
         """Block until a live vehicle's clock reaches ``t_boot_s`` seconds; its reading (s).
@@ -463,9 +548,11 @@ class LinkHub:
         ------
         CommandRejected, VehicleTimeout
         """
+        self.registry.expect_mode(sysid, custom_mode, done=False)
         self.command_long(
             sysid, MAV_CMD_DO_SET_MODE, (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode)
         )
+        self.registry.expect_mode(sysid, custom_mode, done=True)
         if not self.registry.wait_mode(sysid, int(custom_mode), self.mode_confirm_s):
             now = self.registry.state(sysid).custom_mode
             raise VehicleTimeout(
@@ -476,9 +563,11 @@ class LinkHub:
     def arm(self, sysid: int) -> None:
         """Arm the motors (MAV_CMD_COMPONENT_ARM_DISARM, param1 = 1)."""
         self.command_long(sysid, MAV_CMD_COMPONENT_ARM_DISARM, (1,), name="arming")
+        self.registry.expect_armed(sysid, True)
 
     def disarm(self, sysid: int, force: bool = False) -> None:
         """Disarm (``force`` uses ArduPilot's magic 21196 to disarm in flight)."""
+        self.registry.expect_armed(sysid, False)
         self.command_long(
             sysid, MAV_CMD_COMPONENT_ARM_DISARM, (0, 21196 if force else 0), name="disarming"
         )
@@ -488,12 +577,18 @@ class LinkHub:
         self.command_long(sysid, MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, float(alt_m)))
 
     def rtl(self, sysid: int) -> None:
-        """Return to launch (MAV_CMD_NAV_RETURN_TO_LAUNCH)."""
+        """Return to launch (MAV_CMD_NAV_RETURN_TO_LAUNCH); it may then land and disarm."""
+        self.registry.expect_mode(sysid, COPTER_RTL, done=False, also=(COPTER_LAND,))
+        self.registry.expect_armed(sysid, False)
         self.command_long(sysid, MAV_CMD_NAV_RETURN_TO_LAUNCH)
+        self.registry.expect_mode(sysid, COPTER_RTL, done=True, also=(COPTER_LAND,))
 
     def land(self, sysid: int) -> None:
-        """Land here (MAV_CMD_NAV_LAND)."""
+        """Land here (MAV_CMD_NAV_LAND); it then disarms."""
+        self.registry.expect_mode(sysid, COPTER_LAND, done=False)
+        self.registry.expect_armed(sysid, False)
         self.command_long(sysid, MAV_CMD_NAV_LAND)
+        self.registry.expect_mode(sysid, COPTER_LAND, done=True)
 
     def set_speed_limit(self, sysid: int, speed_mps: float) -> None:
         """Cap the autopilot's horizontal speed (MAV_CMD_DO_CHANGE_SPEED: param1 = 1 ground

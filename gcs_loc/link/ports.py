@@ -79,6 +79,12 @@ class Port(ABC):
     def reconnect(self) -> None:  # noqa: B027 - optional hook, datagram ports need none
         """Re-open a closed stream (no-op for datagram ports)."""
 
+    @property
+    def peer_address(self) -> Address | None:
+        """The one address the vehicle talks from (``udpout``), None when any may (``udpin``)
+        or the port has no addresses (streams)."""
+        return None
+
 
 def _split_host_port(rest: str, connection: str) -> Address:
     host, sep, port = rest.rpartition(":")
@@ -152,6 +158,10 @@ class UdpOutPort(Port):
         self._dest = resolved
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.setblocking(False)
+
+    @property
+    def peer_address(self) -> Address | None:
+        return self._dest
 
     def fileno(self) -> int:
         return self._sock.fileno()

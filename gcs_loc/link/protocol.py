@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Protocol, runtime_checkable
 
-from gcs_loc.link.base import PositionSample, RssSample, VehicleState
+from gcs_loc.link.base import LinkEvent, PositionSample, RssSample, VehicleState
 
 __all__ = ["VehicleLink"]
 
@@ -44,6 +44,21 @@ class VehicleLink(Protocol):
     def wait_vehicle_time(self, t_boot_s: float, timeout_s: float) -> float:
         """Block until some drone reports vehicle time ``>= t_boot_s`` (or ``timeout_s`` wall
         seconds pass without vehicle time advancing); the newest vehicle time, seconds."""
+        ...
+
+    def wait_vehicle_time_or_event(self, t_boot_s: float, timeout_s: float,
+                                   seen_seq: int) -> tuple[float, int]:
+        """As :meth:`wait_vehicle_time`, but also returns when an event newer than
+        ``seen_seq`` is queued; (the newest live vehicle time in s, the event sequence)."""
+        ...
+
+    def drain_events(self) -> list[LinkEvent]:
+        """What the link noticed since the last call (docs/contracts.md §3.6)."""
+        ...
+
+    @property
+    def engaged_sysids(self) -> list[int]:
+        """The drones this station took charge of (mode, arming or take-off accepted)."""
         ...
 
     def flush_tlog(self) -> None:

@@ -11,7 +11,14 @@ Rules (docs/contracts.md §3.2, issue 6):
 - only the autopilot component (compid 1) updates state; other components of a mission sysid
   (companions, cameras, radios) count as ``messages_ignored``;
 - a HEARTBEAT with ``MAV_AUTOPILOT_INVALID`` (or from a GCS) never counts as the vehicle's;
-- a vehicle is *lost* ``lost_after_s`` after its last heartbeat and *regained* when heard again.
+- a vehicle is *lost* ``lost_after_s`` after its last heartbeat and *regained* when heard again;
+- a vehicle's identity is the (``type``, ``autopilot``) of its first heartbeat: a heartbeat of the
+  same sysid claiming another is a second source (``duplicate``), refused;
+- once this station has commanded a vehicle (mode, arm, take-off, RTL, land), a heartbeat in a
+  mode it did not command (``mode_change``) or disarmed while it should fly (``disarmed``) is
+  reported (docs/contracts.md §3.6).
+
+Reports are :class:`~gcs_loc.link.base.LinkEvent` values, drained with :meth:`drain_events`.
 """
 
 from __future__ import annotations
@@ -80,6 +87,15 @@ class _Vehicle:
     heartbeats: int = 0
     # command id -> (number of acks seen, last result)
     acks: dict[int, tuple[int, int]] = field(default_factory=dict)
+    # (MAV_TYPE, MAV_AUTOPILOT) of the first heartbeat
+    identity: tuple[int, int] | None = None
+    # what this station commanded: the modes the vehicle may be in (None: not commanded yet)
+    # and whether it must stay armed
+    allowed_modes: set[int] | None = None
+    expect_armed: bool = False
+    engaged: bool = False
+    # keys of the reports already made (each kind of trouble reported once per source)
+    reported: set[tuple[str, str]] = field(default_factory=set)
 
 
 class VehicleRegistry:
@@ -129,7 +145,10 @@ class VehicleRegistry:
             "command_resends": 0,
             "setpoints_sent": 0,
             "samples_dropped": 0,
+            "messages_refused": 0,
         }
+        # grows with every event: a waiter can wake up on one (wait_vehicle_time_or_event)
+        self.event_seq = 0
         # Called (outside the lock) when a vehicle comes alive, so a timer can re-plan its wake-up.
         self.on_alive: Callable[[], None] | None = None
 
@@ -180,7 +199,11 @@ class VehicleRegistry:
                 if msg.autopilot == MAV_AUTOPILOT_INVALID or msg.type == MAV_TYPE_GCS:
                     self.counters["messages_ignored"] += 1
                     return False
-                alive = self._heartbeat(v, msg, t_unix_s)
+                revived = self._heartbeat(v, msg, t_unix_s)
+                if revived is None:
+                    self.cond.notify_all()
+                    return False
+                alive = revived
             elif mtype == "GLOBAL_POSITION_INT":
                 if not (abs(msg.lat) <= _LAT_MAX_E7 and abs(msg.lon) <= _LON_MAX_E7):
                     # a frame with a valid CRC but an impossible position (fuzzing found these
@@ -218,18 +241,94 @@ class VehicleRegistry:
             self.on_alive()
         return True
 
-    def _heartbeat(self, v: _Vehicle, msg: Any, t_unix_s: float) -> bool:
+    def _event(self, sysid: int, kind: str, t_unix_s: float, text: str = "") -> None:
+        """Queue one event (lock held)."""
+        self._events.append(LinkEvent(sysid, kind, t_unix_s, text))
+        self.event_seq += 1
+
+    def report(self, sysid: int, kind: str, text: str, t_unix_s: float, key: str = "") -> None:
+        """Queue a ``kind`` event for ``sysid`` once per ``key`` (default: the text)."""
+        with self.cond:
+            self._report(self._vehicle(sysid), kind, text, t_unix_s, key)
+            self.cond.notify_all()
+
+    def _report(self, v: _Vehicle, kind: str, text: str, t_unix_s: float, key: str = "") -> None:
+        k = (kind, key or text)
+        if k not in v.reported:
+            v.reported.add(k)
+            self._event(v.sysid, kind, t_unix_s, text)
+
+    def refuse(self, sysid: int, text: str, t_unix_s: float, key: str) -> None:
+        """A frame claiming ``sysid`` from a second source: counted (``messages_refused``),
+        reported once per ``key`` as ``duplicate``."""
+        with self.cond:
+            self.counters["messages_rx"] += 1
+            self.counters["messages_refused"] += 1
+            self._report(self._vehicle(sysid), "duplicate", text, t_unix_s, key)
+            self.cond.notify_all()
+
+    def _heartbeat(self, v: _Vehicle, msg: Any, t_unix_s: float) -> bool | None:
+        """Apply a heartbeat; None when refused (another identity), else whether it revived."""
+        ident = (int(msg.type), int(msg.autopilot))
+        if v.identity is None:
+            v.identity = ident
+        elif ident != v.identity:
+            self.counters["messages_refused"] += 1
+            self._report(v, "duplicate",
+                         f"a heartbeat of vehicle {v.sysid} claims MAV_TYPE {ident[0]}, autopilot "
+                         f"{ident[1]}; it is MAV_TYPE {v.identity[0]}, autopilot {v.identity[1]}",
+                         t_unix_s, key=f"identity {ident}")
+            return None
         was_alive = not v.lost
+        prev_mode, prev_armed = v.custom_mode, v.armed
         v.last_hb_mono_s = self._clock()
         v.heartbeats += 1
         v.armed = bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
         v.custom_mode = int(msg.custom_mode)
         v.system_status = int(msg.system_status)
         if v.heard and v.lost:
-            self._events.append(LinkEvent(v.sysid, "regained", t_unix_s))
+            self._event(v.sysid, "regained", t_unix_s)
         v.heard = True
         v.lost = False
+        allowed = v.allowed_modes
+        if allowed is not None and v.custom_mode not in allowed and v.custom_mode != prev_mode:
+            self._event(v.sysid, "mode_change", t_unix_s,
+                        f"vehicle {v.sysid} changed to mode {v.custom_mode} without a command "
+                        "from this station")
+        if v.expect_armed and prev_armed and not v.armed:
+            self._event(v.sysid, "disarmed", t_unix_s,
+                        f"vehicle {v.sysid} disarmed without a command from this station")
         return not was_alive
+
+    # ---------------------------------------------------------------- what we commanded
+
+    def expect_mode(self, sysid: int, custom_mode: int, done: bool,
+                    also: Iterable[int] = ()) -> None:
+        """This station commands ``custom_mode``: while the command runs (``done`` False) the
+        old and the new mode are both expected, once accepted only the new one (and ``also``)."""
+        v = self._vehicle(sysid)
+        with self.cond:
+            new = {int(custom_mode), *(int(m) for m in also)}
+            if done:
+                v.allowed_modes = new
+                v.engaged = True
+            else:
+                old = v.allowed_modes if v.allowed_modes is not None else {v.custom_mode}
+                v.allowed_modes = old | new
+
+    def expect_armed(self, sysid: int, armed: bool) -> None:
+        """Whether the vehicle must stay armed from now on (an accepted arm: True; a commanded
+        RTL, land or disarm: False, it may disarm on the ground)."""
+        v = self._vehicle(sysid)
+        with self.cond:
+            v.expect_armed = bool(armed)
+            if armed:
+                v.engaged = True
+
+    def engaged_sysids(self) -> list[int]:
+        """The vehicles this station has commanded (a mode, arming or take-off accepted)."""
+        with self.cond:
+            return [s for s, v in self._vehicles.items() if v.engaged]
 
     def _position(self, v: _Vehicle, msg: Any) -> None:
         v.position_time_boot_ms = int(msg.time_boot_ms)
@@ -290,7 +389,8 @@ class VehicleRegistry:
                 if now >= deadline:
                     v.lost = True
                     changed = True
-                    self._events.append(LinkEvent(v.sysid, "lost", t_unix))
+                    self._event(v.sysid, "lost", t_unix,
+                                f"vehicle {v.sysid} silent for {self.lost_after_s:g} s")
                 else:
                     nxt = min(nxt, deadline)
             if changed:
@@ -412,6 +512,22 @@ class VehicleRegistry:
         )
         err.sysids = [v.sysid for v in missing]  # type: ignore[attr-defined]
         raise err
+
+    def wait_vehicle_time_or_event(self, t_boot_s: float, timeout_s: float,
+                                   seen_seq: int) -> tuple[float, int]:
+        """Block until a live vehicle's clock reaches ``t_boot_s``, an event newer than
+        ``seen_seq`` is queued, or the timeout; (the newest live clock in s, -inf when none is
+        alive; :attr:`event_seq`)."""
+        target_ms = t_boot_s * 1000.0
+        vs = list(self._vehicles.values())
+
+        def newest() -> int:
+            return max((v.time_boot_ms for v in vs if not v.lost), default=-1)
+
+        with self.cond:
+            self._wait(lambda: newest() >= target_ms or self.event_seq != seen_seq, timeout_s)
+            ms = newest()
+            return (ms / 1000.0 if ms >= 0 else -math.inf), self.event_seq
 
     def wait_for(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
         """Block until ``predicate()`` (evaluated under the lock on every update) or timeout."""

@@ -37,8 +37,9 @@ from gcs_loc.guidance import return_all_to_launch
 from gcs_loc.link.protocol import VehicleLink
 from gcs_loc.mission import Mission
 from gcs_loc.planning import SwarmState
-from gcs_loc.service.clock import VehicleClock
+from gcs_loc.service.clock import HubVehicleClock, VehicleClock
 from gcs_loc.service.live import LiveView, NullView
+from gcs_loc.service.monitor import SafetyMonitor
 from gcs_loc.service.outputs import RunOutputs, TrackRow
 from gcs_loc.service.preflight import PreflightSettings, run_preflight
 from gcs_loc.service.tick import TickCore, TickInput, TickSolution
@@ -201,6 +202,12 @@ class MissionRunner:
         self._t_catch = math.nan  # start of the oldest tick not yet cut (NaN: no RSS yet)
         self.status = "running"
         self.error: str | None = None
+        # what the drones did that this station did not command (docs/contracts.md §3.6)
+        self.monitor = SafetyMonitor(self.sysids, mission.constraints.min_separation_m,
+                                     self.view.say)
+        self._let_go: set[int] = set()
+        if isinstance(clock, HubVehicleClock) and clock.on_event is None:
+            clock.on_event = self._watch  # noticed while vehicle time stands still
         self._executor: Any = (_InlineExecutor() if inline else
                                ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner"))
 
@@ -214,11 +221,42 @@ class MissionRunner:
         return self.core.last_track
 
     # ------------------------------------------------------------------ I/O helpers
+    def _watch(self) -> None:
+        """Hand the link's events to the safety monitor; RTL a drone whose sysid has a second
+        source (the policy of docs/contracts.md §3.6)."""
+        t_s = self.clock.now_s()
+        for ev in self.monitor.link_events(self.hub.drain_events(), t_s):
+            if ev.kind != "duplicate_sysid" or ev.sysid is None:
+                continue
+            try:
+                self.hub.rtl(ev.sysid)
+                self.view.say(f"vehicle {ev.sysid}: a second source claims its sysid: RTL sent")
+            except GcsLocError as exc:
+                self.view.say(f"vehicle {ev.sysid}: RTL after the duplicate failed ({exc})")
+
+    def _sample_separation(self) -> None:
+        states = [self.hub.state(s) for s in self.sysids]
+        t_s = max((st.position_time_boot_ms for st in states), default=-1) / 1000.0
+        lat = np.array([st.lat_deg for st in states])
+        lon = np.array([st.lon_deg for st in states])
+        xy = np.asarray(self.frame.to_local(lat, lon), dtype=np.float64).reshape(-1, 3)[:, :2]
+        self.monitor.positions(xy, [st.relative_alt_m for st in states], t_s)
+
     def _pump(self) -> None:
-        """Drain the link's samples into the ingest; follow the drones' links."""
+        """Drain the link's samples into the ingest; follow the drones' links and the safety
+        monitor (a drone someone else flies leaves the plan and gets no more setpoints)."""
         self.ingest.add_positions(self.hub.drain_positions())
         self.ingest.add_rss(self.hub.drain_rss())
+        self._watch()
+        self._sample_separation()
         for i, s in enumerate(self.sysids):
+            if s in self.monitor.released:
+                if s not in self._let_go:
+                    self._let_go.add(s)
+                    self.view.say(f"vehicle {s} is not under this station's control: it "
+                                  "leaves the plan and gets no more setpoints")
+                self.alive[i] = False
+                continue
             lost = bool(self.hub.state(s).lost)
             if lost and self.alive[i]:
                 self.lost_ever.add(s)
@@ -253,7 +291,7 @@ class MissionRunner:
         lat, lon, _ = self.frame.to_geodetic(pos[:, 0], pos[:, 1], 0.0)
         lat, lon = np.atleast_1d(lat), np.atleast_1d(lon)
         for i, s in enumerate(self.sysids):
-            if not self.core.pursuit.has_cmd[i]:
+            if not self.core.pursuit.has_cmd[i] or s in self.monitor.released:
                 continue
             last = self._last_sent[i]
             if last is not None and self.alive[i] and not self.hub.echo_matches(
@@ -447,10 +485,12 @@ class MissionRunner:
 
     # ------------------------------------------------------------------ run
     def summary(self, status: str, error: str | None = None) -> dict[str, Any]:
-        """The ``summary.json`` object as of now."""
-        return self.core.summary(status, mission=self.mission.name, frame=self.frame,
-                                 vehicles_lost=len(self.lost_ever),
-                                 counters=dict(self.hub.counters), error=error)
+        """The ``summary.json`` object as of now (with the safety monitor's keys)."""
+        out = self.core.summary(status, mission=self.mission.name, frame=self.frame,
+                                vehicles_lost=len(self.lost_ever),
+                                counters=dict(self.hub.counters), error=error)
+        out.update(self.monitor.summary_fields())
+        return out
 
     def run(self) -> RunResult:
         """Fly the mission; always ends with RTL for every drone and a final summary.
@@ -458,7 +498,8 @@ class MissionRunner:
         Returns
         -------
         RunResult
-            ``status`` is ``completed``, ``aborted`` (Ctrl-C) or ``failed``; a failure's
+            ``status`` is ``completed``, ``completed_with_events`` (completed, but the safety
+            monitor reported something), ``aborted`` (Ctrl-C) or ``failed``; a failure's
             exception is in ``error`` (the command re-raises it).
         """
         err: BaseException | None = None
@@ -481,6 +522,8 @@ class MissionRunner:
         finally:
             self._executor.shutdown(wait=False, cancel_futures=True)
         problems = return_all_to_launch(self.hub, self.sysids, self.view.say)
+        self._watch()
+        status = self.monitor.status(status)
         error = None
         if status == "failed":
             error = str(err) if isinstance(err, GcsLocError) else f"{type(err).__name__}: {err}"
