@@ -28,6 +28,9 @@ from gcs_loc.service.live import NullView  # noqa: E402
 from gcs_loc.service.session import sim_mission  # noqa: E402
 from tests.reliability.flights import constraint_problems, fault_cases, small_mission  # noqa: E402
 
+# a run that completed, with or without safety events (docs/contracts.md §5.4)
+COMPLETED = ("completed", "completed_with_events")
+
 
 def fuzz_rate(n: int = 100_000) -> dict:
     from gcs_loc.link.codec import make_codec
@@ -79,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
                             "max_speed_mps": s.get("max_speed_mps"),
                             "messages_bad": s.get("messages_bad"),
                             "violations": constraint_problems(s, mission.constraints)
-                            if r.status == "completed" else [s.get("error")]})
+                            if r.status in COMPLETED else [s.get("error")]})
             rows.append({"case": name, "runs": res,
                          "rmse_m": float(np.median([x["rmse_m"] or np.nan for x in res])),
                          "final_error_m": float(np.median([x["final_error_m"] or np.nan
@@ -91,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     print("| fault | completed | violations | rmse (m) | ×baseline | final error (m) | max speed (m/s) |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:
-        done = sum(x["status"] == "completed" for x in r["runs"])
+        done = sum(x["status"] in COMPLETED for x in r["runs"])
         viol = sum(len(x["violations"]) for x in r["runs"])
         print(f"| {r['case']} | {done}/{len(r['runs'])} | {viol} | {r['rmse_m']:.0f} | "
               f"{r['rmse_ratio']:.2f} | {r['final_error_m']:.0f} | "

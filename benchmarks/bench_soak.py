@@ -187,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| {k} | {v:.3g} |" if isinstance(v, float) else f"| {k} | {v} |")
     path = write_result("soak", out)
     print(f"wrote {path}")
-    return 0 if res.status == "completed" else 1
+    return 0 if res.status in ("completed", "completed_with_events") else 1
 
 
 if __name__ == "__main__":

@@ -131,5 +131,9 @@ def _report(result: RunResult, out: Path, quiet: bool) -> None:
         f"min separation {f(s['min_separation_m'], 'm')}, max speed "
         f"{f(s['max_speed_mps'], 'm/s')}; outputs in {out}"
     )
+    events = s.get("safety_events") or []
+    if events:
+        print(f"{len(events)} safety event(s), {s.get('separation_violations', 0)} separation "
+              "violation(s): see safety_events in summary.json")
 
 

@@ -9,12 +9,11 @@ from __future__ import annotations
 import socket
 import time
 
+from linkpeer import FakeVehiclePeer
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from gcs_loc.link import LinkHub, VehicleSpec
 from gcs_loc.link.tlog import read_tlog
-
-from linkpeer import FakeVehiclePeer
 
 KEY = bytes(range(32))
 

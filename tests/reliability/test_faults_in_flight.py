@@ -28,7 +28,10 @@ def test_mission_completes_safely_under_fault(tmp_path, name: str) -> None:
     view = NullView()
     result = sim_mission(mission, tmp_path / "run", speedup=speedup, view=view, faults=faults)
     s = result.summary
-    assert result.status == "completed", s.get("error")
+    # a lost drone is a safety event (docs/contracts.md §3.6): the run completes with it
+    silent = name == "one_silent_5_ticks"
+    assert result.status == ("completed_with_events" if silent else "completed"), (
+        s.get("error"), s["safety_events"])
     assert s["ticks"] == mission.ticks
     assert constraint_problems(s, mission.constraints) == []
     assert s["rmse_m"] is not None and math.isfinite(s["rmse_m"])
@@ -36,6 +39,7 @@ def test_mission_completes_safely_under_fault(tmp_path, name: str) -> None:
     if name == "one_silent_5_ticks":
         assert s["vehicles_lost"] == 1
         assert "vehicle 3 lost" in said and "vehicle 3 regained" in said
+        assert {(e["sysid"], e["kind"]) for e in s["safety_events"]} == {(3, "link_lost")}
     else:
         assert s["vehicles_lost"] == 0, said
     print(f"{name}: rmse {s['rmse_m']:.1f} m, final {s['final_error_m']:.1f} m")
