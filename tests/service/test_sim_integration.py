@@ -115,7 +115,9 @@ def test_a_drone_silent_in_flight_leaves_the_plan_and_rejoins(tmp_path) -> None:
     faults = {3: FaultConfig(silent_from_s=150.0, silent_to_s=300.0)}
     result = sim_mission(mission, tmp_path / "run", speedup=30.0, view=view, faults=faults)
     s = result.summary
-    assert result.status == "completed", s.get("error")
+    # the loss is a safety event (docs/contracts.md §3.6): completed, with it
+    assert result.status == "completed_with_events", s.get("error")
+    assert [(e["sysid"], e["kind"]) for e in s["safety_events"]] == [(3, "link_lost")]
     assert s["vehicles_lost"] == 1
     said = "\n".join(view.messages)
     assert "vehicle 3 lost" in said and "vehicle 3 regained" in said
