@@ -173,3 +173,30 @@ def test_a_signed_frame_replayed_onto_another_connection_is_refused_by_signing(t
     # refused as replays by the shared signing streams, before any state was looked at
     assert after["messages_unsigned"] - before["messages_unsigned"] >= n
     assert after["messages_refused"] == before["messages_refused"]
+
+
+def test_the_vehicle_clock_hands_over_a_loss_while_vehicle_time_stands_still() -> None:
+    """Over UDP against the link peer: the drone falls silent, vehicle time stops; the clock's
+    wait wakes for the loss event (noticed ~lost_after_s after the silence), then fails at its
+    stall timeout."""
+    import pytest
+
+    from gcs_loc.errors import VehicleTimeout
+    from gcs_loc.service.clock import HubVehicleClock
+
+    noticed: list[tuple[float, list]] = []
+    with FakeVehiclePeer() as peer, LinkHub([VehicleSpec(1, f"udpout:127.0.0.1:{peer.port}")],
+                                            lost_after_s=0.4) as hub:
+        hub.wait_ready(5.0)
+        clock = HubVehicleClock(hub, [1], stall_timeout_s=1.5,
+                                on_event=lambda: noticed.append((time.monotonic(),
+                                                                 hub.drain_events())))
+        t_now = clock.now_s()
+        peer.set_heartbeat(1, False)
+        t_silent = time.monotonic()
+        with pytest.raises(VehicleTimeout, match="stood still"):
+            clock.wait_until(t_now + 1e6)
+        t_failed = time.monotonic()
+    assert noticed and [(e.sysid, e.kind) for e in noticed[0][1]] == [(1, "lost")]
+    assert noticed[0][0] - t_silent < 0.4 + 0.5
+    assert 1.4 <= t_failed - t_silent < 1.5 + 0.5

@@ -102,3 +102,4 @@ def test_the_closing_rtl_goes_to_every_drone_we_took_charge_of_whatever_it_says(
     said: list[str] = []
     assert return_all_to_launch(link, [1, 2, 3, 4], said.append) == []
     assert link.rtl_sent == [1, 2, 4]
+
