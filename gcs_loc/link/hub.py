@@ -13,8 +13,8 @@ the exact bytes on the wire (signature included).
 Trust (docs/contracts.md §3.6): a mission sysid's frames update its state only when they come on
 the connection it is configured on, and from the address it talks from there (a ``udpout``
 vehicle's own address; on a ``udpin`` connection the first address it was heard from, until it is
-lost). Anything else is a second source: refused, counted (``messages_refused``) and reported as a
-``duplicate`` event. With signing, the receiving codecs of all connections share one table of
+lost), and, with signing, signed for the link id it signs with there. Anything else is a second
+source: refused, counted (``messages_refused``) and reported as a ``duplicate`` event. With signing, the receiving codecs of all connections share one table of
 signed streams, so a signed frame replayed onto another connection is refused as a replay.
 Commands for our vehicles seen on the link (COMMAND_LONG/INT, SET_MODE, SET_POSITION_TARGET_*,
 and a vehicle's COMMAND_ACK to another station) are reported as ``foreign_command`` events.
@@ -98,6 +98,8 @@ class _Connection:
         self.tx = make_codec(GCS_SYSID, GCS_COMPID, signing_key, link_id=index, sign_outgoing=True)
         self.tx_lock = threading.Lock()
         self.addr_by_sysid: dict[int, Address] = {}
+        # the signing link id each vehicle signs with on this connection (first heard)
+        self.link_id_by_sysid: dict[int, int] = {}
         self.thread: threading.Thread | None = None
 
 
@@ -339,7 +341,7 @@ class LinkHub:
         self._watch_commands(m, t_unix)
         sysid = m.get_srcSystem()
         if self.registry.has(sysid) and m.get_srcComponent() == AUTOPILOT_COMPID:
-            why = self._second_source(conn, sysid, addr)
+            why = self._second_source(conn, sysid, addr) or self._other_signing_link(conn, sysid, m)
             if why is not None:
                 self.registry.refuse(sysid, f"vehicle {sysid} heard {why}: refused", t_unix,
                                      key=why)
@@ -363,6 +365,23 @@ class LinkHub:
             return None
         if known != addr:
             return f"from {addr[0]}:{addr[1]} while it talks from {known[0]}:{known[1]}"
+        return None
+
+    def _other_signing_link(self, conn: _Connection, sysid: int, m: Any) -> str | None:
+        """With signing: why a frame of ``sysid`` was signed for another link than the one the
+        vehicle signs for on this connection (first heard; a new one once it was lost)."""
+        if self._key is None:
+            return None
+        buf = m.get_msgbuf()
+        if len(buf) < 13 or buf[0] != 0xFD or not buf[2] & 0x01:
+            return None
+        link_id = int(buf[-13])
+        known = conn.link_id_by_sysid.get(sysid)
+        if known is None or (known != link_id and self.registry.state(sysid).lost):
+            conn.link_id_by_sysid[sysid] = link_id
+            return None
+        if known != link_id:
+            return f"signed for link {link_id}, while it signs for link {known} here"
         return None
 
     def _watch_commands(self, m: Any, t_unix: float) -> None:

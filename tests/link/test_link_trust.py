@@ -200,3 +200,23 @@ def test_the_vehicle_clock_hands_over_a_loss_while_vehicle_time_stands_still() -
     assert noticed and [(e.sysid, e.kind) for e in noticed[0][1]] == [(1, "lost")]
     assert noticed[0][0] - t_silent < 0.4 + 0.5
     assert 1.4 <= t_failed - t_silent < 1.5 + 0.5
+
+
+def test_a_signed_frame_for_another_link_id_is_refused() -> None:
+    """A vehicle signs for one link id on its connection; a genuinely keyed frame of it signed
+    for another link (its other radio, say) is a second source there."""
+    from linkpeer import _codec
+
+    with FakeVehiclePeer(signing_key=KEY) as peer, LinkHub(
+        [VehicleSpec(1, _out(peer))], signing_key=KEY
+    ) as hub:
+        hub.wait_ready(5.0)
+        hub.drain_events()
+        other = _codec(1, 1, KEY, True, link_id=7)
+        for _ in range(3):  # LAND, disarmed, from the vehicle's own address
+            peer.send_bytes(mav2.MAVLink_heartbeat_message(2, 3, 1, 9, 4, 3).pack(other))
+        events = _events(hub, "duplicate")
+        st = hub.state(1)
+    dup = [e for e in events if e.kind == "duplicate"]
+    assert len(dup) == 1 and "signed for link 7, while it signs for link 0" in dup[0].text, events
+    assert st.custom_mode == 0
