@@ -161,6 +161,9 @@ class UdpOutPort(Port):
 
     @property
     def peer_address(self) -> Address | None:
+        # a wildcard or broadcast destination answers from addresses of its own
+        if self._dest[0] == "0.0.0.0" or self._dest[0].endswith(".255"):
+            return None
         return self._dest
 
     def fileno(self) -> int:
