@@ -244,3 +244,9 @@ def _report(result: RunResult, out: Path, quiet: bool) -> None:
         f"{f(s['crlb_rmse_m'], 'm')}; min separation {f(s['min_separation_m'], 'm')}, "
         f"max speed {f(s['max_speed_mps'], 'm/s')}"
     )
+    events = s.get("safety_events") or []
+    if events:
+        print(f"{len(events)} safety event(s), {s.get('separation_violations', 0)} separation "
+              "violation(s): see safety_events in summary.json")
+
+

@@ -178,15 +178,19 @@ class _Return:
             return
 
     def start(self, frame: LocalFrame, speed_mps: float) -> None:
-        """RTL to every drone that needs it; each drone's time limit."""
+        """RTL to every drone that needs it (armed, lost, or engaged by this station); each
+        drone's time limit."""
         self.t0 = self.now()
+        # a drone this station armed or put in a mode gets the RTL whatever its heartbeats say
+        # (they can be replayed or spoofed; docs/contracts.md §3.7)
+        engaged = set(getattr(self.hub, "engaged_sysids", ()))
         for s in self.sysids:
             st = self.hub.state(s)
-            if not st.heard:
+            if not st.heard and s not in engaged:
                 continue
             if _armed_on_ground(st):
                 self.send_disarm(s, self.t0)
-            elif _needs_rtl(st):
+            elif _needs_rtl(st) or s in engaged:
                 self.send_rtl(s, self.t0)
             self.deadline[s] = self.t0 + _time_limit_s(self.hub.state(s), frame, speed_mps,
                                                        self.s)
