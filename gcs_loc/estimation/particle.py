@@ -153,7 +153,7 @@ class ParticleSettings:
     n_particles: int = 20000
     chunk_samples: int = 60
     span_fraction: float = 0.2
-    span_min_m: float = 10.0
+    span_min_m: float = 1.0
     accel_sd_mps2: float = 0.003
     speed_prior_sd_mps: float = 2.0
     static_fraction: float = 0.0
@@ -162,7 +162,7 @@ class ParticleSettings:
     anneal_ess_fraction: float = 0.25
     outlier_mad: float = 5.0
     n_eff_max: float | None = None
-    inject_fraction: float = 0.01
+    inject_fraction: float = 0.0
     lost_chi2: float = 9.0
     lost_reseed_fraction: float = 0.5
     jitter_max_m: float = 25.0

@@ -82,7 +82,9 @@ class RunTask:
     """One run: which experiment (and version), method, run index and options.
 
     ``seed_experiment`` names the experiment whose seeds the run uses (``tables`` reuses the runs
-    of ``fig13`` and ``fig14``); by default the experiment itself.
+    of ``fig13`` and ``fig14``); by default the experiment itself. With ``common_seeds`` run i of
+    every method gets the same seeds (common random numbers: the same emitter path, noise and
+    start), so methods can be compared run by run.
     """
 
     experiment: str
@@ -91,10 +93,12 @@ class RunTask:
     index: int
     options: ExperimentOptions = field(default_factory=ExperimentOptions)
     seed_experiment: str | None = None
+    common_seeds: bool = False
 
     @property
     def seeds(self) -> np.random.SeedSequence:
-        return seed_sequence(self.seed_experiment or self.experiment, self.method, self.index)
+        key = "common" if self.common_seeds else self.method
+        return seed_sequence(self.seed_experiment or self.experiment, key, self.index)
 
     def fingerprint(self) -> str:
         """What makes two runs the same run (a finished one is reused only on a match).
@@ -108,6 +112,8 @@ class RunTask:
             opts["weights"] = hashlib.sha256(Path(w).read_bytes()).hexdigest()[:16]
         key = {"experiment": self.seed_experiment or self.experiment, "version": self.version,
                "method": self.method, "index": self.index, "options": opts}
+        if self.common_seeds:
+            key["common_seeds"] = True
         return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -124,11 +130,14 @@ class Experiment(ABC):
     title: str = ""
     methods: tuple[str, ...] = ()
     default_runs: int = 30
+    #: run i of every method shares its seeds (paired comparisons)
+    common_random_numbers: bool = False
 
     def tasks(self, runs: int, options: ExperimentOptions) -> list[RunTask]:
         """Every run of every method, run-major (an interrupted experiment leaves every method
         with about as many finished runs)."""
-        return [RunTask(self.name, self.version, m, i, options, self.seed_source(m))
+        return [RunTask(self.name, self.version, m, i, options, self.seed_source(m),
+                        self.common_random_numbers)
                 for i in range(runs) for m in self.methods]
 
     def preflight(self, options: ExperimentOptions) -> None:

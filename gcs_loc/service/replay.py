@@ -37,6 +37,8 @@ DEFAULT_ALTITUDE_M = 100.0
 # γ (around 2.5) and the scale of a range-independent σ (α = 0) are estimated too (typical real
 # shadowed links), and each receiver's offset.
 DEFAULT_GAMMA = 2.5
+# Its prior sd: real links range from 2 (free space) to 4-5 (indoors, cluttered).
+DEFAULT_GAMMA_SD = 1.0
 DEFAULT_SIGMA_DB = 4.0
 # Prior sd of each receiver's offset (dB): receivers are rarely calibrated.
 DEFAULT_OFFSET_SD_DB = 6.0
@@ -173,7 +175,8 @@ def default_mission(content: LogContent, log_path: Path, tick_s: float | None) -
                    emitter=Emitter(p0_dbm="unknown", gamma=DEFAULT_GAMMA, alpha=0.0,
                                    sigma0_db=DEFAULT_SIGMA_DB),
                    planner=planner, constraints=Constraints(geofence=fence), duration_s=3600.0,
-                   estimator=Estimator(gamma="unknown", sigma="unknown",
+                   estimator=Estimator(gamma="unknown", gamma_sd=DEFAULT_GAMMA_SD,
+                                       sigma="unknown",
                                        receiver_offset_sd_db=DEFAULT_OFFSET_SD_DB,
                                        speed_sd_mps=DEFAULT_SPEED_SD_MPS,
                                        vmax_mps=DEFAULT_VMAX_MPS,

@@ -14,6 +14,7 @@ EXPERIMENTS: dict[str, str] = {
     "fig13": "gcs_loc.experiments.definitions.missions:Fig13Pipelines",
     "fig14": "gcs_loc.experiments.definitions.missions:Fig14Optimisers",
     "tables": "gcs_loc.experiments.definitions.missions:TablesTiming",
+    "estimators": "gcs_loc.experiments.definitions.estimators:EstimatorComparison",
 }
 
 

@@ -1,0 +1,163 @@
+"""The estimator comparison (issue 14's goals): the particle filter against the ml-kalman
+baseline, on paired runs.
+
+Every run flies the experiment's mission (default ``missions/paper.yaml``) in lockstep with the
+same predictor and planner (the mission's: CNN+RNN + time-period HPSO on the paper mission);
+only the estimator differs:
+
+* ``particle``: the Rao-Blackwellised particle filter with the mission's channel;
+* ``ml-kalman``: the per-tick ML fix + constant-velocity Kalman tracker;
+* ``particle-unknown``: the particle filter with p0 and γ unknown (p0 prior ±20 dB around the
+  mission's guess, γ ± 0.5 around the mission's value).
+
+Common random numbers: run i of every method sees the same emitter path, RSS noise and start,
+so the comparison is run by run (paired bootstrap intervals, Wilcoxon signed-rank p).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gcs_loc.experiments.base import Experiment, ExperimentOptions, RunTask
+from gcs_loc.experiments.definitions.missions import load_experiment_mission
+from gcs_loc.experiments.report import write_csv, write_markdown
+from gcs_loc.experiments.stats import (
+    median_ci,
+    paired_median_ratio_ci,
+    wilcoxon_p,
+    wilson_ci,
+)
+
+__all__ = ["EstimatorComparison", "LOST_M"]
+
+#: a run whose final error exceeds this (m) has lost the emitter
+LOST_M = 500.0
+
+LABELS = {"particle": "particle filter", "ml-kalman": "ML fix + Kalman (baseline)",
+          "particle-unknown": "particle filter, p0 and γ unknown"}
+
+
+def mission_for(options: ExperimentOptions, method: str):
+    """The experiment's mission with ``method``'s estimator."""
+    mission = load_experiment_mission(options)
+    est, em = mission.estimator, mission.emitter
+    if method == "ml-kalman":
+        return mission.model_copy(update={"estimator": est.model_copy(
+            update={"method": "ml-kalman"})})
+    if method == "particle":
+        return mission.model_copy(update={"estimator": est.model_copy(
+            update={"method": "particle"})})
+    if method == "particle-unknown":
+        guess = em.p0_for_model_dbm
+        return mission.model_copy(update={
+            "emitter": em.model_copy(update={"p0_dbm": "unknown", "p0_guess_dbm": guess}),
+            "estimator": est.model_copy(update={"method": "particle", "gamma": "unknown"})})
+    raise ValueError(f"unknown method {method!r}")
+
+
+class EstimatorComparison(Experiment):
+    """Estimators on paired lockstep runs (module docstring)."""
+
+    name = "estimators"
+    version = 1
+    title = "Estimators: particle filter vs ML fix + Kalman"
+    methods = ("particle", "ml-kalman", "particle-unknown")
+    default_runs = 30
+    common_random_numbers = True
+
+    def preflight(self, options: ExperimentOptions) -> None:
+        for m in self.methods:
+            mission_for(options, m)
+
+    def run(self, task: RunTask) -> dict[str, Any]:
+        from gcs_loc.assembly import build_planner
+        from gcs_loc.experiments.lockstep import fly_lockstep
+        from gcs_loc.prediction import build_predictor
+
+        mission = mission_for(task.options, task.method)
+        try:
+            rec = fly_lockstep(mission, build_predictor(mission.predictor),
+                               build_planner(mission), task.seeds, ticks=task.options.ticks)
+        except Exception as exc:  # noqa: BLE001 - a crashed run is recorded, the others go on
+            return {"method": task.method, "index": task.index,
+                    "failed": f"{type(exc).__name__}: {exc}"}
+        err = np.asarray(rec["err_m"], dtype=np.float64)
+        nees = np.asarray(rec["nees"], dtype=np.float64)[5:]
+        nees = nees[np.isfinite(nees) | np.isinf(nees)]
+        return {
+            "method": task.method, "index": task.index,
+            "rmse_m": rec["rmse_m"], "final_error_m": rec["final_error_m"],
+            "last_error_m": float(err[-1]) if err.size else float("nan"),
+            "cover95": float(np.mean(nees <= 5.991)) if nees.size else float("nan"),
+            "est_ms_median": float(np.median(rec["est_ms"])),
+            "min_separation_m": rec["min_separation_m"], "err_m": err.tolist(),
+            "t_s": rec["t_s"],
+        }
+
+    def aggregate(self, records: dict[str, list[dict[str, Any]]], out_dir: Path,
+                  options: ExperimentOptions) -> dict[str, Any]:
+        out_dir = Path(out_dir)
+        rng = np.random.default_rng(20261220)
+        ok = {m: sorted((r for r in recs if "failed" not in r), key=lambda r: r["index"])
+              for m, recs in records.items()}
+
+        def col(m: str, key: str) -> np.ndarray:
+            return np.array([r[key] for r in ok.get(m, [])], dtype=np.float64)
+
+        methods: dict[str, Any] = {}
+        for m in self.methods:
+            if m not in ok:
+                continue
+            fin = col(m, "final_error_m")
+            lost = int(np.count_nonzero(fin > LOST_M))
+            methods[m] = {
+                "n": len(ok[m]),
+                "failed_runs": len(records.get(m, [])) - len(ok[m]),
+                "rmse_median_m": median_ci(col(m, "rmse_m"), rng),
+                "final_error_median_m": median_ci(fin, rng),
+                "lost": [lost, *wilson_ci(lost, fin.size)[1:]],
+                "cover95_mean": float(np.nanmean(col(m, "cover95"))),
+                "est_ms_median": float(np.nanmedian(col(m, "est_ms_median"))),
+            }
+        paired: dict[str, Any] = {}
+
+        def pair(a: str, b: str, key: str) -> None:
+            if a not in ok or b not in ok:
+                return
+            ia = {r["index"]: r for r in ok[a]}
+            ib = {r["index"]: r for r in ok[b]}
+            common = sorted(set(ia) & set(ib))
+            x = np.array([ia[i][key] for i in common], dtype=np.float64)
+            y = np.array([ib[i][key] for i in common], dtype=np.float64)
+            paired[f"{a}/{b} {key}"] = {
+                "n": len(common), "median_ratio": paired_median_ratio_ci(x, y, rng),
+                "wilcoxon_p": wilcoxon_p(x, y)}
+
+        for key in ("rmse_m", "final_error_m"):
+            pair("particle", "ml-kalman", key)
+            pair("particle-unknown", "particle", key)
+        rows = []
+        for m, s in methods.items():
+            r, f = s["rmse_median_m"], s["final_error_median_m"]
+            rows.append([LABELS.get(m, m), str(s["n"]), f"{r[0]:.1f} [{r[1]:.1f}, {r[2]:.1f}]",
+                         f"{f[0]:.1f} [{f[1]:.1f}, {f[2]:.1f}]",
+                         f"{s['lost'][0]}/{s['n']} [{s['lost'][1]:.2f}, {s['lost'][2]:.2f}]",
+                         f"{s['cover95_mean']:.3f}", f"{s['est_ms_median']:.1f}"])
+        notes = [f"{k}: median ratio {v['median_ratio'][0]:.3f} [{v['median_ratio'][1]:.3f}, "
+                 f"{v['median_ratio'][2]:.3f}], Wilcoxon p = {v['wilcoxon_p']:.3g} "
+                 f"({v['n']} paired runs)" for k, v in paired.items()]
+        notes.append("Medians with 95 % percentile-bootstrap intervals; lost: final error "
+                     f"> {LOST_M:.0f} m, Wilson 95 % interval; cover: fraction of ticks after "
+                     "the fifth whose truth lies in the 95 % ellipse, mean over runs; est ms: "
+                     "estimation wall ms per tick, median.")
+        write_markdown(out_dir / "table.md", f"{self.title}", [
+            "estimator", "runs", "RMSE median (m)", "final error median (m)", "lost",
+            "95 % ellipse cover", "est ms"], rows, notes)
+        write_csv(out_dir / "runs.csv", ["method", "run", "rmse_m", "final_error_m",
+                                         "last_error_m", "cover95", "est_ms_median"],
+                  [[m, r["index"], r["rmse_m"], r["final_error_m"], r["last_error_m"],
+                    r["cover95"], r["est_ms_median"]] for m in ok for r in ok[m]])
+        return {"methods": methods, "paired": paired}
