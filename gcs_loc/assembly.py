@@ -23,6 +23,7 @@ from gcs_loc.estimation import (
     EstimationPipeline,
     InterpolatingRssIngest,
     MaximumLikelihoodLocaliser,
+    PlausibilityGate,
 )
 from gcs_loc.mission import Mission
 from gcs_loc.rss import LogDistanceRssModel
@@ -42,13 +43,34 @@ __all__ = [
     "build_solver",
     "build_core",
     "start_of",
+    "gate_of",
+    "REGION_MARGIN_M",
 ]
+
+# A drone's position fix farther than this beyond the mission's area (its origin, geofence,
+# obstacles, starts and scripted emitter start) is implausible (docs/contracts.md §3.3).
+REGION_MARGIN_M = 50_000.0
 
 
 def rss_model_of(mission: Mission) -> LogDistanceRssModel:
     """The mission's path-loss model (p0 is the guess when it is ``unknown``)."""
     em = mission.emitter
     return LogDistanceRssModel(em.p0_for_model_dbm, em.gamma, em.alpha, em.sigma0_db)
+
+
+def gate_of(mission: Mission) -> PlausibilityGate:
+    """The plausibility gate of samples on the wire: the emitter's RSS range and the region
+    (a circle about the origin reaching ``REGION_MARGIN_M`` beyond the mission's area)."""
+    c = mission.constraints
+    pts = [(0.0, 0.0)] + [(v.start_x_m, v.start_y_m) for v in mission.vehicles]
+    pts += [tuple(p) for p in (c.geofence or [])]
+    pts += [(o.x_m, o.y_m) for o in c.obstacles]
+    if mission.scenario is not None:
+        pts.append((mission.scenario.emitter_start.x_m, mission.scenario.emitter_start.y_m))
+    reach_m = float(np.max(np.hypot(*np.asarray(pts, dtype=np.float64).T)))
+    return PlausibilityGate(rss_min_dbm=float(mission.emitter.rss_min_dbm),
+                            rss_max_dbm=float(mission.emitter.rss_max_dbm),
+                            region_radius_m=reach_m + REGION_MARGIN_M)
 
 
 def cost_spec_of(mission: Mission) -> CostSpec:

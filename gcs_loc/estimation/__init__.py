@@ -1,7 +1,7 @@
 """Estimation stage: RSS ingest (time alignment), localisation per tick, target tracking."""
 
 from gcs_loc.estimation.base import Localiser, TickBatch, Tracker, TrackEstimate
-from gcs_loc.estimation.ingest import IngestCounters, InterpolatingRssIngest
+from gcs_loc.estimation.ingest import IngestCounters, InterpolatingRssIngest, PlausibilityGate
 from gcs_loc.estimation.localiser import MaximumLikelihoodLocaliser
 from gcs_loc.estimation.pipeline import EstimationPipeline, TickEstimate
 from gcs_loc.estimation.tracker import ConstantVelocityKalmanTracker
@@ -13,6 +13,7 @@ __all__ = [
     "Tracker",
     "InterpolatingRssIngest",
     "IngestCounters",
+    "PlausibilityGate",
     "MaximumLikelihoodLocaliser",
     "ConstantVelocityKalmanTracker",
     "EstimationPipeline",

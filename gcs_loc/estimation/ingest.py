@@ -22,7 +22,50 @@ from numpy.typing import NDArray
 from gcs_loc.estimation.base import TickBatch
 from gcs_loc.geo import LocalFrame
 
-__all__ = ["InterpolatingRssIngest", "IngestCounters"]
+__all__ = ["InterpolatingRssIngest", "IngestCounters", "PlausibilityGate"]
+
+
+@dataclass(frozen=True)
+class PlausibilityGate:
+    """What a sample on the wire must look like to reach the estimate (docs/contracts.md §3.3).
+
+    Attributes
+    ----------
+    rss_min_dbm, rss_max_dbm : float
+        RSS outside ``[rss_min_dbm, rss_max_dbm]`` dBm (or not finite) is rejected.
+    region_center_m : (float, float)
+        Centre of the mission's region, local East-North frame, m.
+    region_radius_m : float
+        A position fix farther than this from the centre (m), or with an impossible or
+        non-finite lat/lon, is rejected.
+    """
+
+    rss_min_dbm: float = -200.0
+    rss_max_dbm: float = 50.0
+    region_center_m: tuple[float, float] = (0.0, 0.0)
+    region_radius_m: float = np.inf
+
+    def rss_ok(self, rss_dbm: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """(N,) whether each RSS value (dBm, shape (N,)) is plausible."""
+        r = np.asarray(rss_dbm, dtype=np.float64)
+        with np.errstate(invalid="ignore"):
+            return np.isfinite(r) & (r >= self.rss_min_dbm) & (r <= self.rss_max_dbm)
+
+    def latlon_ok(self, lat_deg: NDArray[np.float64], lon_deg: NDArray[np.float64]
+                  ) -> NDArray[np.bool_]:
+        """(N,) whether each lat/lon (deg, shape (N,)) is a place on Earth."""
+        lat = np.asarray(lat_deg, dtype=np.float64)
+        lon = np.asarray(lon_deg, dtype=np.float64)
+        with np.errstate(invalid="ignore"):
+            return np.isfinite(lat) & np.isfinite(lon) & (np.abs(lat) <= 90.0) & (
+                np.abs(lon) <= 180.0)
+
+    def in_region(self, xy_m: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """(N,) whether each local position (m, shape (N, 2+)) lies inside the region."""
+        xy = np.asarray(xy_m, dtype=np.float64).reshape(-1, np.shape(xy_m)[-1])[:, :2]
+        d = np.hypot(xy[:, 0] - self.region_center_m[0], xy[:, 1] - self.region_center_m[1])
+        with np.errstate(invalid="ignore"):
+            return np.isfinite(d) & (d <= self.region_radius_m)
 
 
 @dataclass
@@ -35,9 +78,18 @@ class IngestCounters:
     rss_unaligned: int = 0
     rss_foreign: int = 0
     position_duplicate: int = 0
+    rss_out_of_range: int = 0
+    position_invalid: int = 0
+    position_out_of_region: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
+
+    def rejected(self) -> dict[str, int]:
+        """The samples the plausibility gate rejected, by reason."""
+        return {"rss_out_of_range": self.rss_out_of_range,
+                "position_invalid": self.position_invalid,
+                "position_out_of_region": self.position_out_of_region}
 
 
 class _DroneTrack:
@@ -125,6 +177,8 @@ class InterpolatingRssIngest:
     keep_s : float
         How much position history before the last closed tick is kept (for metrics and late
         samples), seconds.
+    gate : PlausibilityGate
+        Samples it rejects are counted (``counters.rejected()``) and never reach a batch.
     """
 
     def __init__(
@@ -133,7 +187,9 @@ class InterpolatingRssIngest:
         sysids: Sequence[int],
         max_gap_s: float = 2.0,
         keep_s: float = 10.0,
+        gate: PlausibilityGate = PlausibilityGate(),
     ) -> None:
+        self.gate = gate
         self.frame = frame
         self.sysids = [int(s) for s in sysids]
         self.max_gap_s = float(max_gap_s)
@@ -157,9 +213,18 @@ class InterpolatingRssIngest:
             return 0
         lat = np.array([s.lat_deg for s in rows], dtype=np.float64)
         lon = np.array([s.lon_deg for s in rows], dtype=np.float64)
-        enu = self.frame.to_local(lat, lon).reshape(-1, 3)
+        rest = np.array([[s.relative_alt_m, s.ve_mps, s.vn_mps] for s in rows], dtype=np.float64)
+        valid = self.gate.latlon_ok(lat, lon) & np.all(np.isfinite(rest), axis=1)
+        self.counters.position_invalid += int(np.count_nonzero(~valid))
+        enu = np.full((len(rows), 3), np.nan)
+        if np.any(valid):
+            enu[valid] = self.frame.to_local(lat[valid], lon[valid]).reshape(-1, 3)
+        inside = valid & self.gate.in_region(enu)
+        self.counters.position_out_of_region += int(np.count_nonzero(valid & ~inside))
         added = 0
-        for s, (x, y, _) in zip(rows, enu, strict=True):
+        for s, (x, y, _), ok in zip(rows, enu, inside.tolist(), strict=True):
+            if not ok:
+                continue
             row = (
                 int(s.time_boot_ms) / 1000.0, float(x), float(y), float(s.relative_alt_m),
                 float(s.ve_mps), float(s.vn_mps),
@@ -190,6 +255,9 @@ class InterpolatingRssIngest:
                 continue
             if not np.isfinite(value):
                 self.counters.rss_unaligned += 1
+                continue
+            if not (self.gate.rss_min_dbm <= value <= self.gate.rss_max_dbm):
+                self.counters.rss_out_of_range += 1
                 continue
             pend[t_ms] = value
             kept += 1

@@ -42,6 +42,12 @@ __all__ = ["VehicleRegistry"]
 # A vehicle clock that steps back by more than this is taken as a reboot (the clock restarts).
 _REBOOT_STEP_MS = 5000
 _NAN = float("nan")
+# The clock gate (docs/contracts.md §3.3): a vehicle clock may run ahead of the highest reading
+# accepted so far by this much vehicle time, plus what the wall time since then allows at
+# twice the drone's measured clock rate (or MAX_CLOCK_RATE until it has been measured).
+CLOCK_SLACK_S = 10.0
+MAX_CLOCK_RATE = 10_000.0  # vehicle seconds per wall second (the sim's largest speedup)
+_RATE_SPAN_S = 2.0  # wall seconds of readings before a drone's clock rate counts as measured
 # GLOBAL_POSITION_INT lat/lon limits, degE7
 _LAT_MAX_E7 = 900_000_000
 _LON_MAX_E7 = 1_800_000_000
@@ -78,6 +84,11 @@ class _Vehicle:
     battery_remaining_pct: int = -1
     echo: _Echo | None = None
     heartbeats: int = 0
+    # clock gate: the highest accepted clock reading (ms), when (monotonic s) the clock last
+    # advanced, and the anchor of the rate estimate (monotonic s, ms) since its boot
+    clock_high_ms: int = -1
+    clock_mono_s: float = math.nan
+    rate_anchor: tuple[float, int] | None = None
     # command id -> (number of acks seen, last result)
     acks: dict[int, tuple[int, int]] = field(default_factory=dict)
 
@@ -98,6 +109,13 @@ class VehicleRegistry:
         counted as ``samples_dropped``) so that a caller that stops draining cannot exhaust memory.
     clock : callable
         Monotonic clock, seconds (``time.monotonic``).
+    clock_slack_s : float
+        How far (vehicle seconds) a message's ``time_boot_ms`` may run ahead of the drone's
+        clock beyond what the wall time since its last reading allows; a message further ahead
+        is rejected whole (counted as ``rejected_clock_ahead``): a spoofed or corrupted future
+        time must neither move the mission's clock nor reach the estimate.
+    max_clock_rate : float
+        Vehicle seconds per wall second assumed until a drone's clock rate is measured.
     """
 
     def __init__(
@@ -107,7 +125,11 @@ class VehicleRegistry:
         lost_after_s: float = 3.0,
         queue_max: int = 200_000,
         clock: Callable[[], float] = time.monotonic,
+        clock_slack_s: float = CLOCK_SLACK_S,
+        max_clock_rate: float = MAX_CLOCK_RATE,
     ):
+        self.clock_slack_ms = 1000.0 * float(clock_slack_s)
+        self.max_clock_rate = float(max_clock_rate)
         self._vehicles = {int(s): _Vehicle(int(s)) for s in sysids}
         self.rss_name = rss_name
         self.lost_after_s = float(lost_after_s)
@@ -129,6 +151,9 @@ class VehicleRegistry:
             "command_resends": 0,
             "setpoints_sent": 0,
             "samples_dropped": 0,
+            "rejected_clock_ahead": 0,
+            "rejected_rss_not_finite": 0,
+            "rejected_position_invalid": 0,
         }
         # Called (outside the lock) when a vehicle comes alive, so a timer can re-plan its wake-up.
         self.on_alive: Callable[[], None] | None = None
@@ -176,22 +201,29 @@ class VehicleRegistry:
             if compid != AUTOPILOT_COMPID:
                 self.counters["messages_ignored"] += 1
                 return False
+            if mtype == "GLOBAL_POSITION_INT" and not (
+                    abs(msg.lat) <= _LAT_MAX_E7 and abs(msg.lon) <= _LON_MAX_E7):
+                # a frame with a valid CRC but an impossible position (fuzzing found these
+                # reaching the estimate as points thousands of km away): bad, not state
+                self.counters["messages_bad"] += 1
+                self.counters["rejected_position_invalid"] += 1
+                return False
+            if mtype == "NAMED_VALUE_FLOAT" and not math.isfinite(msg.value):
+                self.counters["messages_bad"] += 1
+                self.counters["rejected_rss_not_finite"] += 1
+                return False
+            t_ms = getattr(msg, "time_boot_ms", None)
+            if t_ms is not None and self._clock_ahead(v, int(t_ms)):
+                self.counters["rejected_clock_ahead"] += 1
+                return False
             if mtype == "HEARTBEAT":
                 if msg.autopilot == MAV_AUTOPILOT_INVALID or msg.type == MAV_TYPE_GCS:
                     self.counters["messages_ignored"] += 1
                     return False
                 alive = self._heartbeat(v, msg, t_unix_s)
             elif mtype == "GLOBAL_POSITION_INT":
-                if not (abs(msg.lat) <= _LAT_MAX_E7 and abs(msg.lon) <= _LON_MAX_E7):
-                    # a frame with a valid CRC but an impossible position (fuzzing found these
-                    # reaching the estimate as points thousands of km away): bad, not state
-                    self.counters["messages_bad"] += 1
-                    return False
                 self._position(v, msg)
             elif mtype == "NAMED_VALUE_FLOAT":
-                if not math.isfinite(msg.value):
-                    self.counters["messages_bad"] += 1
-                    return False
                 self._named_float(v, msg)
             elif mtype == "SYS_STATUS":
                 v.battery_voltage_v = msg.voltage_battery * 1e-3 if msg.voltage_battery != 65535 else _NAN
@@ -210,9 +242,8 @@ class VehicleRegistry:
                     float(msg.alt),
                     self._clock(),
                 )
-            t_ms = getattr(msg, "time_boot_ms", None)
             if t_ms is not None:
-                self._advance_clock(v, int(t_ms))
+                self._advance_clock(v, int(t_ms), self._clock())
             self.cond.notify_all()
         if alive and self.on_alive is not None:
             self.on_alive()
@@ -263,10 +294,27 @@ class VehicleRegistry:
                 self.counters["samples_dropped"] += 1
             self._rss.append(RssSample(v.sysid, int(msg.time_boot_ms), float(msg.value)))
 
+    def _clock_ahead(self, v: _Vehicle, t_ms: int) -> bool:
+        """Whether ``t_ms`` runs implausibly far ahead of the drone's clock (see __init__)."""
+        high = max(v.time_boot_ms, v.clock_high_ms)
+        if high < 0 or t_ms <= high + self.clock_slack_ms:
+            return False
+        now = self._clock()
+        rate = self.max_clock_rate
+        if v.rate_anchor is not None and now - v.rate_anchor[0] >= _RATE_SPAN_S:
+            rate = min(rate, max(1.0, 2.0 * (v.time_boot_ms - v.rate_anchor[1]) / 1000.0
+                                 / (now - v.rate_anchor[0])))
+        allowed_ms = self.clock_slack_ms + 1000.0 * rate * max(0.0, now - v.clock_mono_s)
+        return t_ms > high + allowed_ms
+
     @staticmethod
-    def _advance_clock(v: _Vehicle, t_ms: int) -> None:
+    def _advance_clock(v: _Vehicle, t_ms: int, now_s: float) -> None:
         if t_ms > v.time_boot_ms or t_ms < v.time_boot_ms - _REBOOT_STEP_MS:
+            if v.rate_anchor is None or t_ms < v.time_boot_ms:  # first reading, or a reboot
+                v.rate_anchor = (now_s, t_ms)
             v.time_boot_ms = t_ms
+            v.clock_high_ms = max(v.clock_high_ms, t_ms)
+            v.clock_mono_s = now_s
 
     # ---------------------------------------------------------------- timers (timer thread)
 

@@ -13,13 +13,19 @@ whose frame passes CRC).
 
 from __future__ import annotations
 
+import binascii
+import bisect
 import mmap
 import os
+import stat
 import struct
 import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
 
 from gcs_loc.errors import LogError, OutputError
 from gcs_loc.link.codec import make_codec, mavlink2
@@ -32,6 +38,9 @@ _V2 = 0xFD
 _MIN_FRAME = 8  # a MAVLink 1 frame with an empty payload
 # How far into a file the first valid record must appear for it to count as a tlog.
 _PROBE_BYTES = 1 << 16
+# Resynchronisation looks for candidate records a window of this many bytes at a time.
+_WINDOW = 1 << 20
+_TEN_YEARS_US = int(10 * 365.25 * 86400 * 1e6)
 
 
 def tlog_timestamp(t_unix_s: float, link_id: int = 0) -> bytes:
@@ -148,13 +157,54 @@ def _frame_len(buf: Any, at: int, n: int) -> int:
     return 0
 
 
+def _dialect_tables() -> tuple[NDArray[np.bool_], NDArray[np.bool_], dict[int, int]]:
+    """(known MAVLink 1 ids (256,), known MAVLink 2 ids below 2^16 (65536,), crc_extra by id)."""
+    extra = {int(k): int(v.crc_extra) for k, v in mavlink2.mavlink_map.items()}
+    known_v1 = np.zeros(256, dtype=bool)
+    known_v2 = np.zeros(1 << 16, dtype=bool)
+    for k in extra:
+        if k < 256:
+            known_v1[k] = True
+        if k < (1 << 16):
+            known_v2[k] = True
+    return known_v1, known_v2, extra
+
+
+_KNOWN_V1, _KNOWN_V2, _CRC_EXTRA = _dialect_tables()
+# CRC-16/MCRF4XX (MAVLink's X.25 checksum) through binascii's C CRC-CCITT: the reflected CRC of
+# some bytes is the bit-reversed unreflected CRC of the bit-reversed bytes (init 0xFFFF either way)
+_REVERSE_BITS = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
+
+
+def _x25_crc(data: bytes) -> int:
+    """MAVLink's frame checksum of ``data`` (pymavlink's ``x25crc``), in C speed."""
+    crc = binascii.crc_hqx(data.translate(_REVERSE_BITS), 0xFFFF)
+    return int(f"{crc:016b}"[::-1], 2)
+
+
 class _Scanner:
-    """Record-by-record walk over a byte buffer with resynchronisation."""
+    """Record-by-record walk over a byte buffer with resynchronisation.
+
+    Resynchronising costs time linear in the bytes skipped: candidate record starts (a magic
+    byte with a known message id behind it and, once the first record fixed the log's epoch, a
+    timestamp within ten years of it) are found a window at a time with numpy, and only those
+    are checksummed (in C) before the one that passes is decoded.
+    """
 
     def __init__(self, buf: Any):
         self.buf = buf
         self.n = len(buf)
         self.codec = make_codec(0, 0)
+        self._ts_hi16: tuple[int, int] | None = None
+        self._cands: list[int] = []
+        self._cand_at = 0
+        self._win = (0, 0)  # record starts [from, to) whose candidates are in _cands
+
+    def set_epoch(self, raw_ts: int) -> None:
+        """Accept only timestamps within ten years of ``raw_ts`` (µs) when resynchronising."""
+        lo, hi = max(raw_ts - _TEN_YEARS_US, 0), min(raw_ts + _TEN_YEARS_US, (1 << 64) - 1)
+        self._ts_hi16 = (lo >> 48, hi >> 48)
+        self._win = (0, 0)
 
     def decode(self, pos: int) -> tuple[int, Any, bool] | None:
         """Try the record at ``pos``: (end, message or None, crc_ok), or None if not a record."""
@@ -171,8 +221,30 @@ class _Scanner:
             return start + flen, None, False
         return start + flen, msg, True
 
+    def _checksum_ok(self, pos: int) -> bool:
+        """The frame at ``pos + 8`` is of a known message and its checksum matches (no decode)."""
+        buf, at = self.buf, pos + 8
+        flen = _frame_len(buf, at, self.n)
+        if flen < _MIN_FRAME or at + flen > self.n:
+            return False
+        if buf[at] == _V1:
+            msgid, head = buf[at + 5], 6
+        else:
+            if flen < 12:
+                return False
+            msgid, head = buf[at + 7] | buf[at + 8] << 8 | buf[at + 9] << 16, 10
+        extra = _CRC_EXTRA.get(msgid)
+        if extra is None:
+            return False
+        mlen = buf[at + 1]
+        end = at + head + mlen
+        crc = buf[end] | buf[end + 1] << 8
+        return _x25_crc(bytes(buf[at + 1 : end]) + bytes((extra,))) == crc
+
     def verified(self, pos: int) -> bool:
         """A record at ``pos`` whose frame is of a known message and passes CRC."""
+        if not self._checksum_ok(pos):
+            return False
         res = self.decode(pos)
         return (
             res is not None
@@ -180,21 +252,41 @@ class _Scanner:
             and not isinstance(res[1], mavlink2.MAVLink_unknown)
         )
 
-    def resync(self, pos: int) -> int:
-        """Smallest ``q > pos`` where a verified record starts, or ``n`` if none."""
-        buf, n = self.buf, self.n
+    def _candidates(self, q0: int, q1: int) -> list[int]:
+        """Record starts in ``[q0, q1)`` worth checksumming (vectorised header test)."""
+        span = q1 - q0
+        raw = self.buf[q0 : min(self.n, q1 + 18)]
+        c = np.zeros(span + 18, dtype=np.uint8)
+        c[: len(raw)] = np.frombuffer(raw, dtype=np.uint8)
+        magic = c[8 : 8 + span]
+        msgid16 = c[15 : 15 + span].astype(np.intp) | (c[16 : 16 + span].astype(np.intp) << 8)
+        v2 = (magic == _V2) & ((c[10 : 10 + span] & 0xFE) == 0) & (c[17 : 17 + span] == 0)
+        v2 &= _KNOWN_V2[msgid16]
+        v1 = (magic == _V1) & _KNOWN_V1[c[13 : 13 + span]]
+        mask = v1 | v2
+        if self._ts_hi16 is not None:
+            hi16 = (c[0:span].astype(np.intp) << 8) | c[1 : 1 + span]
+            mask &= (hi16 >= self._ts_hi16[0]) & (hi16 <= self._ts_hi16[1])
+        return (np.flatnonzero(mask) + q0).tolist()
+
+    def resync(self, pos: int, limit: int | None = None) -> int:
+        """Smallest ``q > pos`` (and below ``limit``, default the end) where a verified record
+        starts; ``limit`` if none."""
+        end = self.n if limit is None else min(limit, self.n)
         q = pos + 1
-        while q + 8 + _MIN_FRAME <= n:
-            i1 = buf.find(b"\xfe", q + 8)
-            i2 = buf.find(b"\xfd", q + 8)
-            cands = [i for i in (i1, i2) if i >= 0]
-            if not cands:
-                return n
-            q = min(cands) - 8
-            if self.verified(q):
-                return q
-            q += 1
-        return n
+        while q < end:
+            w0, w1 = self._win
+            if not w0 <= q < w1:
+                w0, w1 = q, min(q + _WINDOW, self.n)
+                self._cands, self._win = self._candidates(w0, w1), (w0, w1)
+            cands = self._cands
+            for cand in cands[bisect.bisect_left(cands, q):]:
+                if cand >= end:
+                    return end
+                if self.verified(cand):
+                    return cand
+            q = w1
+        return end
 
 
 def _timestamp_at(buf: Any, pos: int) -> tuple[float, int]:
@@ -205,8 +297,9 @@ def _timestamp_at(buf: Any, pos: int) -> tuple[float, int]:
 def read_tlog(path: str | os.PathLike[str]) -> Iterator[TlogRecord]:
     """Read a ``.tlog`` record by record, robustly.
 
-    The file is checked before the first record is returned: it must exist, be non-empty and
-    contain a verified MAVLink record within its first 64 KiB.
+    The file is checked before the first record is returned: it must exist, be a non-empty
+    regular file and contain a verified MAVLink record within its first 64 KiB (only that head
+    is searched). Reading takes time linear in the file's size, whatever it holds.
 
     Parameters
     ----------
@@ -222,13 +315,18 @@ def read_tlog(path: str | os.PathLike[str]) -> Iterator[TlogRecord]:
     Raises
     ------
     LogError
-        The file is missing, unreadable, empty, or not a MAVLink telemetry log.
+        The file is missing, unreadable, empty, not a regular file or not a MAVLink telemetry
+        log; or it cannot be read on (the sentence names the byte offset).
     """
     p = Path(path)
     try:
-        size = p.stat().st_size
-        if p.is_dir():
+        st = p.stat()
+        if stat.S_ISDIR(st.st_mode):
             raise LogError(f"{p} is a directory, not a telemetry log")
+        if not stat.S_ISREG(st.st_mode):
+            raise LogError(f"{p} is not a regular file (a device, FIFO or socket), so it cannot "
+                           "be read as a telemetry log")
+        size = st.st_size
         f = open(p, "rb")  # noqa: SIM115 - closed once mapped
     except FileNotFoundError as exc:
         raise LogError(f"telemetry log {p} does not exist") from exc
@@ -246,24 +344,26 @@ def read_tlog(path: str | os.PathLike[str]) -> Iterator[TlogRecord]:
     finally:
         f.close()
     scanner = _Scanner(buf)
-    first = 0 if scanner.verified(0) else scanner.resync(0)
-    if first >= min(scanner.n, _PROBE_BYTES):
+    probe = min(scanner.n, _PROBE_BYTES)
+    first = 0 if scanner.verified(0) else scanner.resync(0, limit=probe)
+    if first >= probe:
         buf.close()
         raise LogError(
-            f"{p} is not a MAVLink telemetry log (no timestamped MAVLink frame in its first "
-            f"{min(size, _PROBE_BYTES)} bytes)"
+            f"{p} is not a MAVLink telemetry log (no timestamped MAVLink frame in bytes 0 to "
+            f"{probe - 1})"
         )
-    return _records(scanner, first)
+    scanner.set_epoch(_TS.unpack_from(buf, first)[0])
+    return _records(scanner, first, p)
 
 
-def _records(scanner: _Scanner, first: int) -> Iterator[TlogRecord]:
+def _records(scanner: _Scanner, first: int, path: Path) -> Iterator[TlogRecord]:
     buf, n = scanner.buf, scanner.n
     last_t = 0.0
+    pos = first
     try:
         if first > 0:
             last_t = _timestamp_at(buf, first)[0]
             yield TlogRecord(last_t, None, True, 0, bytes(buf[0:first]))
-        pos = first
         while pos < n:
             res = scanner.decode(pos)
             if res is not None:
@@ -277,5 +377,7 @@ def _records(scanner: _Scanner, first: int) -> Iterator[TlogRecord]:
             nxt = scanner.resync(pos)
             yield TlogRecord(last_t, None, True, 0, bytes(buf[pos:nxt]))
             pos = nxt
+    except (OSError, ValueError) as exc:  # an I/O error under the mapping, a closed map
+        raise LogError(f"telemetry log {path} cannot be read at byte {pos}: {exc}") from exc
     finally:
         buf.close()

@@ -71,6 +71,15 @@ class Emitter(_Strict):
     alpha: Annotated[float, Field(ge=0, le=4, allow_inf_nan=False)] = 1.0
     sigma0_db: Annotated[float, Field(gt=0, le=20, allow_inf_nan=False)] = 0.13
     rss_name: Annotated[str, Field(min_length=1, max_length=10)] = "RSS"
+    # the plausibility gate on the wire (docs/contracts.md §3.3): RSS outside is rejected
+    rss_min_dbm: Annotated[float, Field(ge=-1000, le=1000, allow_inf_nan=False)] = -200.0
+    rss_max_dbm: Annotated[float, Field(ge=-1000, le=1000, allow_inf_nan=False)] = 50.0
+
+    @model_validator(mode="after")
+    def _rss_range(self) -> Emitter:
+        if self.rss_min_dbm >= self.rss_max_dbm:
+            raise ValueError("rss_min_dbm must be below rss_max_dbm")
+        return self
 
     @field_validator("p0_dbm")
     @classmethod

@@ -37,6 +37,12 @@ class NullView:
         return None
 
 
+def _tick_of(info: dict[str, Any]) -> str:
+    """``tick N/TOTAL``, or ``tick N`` when the total is not known (a replay)."""
+    total = info.get("ticks")
+    return f"tick {info['tick']}/{total}" if total else f"tick {info['tick']}"
+
+
 def _fmt(v: float, unit: str = "m", digits: int = 1) -> str:
     return f"{v:.{digits}f} {unit}" if isinstance(v, float | int) and math.isfinite(v) else "—"
 
@@ -59,7 +65,7 @@ class PrintView(NullView):
         est = info["est_m"]
         est_s = f"({est[0]:.0f}, {est[1]:.0f})" if all(map(math.isfinite, est)) else "—"
         self.console.print(
-            f"tick {info['tick']}/{info['ticks']}  t={info['t_s']:.0f} s  est {est_s}  "
+            f"{_tick_of(info)}  t={info['t_s']:.0f} s  est {est_s}  "
             f"err {_fmt(info['err_m'])}  plan {_fmt(info['plan_ms'], 'ms', 0)}  {info['mode']}"
         )
 
@@ -91,7 +97,7 @@ class RichLiveView(NullView):
             est_s = f"({est[0]:.0f}, {est[1]:.0f}) m" if all(map(math.isfinite, est)) else "—"
             head.add_row(
                 Text(self.title, style="bold"),
-                f"tick {info['tick']}/{info['ticks']}", f"t = {info['t_s']:.0f} s",
+                _tick_of(info), f"t = {info['t_s']:.0f} s",
                 f"estimate {est_s}", f"error {_fmt(info['err_m'])}",
                 f"bound {_fmt(info['crlb_rmse_m'])}", f"plan {_fmt(info['plan_ms'], 'ms', 0)}",
                 f"mode {info['mode'] or '—'}",

@@ -10,7 +10,7 @@ import csv
 import json
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -25,6 +25,8 @@ from gcs_loc.mission import Constraints
 __all__ = [
     "TRACK_COLUMNS",
     "SUMMARY_KEYS",
+    "REJECT_REASONS",
+    "rejected_samples",
     "TrackRow",
     "RunOutputs",
     "track_columns",
@@ -41,7 +43,23 @@ SUMMARY_KEYS = (
     "crlb_rmse_m", "min_separation_m", "max_speed_mps", "comm_connected_fraction",
     "obstacle_violations", "geofence_violations", "plan_ms_median", "plan_ms_p95",
     "messages_rx", "messages_bad", "messages_foreign", "origin", "final_estimate", "status",
+    "rejected_samples",
 )
+# Why a sample on the wire was kept from the estimate (summary.json ``rejected_samples``,
+# docs/contracts.md §5.4): a clock running ahead, a non-finite or out-of-range RSS, an
+# impossible lat/lon, a fix far outside the mission's region.
+REJECT_REASONS = ("clock_ahead", "rss_not_finite", "rss_out_of_range", "position_invalid",
+                  "position_out_of_region")
+
+
+def rejected_samples(*counts: Mapping[str, int]) -> dict[str, int]:
+    """``{reason: count}`` over :data:`REJECT_REASONS`, summed over ``counts`` (the link's
+    ``rejected_<reason>`` counters or the ingest's ``<reason>`` counters)."""
+    out = dict.fromkeys(REJECT_REASONS, 0)
+    for c in counts:
+        for r in REJECT_REASONS:
+            out[r] += int(c.get(r, 0)) + int(c.get(f"rejected_{r}", 0))
+    return out
 
 
 def track_columns(n_vehicles: int) -> list[str]:

@@ -10,14 +10,15 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import ValidationError
 
-from gcs_loc.assembly import build_core, build_solver
+from gcs_loc.assembly import build_core, build_solver, gate_of
 from gcs_loc.errors import GcsLocError, LogError
 from gcs_loc.estimation import InterpolatingRssIngest
 from gcs_loc.geo import LocalFrame
@@ -25,13 +26,23 @@ from gcs_loc.link.base import GCS_SYSID, PositionSample, RssSample
 from gcs_loc.mission import Emitter, Mission, Origin, Vehicle
 from gcs_loc.planning import SwarmState
 from gcs_loc.service.live import LiveView, NullView
-from gcs_loc.service.outputs import RunOutputs
+from gcs_loc.service.outputs import RunOutputs, rejected_samples
 from gcs_loc.service.runner import LAG_LIMIT_S, RunnerSettings
 from gcs_loc.service.tick import TickInput
 
 __all__ = ["LogContent", "read_log", "replay_log", "default_mission"]
 
 DEFAULT_ALTITUDE_M = 100.0
+
+
+# A drone's clock that jumps ahead by more than this (vehicle seconds) and then comes back is a
+# spoofed or corrupted time: the samples of the jump are rejected (``clock_ahead``).
+CLOCK_JUMP_S = 10.0
+# A step back of more than this is a reboot (the registry's rule): the clock restarts.
+REBOOT_STEP_S = 5.0
+# Samples more than this many ticks after the newest one start a new segment of ticks (the
+# tick grid restarts there), so a gap in the log never costs more than this many empty ticks.
+SEGMENT_GAP_TICKS = 10
 
 
 @dataclass
@@ -41,13 +52,17 @@ class LogContent:
     Attributes
     ----------
     events : list of (kind, sample)
-        ``("rss", RssSample)`` and ``("pos", PositionSample)`` in the order recorded.
+        ``("rss", RssSample)`` and ``("pos", PositionSample)`` in the order recorded, the
+        rejected ones left out.
     rss_sysids : list of int
         System ids that sent RSS, sorted.
     records, bad : int
         Records read, and bad ones (CRC failures, garbage, a truncated tail).
     by_sysid : dict
         Messages per source system id.
+    rejected : dict
+        Samples the plausibility gates rejected, by reason (``clock_ahead``,
+        ``rss_not_finite``, ``position_invalid``).
     """
 
     events: list[tuple[str, Any]]
@@ -57,10 +72,44 @@ class LogContent:
     by_sysid: dict[int, int]
     first_position: PositionSample | None = None
     first_alt_amsl_m: float = math.nan
+    rejected: dict[str, int] = field(default_factory=dict)
+
+
+def clock_spikes(t_ms: NDArray[np.int64], jump_ms: float = CLOCK_JUMP_S * 1000.0,
+                 reboot_ms: float = REBOOT_STEP_S * 1000.0) -> NDArray[np.bool_]:
+    """(N,) which of one drone's clock readings (ms, shape (N,), record order) are a spike.
+
+    The readings split into runs at every jump ahead of more than ``jump_ms`` and every step
+    back of more than ``reboot_ms``. A run that jumps ahead of the clock accepted so far and is
+    followed by a run that comes back below its start (by more than ``jump_ms``) without
+    falling behind that clock by more than ``reboot_ms`` (which would be a reboot) is a spike:
+    a time the drone's clock never had. A jump that stays (a gap in the log) is kept.
+    """
+    t = np.asarray(t_ms, dtype=np.float64)
+    out = np.zeros(t.size, dtype=bool)
+    if t.size < 2:
+        return out
+    d = np.diff(t)
+    starts = np.concatenate([[0], np.flatnonzero((d > jump_ms) | (d < -reboot_ms)) + 1, [t.size]])
+    clock = t[0]
+    for a, b, c in zip(starts[:-2], starts[1:-1], starts[2:], strict=True):
+        # the clock accepted so far includes run [a, b) unless it was a spike; run [b, c) is
+        # judged by the run after it
+        if not out[a]:
+            clock = max(clock, float(np.max(t[a:b])))
+        if t[b] > clock + jump_ms and c < t.size:
+            nxt = t[c]
+            if nxt < t[b] - jump_ms and nxt >= clock - reboot_ms:
+                out[b:c] = True
+    return out
 
 
 def read_log(path: Path, rss_name: str = "RSS") -> LogContent:
-    """Read a tlog to its end and keep the RSS and position samples of every drone.
+    """Read a tlog to its end and keep the plausible RSS and position samples of every drone.
+
+    Rejected (counted in ``rejected``, never kept): non-finite RSS, positions with an
+    impossible lat/lon, and samples whose time is a spike of the drone's clock
+    (:func:`clock_spikes`).
 
     Raises
     ------
@@ -70,10 +119,10 @@ def read_log(path: Path, rss_name: str = "RSS") -> LogContent:
     from gcs_loc.link.tlog import read_tlog
 
     events: list[tuple[str, Any]] = []
-    rss_ids: set[int] = set()
     by_sysid: dict[int, int] = {}
     records = bad = 0
-    first: dict[int, tuple[PositionSample, float]] = {}
+    rejected = {"clock_ahead": 0, "rss_not_finite": 0, "position_invalid": 0}
+    alt_amsl: dict[tuple[int, int], float] = {}
     for rec in read_tlog(path):
         records += 1
         m = rec.msg
@@ -90,23 +139,47 @@ def read_log(path: Path, rss_name: str = "RSS") -> LogContent:
             if name.rstrip("\x00").strip() != rss_name:
                 continue
             if not math.isfinite(float(m.value)):
+                rejected["rss_not_finite"] += 1
                 continue
-            rss_ids.add(src)
             events.append(("rss", RssSample(src, int(m.time_boot_ms), float(m.value))))
         elif typ == "GLOBAL_POSITION_INT":
             if m.lat == 0 and m.lon == 0:
                 continue  # no GPS fix yet
+            if not (abs(m.lat) <= 900_000_000 and abs(m.lon) <= 1_800_000_000):
+                rejected["position_invalid"] += 1
+                continue
             ps = PositionSample(src, int(m.time_boot_ms), m.lat * 1e-7, m.lon * 1e-7,
                                 m.relative_alt * 1e-3, m.vx * 1e-2, m.vy * 1e-2)
             events.append(("pos", ps))
-            if src not in first:
-                first[src] = (ps, m.alt * 1e-3)
-    content = LogContent(events, sorted(rss_ids), records, bad, by_sysid)
+            alt_amsl.setdefault((src, ps.time_boot_ms), m.alt * 1e-3)
+    events = _drop_clock_spikes(events, rejected)
+    rss_ids = sorted({s.sysid for k, s in events if k == "rss"})
+    content = LogContent(events, rss_ids, records, bad, by_sysid, rejected=rejected)
+    first: dict[int, PositionSample] = {}
+    for k, s in events:
+        if k == "pos" and s.sysid not in first:
+            first[s.sysid] = s
     for s in content.rss_sysids:
         if s in first:
-            content.first_position, content.first_alt_amsl_m = first[s]
+            content.first_position = first[s]
+            content.first_alt_amsl_m = alt_amsl[(s, first[s].time_boot_ms)]
             break
     return content
+
+
+def _drop_clock_spikes(events: list[tuple[str, Any]], rejected: dict[str, int]
+                       ) -> list[tuple[str, Any]]:
+    """``events`` without the samples whose time is a spike of their drone's clock."""
+    by_drone: dict[int, list[int]] = {}
+    for i, (_, s) in enumerate(events):
+        by_drone.setdefault(s.sysid, []).append(i)
+    drop = np.zeros(len(events), dtype=bool)
+    for idx in by_drone.values():
+        t_ms = np.fromiter((events[i][1].time_boot_ms for i in idx), dtype=np.int64,
+                           count=len(idx))
+        drop[np.asarray(idx)[clock_spikes(t_ms)]] = True
+    rejected["clock_ahead"] += int(np.count_nonzero(drop))
+    return [e for e, d in zip(events, drop.tolist(), strict=True) if not d]
 
 
 def _safe_name(text: str) -> str:
@@ -122,16 +195,25 @@ def default_mission(content: LogContent, log_path: Path, tick_s: float | None) -
             f"{log_path} has RSS but no GLOBAL_POSITION_INT from the drones that sent it, "
             "so the samples cannot be placed"
         )
-    origin = Origin(lat_deg=fp.lat_deg, lon_deg=fp.lon_deg,
-                    alt_m=float(np.clip(content.first_alt_amsl_m - fp.relative_alt_m, -500, 1e4)))
-    vehicles = [
-        Vehicle(id=f"uav{s}", sysid=s, connection="replay", start_x_m=0.0, start_y_m=0.0,
-                altitude_m=DEFAULT_ALTITUDE_M)
-        for s in content.rss_sysids if s != GCS_SYSID
-    ]
     planner: dict[str, Any] = {} if tick_s is None else {"tick_s": tick_s}
-    return Mission(name=_safe_name(log_path.stem), origin=origin, vehicles=vehicles,
-                   emitter=Emitter(p0_dbm="unknown"), planner=planner, duration_s=3600.0)
+    try:
+        origin = Origin(lat_deg=fp.lat_deg, lon_deg=fp.lon_deg,
+                        alt_m=float(np.clip(content.first_alt_amsl_m - fp.relative_alt_m,
+                                            -500, 1e4)))
+        vehicles = [
+            Vehicle(id=f"uav{s}", sysid=s, connection="replay", start_x_m=0.0, start_y_m=0.0,
+                    altitude_m=DEFAULT_ALTITUDE_M)
+            for s in content.rss_sysids if s != GCS_SYSID
+        ]
+        return Mission(name=_safe_name(log_path.stem), origin=origin, vehicles=vehicles,
+                       emitter=Emitter(p0_dbm="unknown"), planner=planner, duration_s=3600.0)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        where = ".".join(str(p) for p in err["loc"])
+        raise LogError(
+            f"{log_path}: the mission built from its first position fix (sysid {fp.sysid}, "
+            f"time_boot_ms {fp.time_boot_ms}) is invalid: {where or exc.title}: {err['msg']}"
+        ) from None
 
 
 def replay_log(
@@ -191,7 +273,7 @@ def replay_log(
             f"drone of mission {mission.name!r} ({sysids})"
         )
     frame = LocalFrame(mission.origin.lat_deg, mission.origin.lon_deg, mission.origin.alt_m)
-    ingest = InterpolatingRssIngest(frame, sysids)
+    ingest = InterpolatingRssIngest(frame, sysids, gate=gate_of(mission))
     if tick != mission.planner.tick_s:
         mission = mission.model_copy(
             update={"planner": mission.planner.model_copy(update={"tick_s": tick})})
@@ -228,7 +310,7 @@ def replay_log(
             view.say(f"t = {t1:.0f} s: {sol.why}")
         row = core.record(sol, None, uav[:, :2])
         outputs.write_row(row)
-        view.tick({"tick": core.acc.ticks, "ticks": 0, "t_s": t1, "est_m": row.est_m,
+        view.tick({"tick": core.acc.ticks, "ticks": None, "t_s": t1, "est_m": row.est_m,
                    "err_m": math.nan, "plan_ms": row.plan_ms, "mode": row.mode, "drones": [],
                    "crlb_rmse_m": row.crlb_rmse_m})
 
@@ -236,14 +318,24 @@ def replay_log(
     # a drone lags by LAG_LIMIT_S more): the same rule here, with "live" = heard in the tick
     clock: dict[int, float] = {}
     heard: set[int] = set()
+    gap_s = SEGMENT_GAP_TICKS * tick
     for kind, s in content.events:
         if s.sysid not in mine:
             continue
+        t_s = s.time_boot_ms / 1000.0
+        if t_s > max(newest, t_start) + gap_s:
+            # a jump in vehicle time (a gap in the log): the ticks restart there, so the
+            # number of ticks stays bounded by the samples present
+            if newest >= t_start:
+                close(t_start)
+            view.say(f"vehicle time jumps from {max(newest, t_start):.0f} s to {t_s:.0f} s: "
+                     "a new segment of ticks starts")
+            t_start = math.floor(t_s / tick) * tick
+            heard = set()
         if kind == "rss":
             ingest.add_rss([s])
         else:
             ingest.add_positions([s])
-        t_s = s.time_boot_ms / 1000.0
         clock[s.sysid] = max(clock.get(s.sysid, -math.inf), t_s)
         newest = max(newest, t_s)
         if t_s >= t_start - grace:
@@ -264,7 +356,11 @@ def replay_log(
                   if sid not in mine and sid not in (0, GCS_SYSID))
     summary = core.summary("completed", mission=mission.name, frame=frame, vehicles_lost=0,
                            counters={"messages_rx": content.records - content.bad,
-                                     "messages_bad": content.bad, "messages_foreign": foreign})
+                                     "messages_bad": content.bad, "messages_foreign": foreign},
+                           rejected=rejected_samples(content.rejected, ingest.counters.rejected()))
+    if any(summary["rejected_samples"].values()):
+        view.say("implausible samples kept from the estimate: " + ", ".join(
+            f"{n} {why.replace('_', ' ')}" for why, n in summary["rejected_samples"].items() if n))
     outputs.write_summary(summary)
     if plan:
         head = ["t_s"] + [f"uav{i + 1}_{c}" for i in range(len(sysids))

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from gcs_loc.assembly import gate_of
 from gcs_loc.errors import GcsLocError
 from gcs_loc.estimation import InterpolatingRssIngest
 from gcs_loc.geo import LocalFrame
@@ -39,7 +40,7 @@ from gcs_loc.mission import Mission
 from gcs_loc.planning import SwarmState
 from gcs_loc.service.clock import VehicleClock
 from gcs_loc.service.live import LiveView, NullView
-from gcs_loc.service.outputs import RunOutputs, TrackRow
+from gcs_loc.service.outputs import RunOutputs, TrackRow, rejected_samples
 from gcs_loc.service.preflight import PreflightSettings, run_preflight
 from gcs_loc.service.tick import TickCore, TickInput, TickSolution
 
@@ -189,7 +190,8 @@ class MissionRunner:
         self.m = len(self.sysids)
         self.altitude_m = np.array([v.altitude_m for v in mission.vehicles], dtype=np.float64)
         self.tick_s = float(mission.planner.tick_s)
-        self.ingest = InterpolatingRssIngest(self.frame, self.sysids)
+        self.ingest = InterpolatingRssIngest(self.frame, self.sysids, gate=gate_of(mission))
+        self._rejected_said = 0
         self.alive = np.zeros(self.m, dtype=bool)
         self.lost_ever: set[int] = set()
         self._last_sent: list[tuple[float, float, float] | None] = [None] * self.m
@@ -323,7 +325,20 @@ class MissionRunner:
                 self.core.add_flight(pos, np.concatenate(speeds))
         return batch
 
+    def _rejected(self) -> dict[str, int]:
+        return rejected_samples(self.hub.counters, self.ingest.counters.rejected())
+
+    def _say_rejected(self) -> None:
+        """One line when the plausibility gates kept more samples from the estimate."""
+        rejected = self._rejected()
+        total = sum(rejected.values())
+        if total > self._rejected_said:
+            self._rejected_said = total
+            self.view.say("implausible samples kept from the estimate so far: " + ", ".join(
+                f"{n} {reason.replace('_', ' ')}" for reason, n in rejected.items() if n))
+
     def _write_row(self, row: TrackRow) -> None:
+        self._say_rejected()
         self.outputs.write_row(row)
         self.ticks_done += 1
         self.hub.flush_tlog()
@@ -450,7 +465,8 @@ class MissionRunner:
         """The ``summary.json`` object as of now."""
         return self.core.summary(status, mission=self.mission.name, frame=self.frame,
                                  vehicles_lost=len(self.lost_ever),
-                                 counters=dict(self.hub.counters), error=error)
+                                 counters=dict(self.hub.counters), error=error,
+                                 rejected=self._rejected())
 
     def run(self) -> RunResult:
         """Fly the mission; always ends with RTL for every drone and a final summary.

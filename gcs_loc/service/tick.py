@@ -39,7 +39,7 @@ from gcs_loc.planning import PlanResult, SwarmState
 from gcs_loc.planning.base import SwarmPlanner
 from gcs_loc.prediction.base import MotionPredictor
 from gcs_loc.service.metrics import SummaryAccumulator
-from gcs_loc.service.outputs import TrackRow
+from gcs_loc.service.outputs import TrackRow, rejected_samples
 
 __all__ = [
     "TickSettings",
@@ -391,7 +391,8 @@ class TickCore:
 
     # ------------------------------------------------------------------ summary
     def summary(self, status: str, *, mission: str, frame: LocalFrame, vehicles_lost: int,
-                counters: Mapping[str, int], error: str | None = None) -> dict[str, Any]:
+                counters: Mapping[str, int], error: str | None = None,
+                rejected: Mapping[str, int] | None = None) -> dict[str, Any]:
         """The ``summary.json`` object as of now (``docs/contracts.md`` §5).
 
         Parameters
@@ -406,6 +407,9 @@ class TickCore:
         counters : mapping
             ``messages_rx``, ``messages_bad``, ``messages_foreign``.
         error : str, optional
+        rejected : mapping, optional
+            ``rejected_samples``: samples the plausibility gates kept from the estimate, by
+            reason (:func:`gcs_loc.service.outputs.rejected_samples`); zeros when omitted.
         """
         fin: dict[str, Any] = {"x_m": None, "y_m": None, "lat_deg": None, "lon_deg": None}
         if self.last_track is not None:
@@ -429,6 +433,7 @@ class TickCore:
                        "alt_m": frame.alt0_m},
             "final_estimate": fin,
             "status": status,
+            "rejected_samples": rejected_samples(rejected or {}),
         })
         if error is not None:
             out["error"] = error
