@@ -223,23 +223,20 @@ class _Scanner:
 
     def _checksum_ok(self, pos: int) -> bool:
         """The frame at ``pos + 8`` is of a known message and its checksum matches (no decode)."""
-        buf, at = self.buf, pos + 8
-        flen = _frame_len(buf, at, self.n)
-        if flen < _MIN_FRAME or at + flen > self.n:
+        buf, at, n = self.buf, pos + 8, self.n
+        if at + 6 > n:
             return False
-        if buf[at] == _V1:
-            msgid, head = buf[at + 5], 6
+        magic, mlen = buf[at], buf[at + 1]
+        if magic == _V1:
+            msgid, end = buf[at + 5], at + 6 + mlen
+        elif magic == _V2 and at + 10 <= n and not buf[at + 2] & ~1:
+            msgid, end = buf[at + 7] | buf[at + 8] << 8 | buf[at + 9] << 16, at + 10 + mlen
         else:
-            if flen < 12:
-                return False
-            msgid, head = buf[at + 7] | buf[at + 8] << 8 | buf[at + 9] << 16, 10
-        extra = _CRC_EXTRA.get(msgid)
-        if extra is None:
             return False
-        mlen = buf[at + 1]
-        end = at + head + mlen
-        crc = buf[end] | buf[end + 1] << 8
-        return _x25_crc(bytes(buf[at + 1 : end]) + bytes((extra,))) == crc
+        extra = _CRC_EXTRA.get(msgid)
+        if extra is None or end + 2 > n:
+            return False
+        return _x25_crc(buf[at + 1 : end] + bytes((extra,))) == buf[end] | buf[end + 1] << 8
 
     def verified(self, pos: int) -> bool:
         """A record at ``pos`` whose frame is of a known message and passes CRC."""

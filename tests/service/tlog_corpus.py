@@ -88,18 +88,24 @@ def nonsense_frame(rng: np.random.Generator, t_ms: int) -> bytes:
 
 
 def fake_v2_headers(rng: np.random.Generator, size: int) -> bytes:
-    """About ``size`` bytes of timestamped fake MAVLink 2 frames: known message ids, random
-    payload, wrong checksums (the junk that made resynchronisation quadratic)."""
+    """At least ``size`` bytes of timestamped fake MAVLink 2 frames: known message ids, random
+    payload, random checksums (the junk that made resynchronisation quadratic); vectorised, in
+    blocks of 256 frames of one payload length."""
     ids = np.array(sorted(k for k in mavlink2.mavlink_map if k < 65536), dtype=np.int64)
-    n = max(1, size // 30)
-    plen = rng.integers(0, 16, size=n)
-    mid = ids[rng.integers(0, ids.size, size=n)]
-    parts = []
-    for k in range(n):
-        hdr = bytes((0xFD, int(plen[k]), 0, 0, 0, 1, 1, int(mid[k]) & 0xFF,
-                     (int(mid[k]) >> 8) & 0xFF, 0))
-        parts.append(tlog_timestamp(T_WALL0 + k * 1e-3) + hdr
-                     + rng.bytes(int(plen[k]) + 2))
+    parts, total, k = [], 0, 0
+    t0_us = int(T_WALL0 * 1e6)
+    while total < size:
+        plen, n = int(rng.integers(0, 16)), 256
+        rec = np.zeros((n, 20 + plen), dtype=np.uint8)
+        ts = (t0_us + 1000 * np.arange(k, k + n, dtype=np.int64)) & ~3
+        rec[:, :8] = ts.astype(">u8").view(np.uint8).reshape(n, 8)
+        mid = ids[rng.integers(0, ids.size, size=n)]
+        rec[:, 8], rec[:, 9], rec[:, 13], rec[:, 14] = 0xFD, plen, 1, 1
+        rec[:, 15], rec[:, 16] = mid & 0xFF, mid >> 8
+        rec[:, 18:] = rng.integers(0, 256, size=(n, plen + 2), dtype=np.uint8)
+        parts.append(rec.tobytes())
+        total += rec.size
+        k += n
     return b"".join(parts)
 
 
