@@ -102,6 +102,9 @@ class LinkHub:
         After an accepted mode change, how long to wait for a heartbeat in the new mode.
     tlog_fsync : bool
         ``os.fsync`` the tlog on every :meth:`flush_tlog`.
+    rss_range_dbm : (float, float)
+        RSS outside this range is rejected on arrival (the plausibility gate,
+        docs/contracts.md §3.3; counted as ``rejected_rss_out_of_range``).
 
     Examples
     --------
@@ -123,6 +126,7 @@ class LinkHub:
         command_tries: int = 4,
         mode_confirm_s: float = 3.0,
         tlog_fsync: bool = False,
+        rss_range_dbm: tuple[float, float] = (-math.inf, math.inf),
     ):
         specs = list(vehicles)
         if not specs:
@@ -140,7 +144,8 @@ class LinkHub:
         self._hb_period_s = 1.0 / heartbeat_hz
         self.mode_confirm_s = float(mode_confirm_s)
         self._tlog_fsync = tlog_fsync
-        self.registry = VehicleRegistry(sysids, rss_name=rss_name, lost_after_s=lost_after_s)
+        self.registry = VehicleRegistry(sysids, rss_name=rss_name, lost_after_s=lost_after_s,
+                                        rss_range_dbm=rss_range_dbm)
         self.registry.on_alive = self._kick_timer
         self._enc = mavlink2.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
         self._commands = CommandLongSender(
@@ -310,14 +315,15 @@ class LinkHub:
         if self._tlog is not None:
             self._tlog.write(m.get_msgbuf(), t_unix, conn.link_id)
         sysid = m.get_srcSystem()
+        # only a frame the registry accepts teaches where the vehicle is: one the plausibility
+        # gates reject (a spoofed clock, an RSS of 1e30) must not reroute its setpoints
         if (
-            addr is not None
+            self.registry.ingest(m, t_unix)
+            and addr is not None
             and m.get_srcComponent() == AUTOPILOT_COMPID
-            and self.registry.has(sysid)
             and self._conn_of.get(sysid) is conn
         ):
             conn.addr_by_sysid[sysid] = addr
-        self.registry.ingest(m, t_unix)
 
     def _kick_timer(self) -> None:
         self._timer_wake.set()

@@ -116,6 +116,8 @@ class VehicleRegistry:
         time must neither move the mission's clock nor reach the estimate.
     max_clock_rate : float
         Vehicle seconds per wall second assumed until a drone's clock rate is measured.
+    rss_range_dbm : (float, float)
+        RSS outside this range (dBm) is rejected (counted as ``rejected_rss_out_of_range``).
     """
 
     def __init__(
@@ -127,7 +129,9 @@ class VehicleRegistry:
         clock: Callable[[], float] = time.monotonic,
         clock_slack_s: float = CLOCK_SLACK_S,
         max_clock_rate: float = MAX_CLOCK_RATE,
+        rss_range_dbm: tuple[float, float] = (-math.inf, math.inf),
     ):
+        self.rss_range_dbm = (float(rss_range_dbm[0]), float(rss_range_dbm[1]))
         self.clock_slack_ms = 1000.0 * float(clock_slack_s)
         self.max_clock_rate = float(max_clock_rate)
         self._vehicles = {int(s): _Vehicle(int(s)) for s in sysids}
@@ -153,6 +157,7 @@ class VehicleRegistry:
             "samples_dropped": 0,
             "rejected_clock_ahead": 0,
             "rejected_rss_not_finite": 0,
+            "rejected_rss_out_of_range": 0,
             "rejected_position_invalid": 0,
         }
         # Called (outside the lock) when a vehicle comes alive, so a timer can re-plan its wake-up.
@@ -211,6 +216,10 @@ class VehicleRegistry:
             if mtype == "NAMED_VALUE_FLOAT" and not math.isfinite(msg.value):
                 self.counters["messages_bad"] += 1
                 self.counters["rejected_rss_not_finite"] += 1
+                return False
+            if mtype == "NAMED_VALUE_FLOAT" and self._is_rss(msg) and not (
+                    self.rss_range_dbm[0] <= msg.value <= self.rss_range_dbm[1]):
+                self.counters["rejected_rss_out_of_range"] += 1
                 return False
             t_ms = getattr(msg, "time_boot_ms", None)
             if t_ms is not None and self._clock_ahead(v, int(t_ms)):
@@ -285,11 +294,14 @@ class VehicleRegistry:
             )
         )
 
-    def _named_float(self, v: _Vehicle, msg: Any) -> None:
+    def _is_rss(self, msg: Any) -> bool:
         name = msg.name
         if isinstance(name, bytes):
             name = name.decode("ascii", errors="replace")
-        if name.rstrip("\x00") == self.rss_name:
+        return bool(name.rstrip("\x00") == self.rss_name)
+
+    def _named_float(self, v: _Vehicle, msg: Any) -> None:
+        if self._is_rss(msg):
             if len(self._rss) == self.queue_max:
                 self.counters["samples_dropped"] += 1
             self._rss.append(RssSample(v.sysid, int(msg.time_boot_ms), float(msg.value)))
@@ -301,9 +313,11 @@ class VehicleRegistry:
             return False
         now = self._clock()
         rate = self.max_clock_rate
-        if v.rate_anchor is not None and now - v.rate_anchor[0] >= _RATE_SPAN_S:
+        if v.rate_anchor is not None and v.clock_mono_s - v.rate_anchor[0] >= _RATE_SPAN_S:
+            # the rate between the anchor and the last accepted reading (not now: a silence
+            # since must not lower it)
             rate = min(rate, max(1.0, 2.0 * (v.time_boot_ms - v.rate_anchor[1]) / 1000.0
-                                 / (now - v.rate_anchor[0])))
+                                 / (v.clock_mono_s - v.rate_anchor[0])))
         allowed_ms = self.clock_slack_ms + 1000.0 * rate * max(0.0, now - v.clock_mono_s)
         return t_ms > high + allowed_ms
 

@@ -90,7 +90,8 @@ def fly_mission(
         outputs = RunOutputs(out_dir, len(mission.vehicles))
         specs = [VehicleSpec(sysid=v.sysid, connection=v.connection) for v in mission.vehicles]
         hub = LinkHub(specs, tlog_path=outputs.tlog_path, signing_key=key,
-                      rss_name=mission.emitter.rss_name, command_tries=COMMAND_TRIES)
+                      rss_name=mission.emitter.rss_name, command_tries=COMMAND_TRIES,
+                      rss_range_dbm=(mission.emitter.rss_min_dbm, mission.emitter.rss_max_dbm))
         try:
             with hub:
                 clock = HubVehicleClock(hub, [v.sysid for v in mission.vehicles],
