@@ -48,6 +48,11 @@ _NAN = float("nan")
 CLOCK_SLACK_S = 10.0
 MAX_CLOCK_RATE = 10_000.0  # vehicle seconds per wall second (the sim's largest speedup)
 _RATE_SPAN_S = 2.0  # wall seconds of readings before a drone's clock rate counts as measured
+# Readings that all run ahead, each consistent with the one before at MAX_CLOCK_RATE, for this
+# many readings and wall seconds with no plausible reading between them are the drone's real
+# clock (it runs faster than measured): the gate takes them, so it can never lock a drone out.
+_AHEAD_CONFIRM_N = 5
+_AHEAD_CONFIRM_S = 0.5
 # GLOBAL_POSITION_INT lat/lon limits, degE7
 _LAT_MAX_E7 = 900_000_000
 _LON_MAX_E7 = 1_800_000_000
@@ -89,6 +94,9 @@ class _Vehicle:
     clock_high_ms: int = -1
     clock_mono_s: float = math.nan
     rate_anchor: tuple[float, int] | None = None
+    # readings rejected as ahead since the last plausible one: (first mono s, last mono s,
+    # last ms, count)
+    ahead_run: tuple[float, float, int, int] | None = None
     # command id -> (number of acks seen, last result)
     acks: dict[int, tuple[int, int]] = field(default_factory=dict)
 
@@ -310,6 +318,7 @@ class VehicleRegistry:
         """Whether ``t_ms`` runs implausibly far ahead of the drone's clock (see __init__)."""
         high = max(v.time_boot_ms, v.clock_high_ms)
         if high < 0 or t_ms <= high + self.clock_slack_ms:
+            v.ahead_run = None
             return False
         now = self._clock()
         rate = self.max_clock_rate
@@ -319,12 +328,26 @@ class VehicleRegistry:
             rate = min(rate, max(1.0, 2.0 * (v.time_boot_ms - v.rate_anchor[1]) / 1000.0
                                  / (v.clock_mono_s - v.rate_anchor[0])))
         allowed_ms = self.clock_slack_ms + 1000.0 * rate * max(0.0, now - v.clock_mono_s)
-        return t_ms > high + allowed_ms
+        if t_ms <= high + allowed_ms:
+            v.ahead_run = None
+            return False
+        run = v.ahead_run
+        if run is not None and run[2] <= t_ms <= run[2] + self.clock_slack_ms + (
+                1000.0 * self.max_clock_rate * (now - run[1])):
+            run = (run[0], now, t_ms, run[3] + 1)
+        else:
+            run = (now, now, t_ms, 1)
+        v.ahead_run = run
+        if run[3] >= _AHEAD_CONFIRM_N and now - run[0] >= _AHEAD_CONFIRM_S:
+            v.ahead_run = None
+            v.rate_anchor = None  # measured afresh from here
+            return False
+        return True
 
     @staticmethod
     def _advance_clock(v: _Vehicle, t_ms: int, now_s: float) -> None:
         if t_ms > v.time_boot_ms or t_ms < v.time_boot_ms - _REBOOT_STEP_MS:
-            if v.rate_anchor is None or t_ms < v.time_boot_ms:  # first reading, or a reboot
+            if v.rate_anchor is None or t_ms < v.time_boot_ms:  # first reading, reboot, jump
                 v.rate_anchor = (now_s, t_ms)
             v.time_boot_ms = t_ms
             v.clock_high_ms = max(v.clock_high_ms, t_ms)

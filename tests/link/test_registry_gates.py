@@ -88,3 +88,18 @@ def test_non_finite_rss_and_impossible_positions_are_counted_by_reason() -> None
     c = reg.snapshot_counters()
     assert c["rejected_rss_not_finite"] == 1 and c["rejected_position_invalid"] == 1
     assert c["messages_bad"] == 2
+
+
+def test_a_clock_faster_than_measured_is_taken_after_half_a_second_not_locked_out() -> None:
+    """Measured at 60x, the drone's clock then runs at 600x: its readings run ahead of what the
+    gate allows, but consistently, so after 5 readings over 0.5 wall s they are its clock."""
+    reg, clock, t_ms = _registry_at_60x()
+    clock.t_s += 2.0  # a 2 s silence at 600x: 1,200 s of vehicle time, more than 2 x 60 x 2
+    t_ms += 1_200_000
+    took = []
+    for _ in range(12):
+        took.append(reg.ingest(_pos(t_ms), 0.0))
+        clock.t_s += 0.1
+        t_ms += 60_000
+    assert not any(took[:5]) and all(took[6:])  # taken once 0.5 wall s have passed
+    assert reg.state(1).time_boot_ms == t_ms - 60_000
