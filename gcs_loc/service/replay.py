@@ -43,6 +43,11 @@ REBOOT_STEP_S = 5.0
 # Samples more than this many ticks after the newest one start a new segment of ticks (the
 # tick grid restarts there), so a gap in the log never costs more than this many empty ticks.
 SEGMENT_GAP_TICKS = 10
+# A replay without a mission puts its origin at the first drone fix that lies within this
+# distance of the median of the drones' first ORIGIN_FIXES fixes.
+ORIGIN_FIXES = 20
+ORIGIN_AGREE_M = 50_000.0
+EARTH_RADIUS_M = 6_378_137.0
 
 
 @dataclass
@@ -155,16 +160,27 @@ def read_log(path: Path, rss_name: str = "RSS") -> LogContent:
     events = _drop_clock_spikes(events, rejected)
     rss_ids = sorted({s.sysid for k, s in events if k == "rss"})
     content = LogContent(events, rss_ids, records, bad, by_sysid, rejected=rejected)
-    first: dict[int, PositionSample] = {}
-    for k, s in events:
-        if k == "pos" and s.sysid not in first:
-            first[s.sysid] = s
-    for s in content.rss_sysids:
-        if s in first:
-            content.first_position = first[s]
-            content.first_alt_amsl_m = alt_amsl[(s, first[s].time_boot_ms)]
-            break
+    fp = _first_agreeing_fix([s for k, s in events if k == "pos" and s.sysid in set(rss_ids)])
+    if fp is not None:
+        content.first_position = fp
+        content.first_alt_amsl_m = alt_amsl[(fp.sysid, fp.time_boot_ms)]
     return content
+
+
+def _first_agreeing_fix(fixes: list[PositionSample], n: int = ORIGIN_FIXES
+                        ) -> PositionSample | None:
+    """The first fix within ``ORIGIN_AGREE_M`` of the median of the first ``n`` (a lone
+    corrupted first fix, e.g. at the pole, must not become a replay's origin)."""
+    if not fixes:
+        return None
+    head = fixes[:n]
+    lat = np.array([f.lat_deg for f in head])
+    lon = np.array([f.lon_deg for f in head])
+    lat0, lon0 = float(np.median(lat)), float(np.median(lon))
+    north_m = np.radians(lat - lat0) * EARTH_RADIUS_M
+    east_m = np.radians(lon - lon0) * EARTH_RADIUS_M * np.cos(np.radians(lat0))
+    near = np.flatnonzero(np.hypot(north_m, east_m) <= ORIGIN_AGREE_M)
+    return head[int(near[0])] if near.size else fixes[0]
 
 
 def _drop_clock_spikes(events: list[tuple[str, Any]], rejected: dict[str, int]

@@ -154,6 +154,18 @@ def test_an_impossible_first_position_is_skipped_and_counted(tmp_path, clean, ca
     assert abs(s["origin"]["lat_deg"] - 46.5) < 0.01  # the origin is the first good fix
 
 
+def test_a_lone_first_fix_at_the_pole_is_neither_the_origin_nor_the_estimate(
+        tmp_path, clean, clean_summary, capsys) -> None:
+    enc = _enc(1)
+    pole = enc.global_position_int_encode(5_000, 900_000_000, 1_800_000_000, 0, 0, 0, 0, 0,
+                                          0).pack(enc)
+    code, s, err = _replay(tmp_path, [(T_WALL0, pole)] + clean, "pole", capsys)
+    assert code == 0, err
+    assert s["origin"] == clean_summary["origin"]
+    assert s["rejected_samples"]["position_out_of_region"] == 1
+    assert s["final_estimate"] == clean_summary["final_estimate"]
+
+
 def test_a_log_whose_only_positions_are_impossible_is_one_sentence_exit_2(tmp_path,
                                                                         capsys) -> None:
     enc = _enc(1)

@@ -137,3 +137,22 @@ def test_a_reboot_after_a_gap_keeps_every_reading() -> None:
     # 500 s of flight, a 200 s gap in the log, 100 s more, then the autopilot reboots
     t = np.array([0, 250_000, 500_000, 700_000, 800_000, 0, 500, 1000], dtype=np.int64)
     assert not clock_spikes(t).any()
+
+
+@pytest.mark.integration
+def test_corrupted_copies_of_our_own_sim_log_replay_cleanly(tmp_path) -> None:
+    """A short sim flight over UDP against sitl_sim writes telemetry.tlog; 40 corrupted copies
+    of its first 256 KiB replay with exit 0 or 2 and no traceback."""
+    from reliability.flights import small_mission
+
+    from gcs_loc.mission import load_mission
+    from gcs_loc.service.live import NullView
+    from gcs_loc.service.session import sim_mission
+
+    mission = load_mission(small_mission(tmp_path, 120.0))
+    result = sim_mission(mission, tmp_path / "run", speedup=30.0, view=NullView())
+    assert result.status == "completed", result.summary.get("error")
+    sim_seed = seeds(tmp_path, tmp_path / "run" / "telemetry.tlog")[-1]
+    assert len(sim_seed) == 1 << 18
+    ops = _run_chunk([sim_seed], tmp_path, 77, 40)
+    assert set(ops) == set(OPS)  # every kind of corruption was tried
