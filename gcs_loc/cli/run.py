@@ -13,10 +13,12 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from gcs_loc.mission import Mission, load_mission
+from gcs_loc.errors import InputError
+from gcs_loc.mission import CheckScope, ConnectionOverrides, Mission, load_mission
 from gcs_loc.service.live import NullView, PrintView, RichLiveView
-from gcs_loc.service.outputs import default_out_dir
-from gcs_loc.service.runner import RunResult
+from gcs_loc.service.outputs import claim_out_dir
+from gcs_loc.service.preflight import PreflightSettings
+from gcs_loc.service.runner import RunnerSettings, RunResult
 from gcs_loc.service.session import EXIT_ABORTED, fly_mission, sim_mission
 
 __all__ = ["cmd_fly", "cmd_sim", "cmd_replay"]
@@ -85,15 +87,48 @@ def _with_cot(view: Any, sender: Any, mission: Mission) -> Any:
                    mission.planner.tick_s)
 
 
+def _settings(args: argparse.Namespace) -> RunnerSettings:
+    """The runner's settings with ``--connect-timeout`` applied."""
+    if getattr(args, "connect_timeout", None) is None:
+        return RunnerSettings()
+    return RunnerSettings(preflight=PreflightSettings(ready_timeout_s=args.connect_timeout))
+
+
+def _stdin_is_terminal() -> bool:
+    try:
+        return sys.stdin is not None and sys.stdin.isatty()
+    except (OSError, ValueError):
+        return False
+
+
+def _ask_operator(plan: str) -> bool:
+    """The operator's yes to ``plan`` on the terminal (anything but y/yes is a no)."""
+    # whole lines: the live view passes stderr through line by line
+    sys.stderr.write(f"{plan}.\nArm and fly? Type y and Enter to arm, anything else stops [y/N]\n")
+    sys.stderr.flush()
+    try:
+        answer = sys.stdin.readline()
+    except (OSError, ValueError):
+        return False
+    return answer.strip().lower() in ("y", "yes")
+
+
 def cmd_fly(args: argparse.Namespace) -> int:
-    """``gcs-loc fly MISSION.yaml [--out DIR] [--quiet] [--cot URL]``."""
-    mission = load_mission(args.mission)
-    out = args.out if args.out is not None else default_out_dir(mission.name)
+    """``gcs-loc fly MISSION.yaml [--out DIR] [--overwrite] [--connection SYSID=CONN]...
+    [--base-port P] [--connect-timeout S] [--quiet] [--yes] [--cot URL]``."""
+    overrides = ConnectionOverrides(getattr(args, "base_port", None),
+                                    dict(getattr(args, "connection", None) or []))
+    mission = load_mission(args.mission, CheckScope(), overrides)
+    if not args.yes and not _stdin_is_terminal():
+        raise InputError("fly asks the operator to confirm before arming, and stdin is not a "
+                         "terminal: pass --yes to fly without asking")
+    out = claim_out_dir(args.out, mission.name, getattr(args, "overwrite", False))
     sender = _cot_sender(getattr(args, "cot", None))
     _stop_on_signals()
     try:
         view = _with_cot(_view(args.quiet, f"gcs-loc fly {mission.name}"), sender, mission)
-        result = fly_mission(mission, out, view)
+        result = fly_mission(mission, out, view, settings=_settings(args),
+                             confirm=None if args.yes else _ask_operator)
     finally:
         if sender is not None:
             sender.close()
@@ -102,14 +137,17 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
-    """``gcs-loc sim MISSION.yaml [--out DIR] [--speedup X] [--seed N] [--quiet] [--cot URL]``."""
-    mission = load_mission(args.mission)
-    out = args.out if args.out is not None else default_out_dir(mission.name)
+    """``gcs-loc sim MISSION.yaml [--out DIR] [--overwrite] [--speedup X] [--seed N]
+    [--quiet] [--cot URL]``."""
+    # the swarm gets its own loopback ports: the mission's connection strings are not used
+    mission = load_mission(args.mission, CheckScope(links=False))
+    out = claim_out_dir(args.out, mission.name, getattr(args, "overwrite", False))
     sender = _cot_sender(getattr(args, "cot", None))
     _stop_on_signals()
     try:
         view = _with_cot(_view(args.quiet, f"gcs-loc sim {mission.name}"), sender, mission)
-        result = sim_mission(mission, out, args.speedup, args.seed, view)
+        result = sim_mission(mission, out, args.speedup, args.seed, view,
+                             settings=_settings(args))
     finally:
         if sender is not None:
             sender.close()
@@ -124,10 +162,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     truth = read_truth(args.truth) if getattr(args, "truth", None) is not None else None
 
-    mission = load_mission(args.mission) if args.mission is not None else None
-    out = args.out
-    if out is None:
-        out = default_out_dir(f"{mission.name if mission else Path(args.log).stem}-replay")
+    mission = (load_mission(args.mission, CheckScope(links=False))
+               if args.mission is not None else None)
+    name = f"{mission.name if mission else Path(args.log).stem}-replay"
     planning = None
     if args.plan:
         from gcs_loc.assembly import build_planner
@@ -143,6 +180,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             mission = default_mission(content, Path(args.log), args.tick_s)
         planning = (build_predictor(mission.predictor), build_planner(mission))
     view: Any = NullView() if args.quiet else PrintView()
+    out = claim_out_dir(args.out, name, getattr(args, "overwrite", False))
     sender = _cot_sender(getattr(args, "cot", None))
     try:
         if sender is not None:
@@ -161,30 +199,48 @@ def cmd_replay(args: argparse.Namespace) -> int:
     finally:
         if sender is not None:
             sender.close()
-    if not args.quiet:
-        fin = summary["final_estimate"]
-        where = (f"({fin['x_m']:.0f}, {fin['y_m']:.0f}) m" if fin["x_m"] is not None
-                 else "no fix")
-        err = summary["final_error_m"]
-        versus = f", final error {err:.1f} m from the truth" if err is not None else ""
-        print(f"replayed {summary['ticks']} ticks of {args.log}: final estimate {where}"
-              f"{versus}; outputs in {out}")
+    fin = summary["final_estimate"]  # printed with --quiet too: the answer and the folder
+    where = (f"({fin['x_m']:.0f}, {fin['y_m']:.0f}) m" if fin["x_m"] is not None else "no fix")
+    err = summary["final_error_m"]
+    versus = f", final error {err:.1f} m from the truth" if err is not None else ""
+    print(f"replayed {summary['ticks']} ticks of {args.log}: final estimate {where}"
+          f"{versus}; outputs in {out}")
     return 0
 
 
+def _last_tick_error_m(out: Path) -> float | None:
+    """``err_m`` of the last row of ``track.csv`` (None when unknown or absent)."""
+    import csv
+
+    try:
+        with open(out / "track.csv", newline="", encoding="utf-8") as fh:
+            rows = list(csv.DictReader(fh))
+    except OSError:
+        return None
+    cell = rows[-1].get("err_m", "") if rows else ""
+    return float(cell) if cell else None
+
+
 def _report(result: RunResult, out: Path, quiet: bool) -> None:
-    if quiet:
-        return
+    """The end of a run: the emitter estimate in lat/lon and where the outputs are (also with
+    ``--quiet``), then, without it, the figures of the run."""
     s = result.summary
 
     def f(v: Any, unit: str) -> str:
         return f"{v:.1f} {unit}" if isinstance(v, float | int) else "—"
 
+    fin = s.get("final_estimate") or {}
+    if fin.get("lat_deg") is not None:
+        answer = (f"emitter at {fin['lat_deg']:.6f}, {fin['lon_deg']:.6f} "
+                  f"(local {fin['x_m']:.0f}, {fin['y_m']:.0f} m)")
+    else:
+        answer = "no emitter fix"
+    print(f"{s['mission']}: {s['status']} after {s['ticks']} ticks; {answer}; outputs in {out}")
+    if quiet:
+        return
     print(
-        f"{s['mission']}: {s['status']} after {s['ticks']} ticks; rmse {f(s['rmse_m'], 'm')}, "
-        f"final error {f(s['final_error_m'], 'm')}, bound {f(s['crlb_rmse_m'], 'm')}; "
-        f"min separation {f(s['min_separation_m'], 'm')}, max speed "
-        f"{f(s['max_speed_mps'], 'm/s')}; outputs in {out}"
+        f"  error: rmse {f(s['rmse_m'], 'm')}, final {f(s['final_error_m'], 'm')} (mean of "
+        f"the last 10 ticks), last tick {f(_last_tick_error_m(out), 'm')}; bound "
+        f"{f(s['crlb_rmse_m'], 'm')}; min separation {f(s['min_separation_m'], 'm')}, "
+        f"max speed {f(s['max_speed_mps'], 'm/s')}"
     )
-
-

@@ -1,5 +1,5 @@
 """The Cursor-on-Target datagram sender of ``--cot udp://HOST:PORT`` (``docs/contracts.md``
-§4.5): one CoT XML event per UDP datagram, as TAK clients (ATAK, WinTAK) and TAK servers take
+§4.6): one CoT XML event per UDP datagram, as TAK clients (ATAK, WinTAK) and TAK servers take
 them on their UDP inputs. The events are built in :mod:`gcs_loc.service.cot`."""
 
 from __future__ import annotations

@@ -24,7 +24,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from gcs_loc.errors import VehicleError, VehicleTimeout
+from gcs_loc.errors import OutputError, VehicleError, VehicleTimeout
 from gcs_loc.link.base import (
     AUTOPILOT_COMPID,
     GCS_COMPID,
@@ -33,6 +33,7 @@ from gcs_loc.link.base import (
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_CMD_DO_CHANGE_SPEED,
     MAV_CMD_DO_SET_MODE,
+    MAV_CMD_GET_HOME_POSITION,
     MAV_CMD_NAV_LAND,
     MAV_CMD_NAV_RETURN_TO_LAUNCH,
     MAV_CMD_NAV_TAKEOFF,
@@ -60,6 +61,24 @@ _EARTH_RADIUS_M = 6378137.0
 # Reader: at most this many reads per wake-up before looking at the stop flag again.
 _READ_BURST = 64
 _TCP_RECONNECT_S = 1.0
+
+
+# ArduCopter flight modes (custom_mode of its HEARTBEAT), for messages.
+COPTER_MODES = {
+    0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
+    7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP", 15: "AUTOTUNE",
+    16: "POSHOLD", 17: "BRAKE", 18: "THROW", 19: "AVOID_ADSB", 20: "GUIDED_NOGPS",
+    21: "SMART_RTL", 22: "FLOWHOLD", 23: "FOLLOW", 24: "ZIGZAG", 25: "SYSTEMID",
+    26: "AUTOROTATE", 27: "AUTO_RTL",
+}
+
+
+def copter_mode_name(custom_mode: int) -> str:
+    """``GUIDED (4)`` for 4; ``unknown`` before any heartbeat (-1); ``mode 99`` if unnamed."""
+    if custom_mode < 0:
+        return "unknown (no heartbeat yet)"
+    name = COPTER_MODES.get(int(custom_mode))
+    return f"{name} ({custom_mode})" if name else f"mode {custom_mode}"
 
 
 class _Connection:
@@ -168,6 +187,9 @@ class LinkHub:
         self._started = False
         # the last problems the reader threads met (a frame that broke a handler, a dead port)
         self.reader_errors: deque[str] = deque(maxlen=100)
+        # the first failure to write the tlog (a full disk): logging stops, the link goes on,
+        # and flush_tlog raises it (docs/contracts.md §5.2)
+        self.tlog_error: OutputError | None = None
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -240,8 +262,11 @@ class LinkHub:
                 s.close()
         self._wake_r = self._wake_w = None
         if self._tlog is not None:
-            self._tlog.close()
-            self._tlog = None
+            tlog, self._tlog = self._tlog, None
+            try:
+                tlog.close()
+            except OSError as exc:
+                self._tlog_failed(exc)
 
     def __enter__(self) -> LinkHub:
         return self.start()
@@ -312,8 +337,7 @@ class LinkHub:
             if str(getattr(m, "reason", "")).startswith(SIGNATURE_REASON):
                 self.registry.count("messages_unsigned")
             return
-        if self._tlog is not None:
-            self._tlog.write(m.get_msgbuf(), t_unix, conn.link_id)
+        self._log(m.get_msgbuf(), t_unix, conn.link_id)
         sysid = m.get_srcSystem()
         # only a frame the registry accepts teaches where the vehicle is: one the plausibility
         # gates reject (a spoofed clock, an RSS of 1e30) must not reroute its setpoints
@@ -349,9 +373,25 @@ class LinkHub:
             buf = msg.pack(conn.tx)
             conn.tx.seq = (conn.tx.seq + 1) % 256
             conn.port.write(buf, addr)
-            if self._tlog is not None:
-                self._tlog.write(buf, time.time(), conn.link_id)
+            self._log(buf, time.time(), conn.link_id)
         self.registry.count("messages_tx")
+
+    def _log(self, buf: bytes | bytearray, t_unix: float, link_id: int) -> None:
+        """Append a frame to the tlog. A failure (a full disk) is kept in ``tlog_error`` and
+        stops logging; it never stops a frame from being sent or taken in."""
+        tlog = self._tlog
+        if tlog is None or self.tlog_error is not None:
+            return
+        try:
+            tlog.write(buf, t_unix, link_id)
+        except (OSError, OutputError) as exc:
+            self._tlog_failed(exc)
+
+    def _tlog_failed(self, exc: BaseException) -> None:
+        if self.tlog_error is None:
+            self.tlog_error = exc if isinstance(exc, OutputError) else OutputError(
+                f"cannot write telemetry log {self.tlog_path}: "
+                f"{getattr(exc, 'strerror', None) or exc}")
 
     def _send_to(self, sysid: int, msg: Any) -> None:
         conn = self._conn(sysid)
@@ -449,13 +489,24 @@ class LinkHub:
             ``"vehicle N did not <what> within T s"``.
         """
         if not self.registry.wait_state(predicate, sysid, timeout_s):
-            raise VehicleTimeout(f"vehicle {sysid} did not {what} within {timeout_s:g} s")
+            raise VehicleTimeout(f"vehicle sysid {sysid} did not {what} within {timeout_s:g} s")
         return self.registry.state(sysid)
 
     def flush_tlog(self) -> None:
-        """Flush the telemetry log (call once per tick)."""
-        if self._tlog is not None:
-            self._tlog.flush()
+        """Flush the telemetry log (call once per tick).
+
+        Raises
+        ------
+        OutputError
+            The log could not be written, now or since an earlier write (``tlog_error``).
+        """
+        if self.tlog_error is None and self._tlog is not None:
+            try:
+                self._tlog.flush()
+            except OutputError as exc:
+                self._tlog_failed(exc)
+        if self.tlog_error is not None:
+            raise self.tlog_error
 
     def command_long(self, sysid: int, command: int, params: Iterable[float] = (), name: str = "") -> int:
         """Send a COMMAND_LONG until acknowledged (see :class:`CommandLongSender`)."""
@@ -475,8 +526,9 @@ class LinkHub:
         if not self.registry.wait_mode(sysid, int(custom_mode), self.mode_confirm_s):
             now = self.registry.state(sysid).custom_mode
             raise VehicleTimeout(
-                f"vehicle {sysid} accepted mode {custom_mode} but its heartbeat still reports "
-                f"mode {now} after {self.mode_confirm_s:g} s"
+                f"vehicle sysid {sysid} accepted mode {copter_mode_name(custom_mode)} but its "
+                f"heartbeat still reports {copter_mode_name(now)} after "
+                f"{self.mode_confirm_s:g} s"
             )
 
     def arm(self, sysid: int) -> None:
@@ -496,6 +548,11 @@ class LinkHub:
     def rtl(self, sysid: int) -> None:
         """Return to launch (MAV_CMD_NAV_RETURN_TO_LAUNCH)."""
         self.command_long(sysid, MAV_CMD_NAV_RETURN_TO_LAUNCH)
+
+    def request_home(self, sysid: int) -> None:
+        """Ask for HOME_POSITION (MAV_CMD_GET_HOME_POSITION); a vehicle without a home refuses
+        (ArduPilot answers FAILED), raising :class:`CommandRejected`."""
+        self.command_long(sysid, MAV_CMD_GET_HOME_POSITION, name="home position request")
 
     def land(self, sysid: int) -> None:
         """Land here (MAV_CMD_NAV_LAND)."""

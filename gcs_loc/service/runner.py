@@ -21,7 +21,9 @@ binds, and a lagging vehicle is never made to sprint.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import re
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -34,7 +36,13 @@ from gcs_loc.assembly import gate_of
 from gcs_loc.errors import GcsLocError
 from gcs_loc.estimation import InterpolatingRssIngest
 from gcs_loc.geo import LocalFrame
-from gcs_loc.guidance import return_all_to_launch
+from gcs_loc.guidance.ending import (
+    COPTER_LAND,
+    COPTER_RTL,
+    DroneEnd,
+    EndingSettings,
+    return_and_land,
+)
 from gcs_loc.link.protocol import VehicleLink
 from gcs_loc.mission import Mission
 from gcs_loc.planning import SwarmState
@@ -44,7 +52,22 @@ from gcs_loc.service.outputs import RunOutputs, TrackRow, rejected_samples
 from gcs_loc.service.preflight import PreflightSettings, run_preflight
 from gcs_loc.service.tick import TickCore, TickInput, TickSolution
 
-__all__ = ["MissionRunner", "RunnerSettings", "RunResult", "LAG_LIMIT_S"]
+__all__ = ["MissionRunner", "RunnerSettings", "RunResult", "LAG_LIMIT_S", "name_drones"]
+
+# "drone 3" in the planner's and the guard's sentences: the drone's 0-based index in the mission
+_DRONE_INDEX = re.compile(r"\bdrone (\d+)\b")
+
+
+def name_drones(text: str, vehicles: Any) -> str:
+    """The planner's sentences number drones by their 0-based index in the mission
+    (``drone 1``); an operator knows them by id and sysid: ``uav2 (sysid 2)``."""
+    def name(m: re.Match[str]) -> str:
+        i = int(m.group(1))
+        if not 0 <= i < len(vehicles):
+            return m.group(0)
+        return f"{vehicles[i].id} (sysid {vehicles[i].sysid})"
+
+    return _DRONE_INDEX.sub(name, text)
 
 Truth = Callable[[float], tuple[float, float]]
 # A tick closes once every live drone has reported its end (plus the grace), but waits for a
@@ -79,6 +102,8 @@ class RunnerSettings:
     stall_timeout_s : float
         Wall seconds vehicle time may stand still before the mission fails.
     preflight : PreflightSettings
+    ending : EndingSettings
+        The return-and-land sequence at every ending (time-outs, staggered altitudes).
     solver_process : bool
         Run the numeric tick in a worker process of its own
         (:class:`gcs_loc.service.worker.ProcessTickSolver`), away from the link's MAVLink
@@ -97,6 +122,7 @@ class RunnerSettings:
     echo_tol_m: float = 1.0
     stall_timeout_s: float = 10.0
     preflight: PreflightSettings = field(default_factory=PreflightSettings)
+    ending: EndingSettings = field(default_factory=EndingSettings)
     solver_process: bool = True
     sim_swarm_nice: int = 10
 
@@ -160,6 +186,8 @@ class MissionRunner:
         Run each tick's numeric work on the calling thread instead of a worker thread (a
         deterministic run against a fake link; never over a real link, whose setpoint stream
         must not stop while the planner thinks).
+    confirm : callable, optional
+        ``confirm(plan_text) -> bool``, the operator's go before arming; None does not ask.
     """
 
     def __init__(
@@ -174,6 +202,7 @@ class MissionRunner:
         settings: RunnerSettings = RunnerSettings(),
         warm_up: Callable[[], None] | None = None,
         inline: bool = False,
+        confirm: Callable[[str], bool] | None = None,
     ) -> None:
         self.mission = mission
         self.hub = link
@@ -184,6 +213,7 @@ class MissionRunner:
         self.truth = truth
         self.settings = settings
         self._warm_up = warm_up
+        self._confirm = confirm
         self.frame = LocalFrame(mission.origin.lat_deg, mission.origin.lon_deg,
                                 mission.origin.alt_m)
         self.sysids = [v.sysid for v in mission.vehicles]
@@ -194,6 +224,10 @@ class MissionRunner:
         self._rejected_said = 0
         self.alive = np.zeros(self.m, dtype=bool)
         self.lost_ever: set[int] = set()
+        # drones that went home alone mid-mission (their own failsafe, or a low battery): out of
+        # the plan and no longer commanded; the others fly on (docs/contracts.md §3.6)
+        self.retired: set[int] = set()
+        self._flying = False
         self._last_sent: list[tuple[float, float, float] | None] = [None] * self.m
         self.echo_misses = 0
         self.plans_skipped = 0
@@ -203,6 +237,7 @@ class MissionRunner:
         self._t_catch = math.nan  # start of the oldest tick not yet cut (NaN: no RSS yet)
         self.status = "running"
         self.error: str | None = None
+        self.ends: list[DroneEnd] | None = None  # set by the return-and-land sequence
         self._executor: Any = (_InlineExecutor() if inline else
                                ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner"))
 
@@ -216,19 +251,47 @@ class MissionRunner:
         return self.core.last_track
 
     # ------------------------------------------------------------------ I/O helpers
+    def _goes_home(self, st: Any) -> bool:
+        """Whether the drone leaves the mission now: it flies RTL/LAND on its own (a failsafe),
+        or its battery fell below ``safety.return_battery_pct`` (then it is sent RTL here)."""
+        if st.armed and st.custom_mode in (COPTER_RTL, COPTER_LAND):
+            self.view.say(f"vehicle {st.sysid} returns home on its own (mode {st.custom_mode}): "
+                          f"it leaves the plan, the other drones fly on")
+            return True
+        limit = self.mission.safety.return_battery_pct
+        if st.armed and 0 <= st.battery_remaining_pct < limit:
+            self.view.say(f"vehicle {st.sysid}: battery {st.battery_remaining_pct} % < "
+                          f"{limit:g} %: sending it home alone, the other drones fly on")
+            try:
+                self.hub.rtl(st.sysid)
+            except GcsLocError as exc:
+                self.view.say(f"vehicle {st.sysid}: RTL not confirmed ({exc})")
+            return True
+        return False
+
     def _pump(self) -> None:
         """Drain the link's samples into the ingest; follow the drones' links."""
         self.ingest.add_positions(self.hub.drain_positions())
         self.ingest.add_rss(self.hub.drain_rss())
         for i, s in enumerate(self.sysids):
-            lost = bool(self.hub.state(s).lost)
+            st = self.hub.state(s)
+            lost = bool(st.lost)
+            if i in self.retired or (self._flying and not lost and self._goes_home(st)):
+                if i not in self.retired:
+                    self.retired.add(i)
+                    t_s = self.clock.now_s()
+                    self.core.hold(i, self._here_m(t_s), t_s)
+                self.alive[i] = False
+                continue
             if lost and self.alive[i]:
                 self.lost_ever.add(s)
-                self.view.say(f"vehicle {s} lost: it leaves the plan and holds")
+                self.view.say(f"{self.mission.vehicles[i].id} (sysid {s}) lost: it leaves the plan "
+                              "and holds")
                 t_s = self.clock.now_s()
                 self.core.hold(i, self._here_m(t_s), t_s)
             elif not lost and not self.alive[i] and self.ticks_done > 0:
-                self.view.say(f"vehicle {s} regained: it rejoins the plan")
+                self.view.say(f"{self.mission.vehicles[i].id} (sysid {s}) regained: it rejoins the "
+                              "plan")
             self.alive[i] = not lost
 
     def _reported_xy(self, i: int) -> NDArray[np.float64]:
@@ -255,7 +318,7 @@ class MissionRunner:
         lat, lon, _ = self.frame.to_geodetic(pos[:, 0], pos[:, 1], 0.0)
         lat, lon = np.atleast_1d(lat), np.atleast_1d(lon)
         for i, s in enumerate(self.sysids):
-            if not self.core.pursuit.has_cmd[i]:
+            if not self.core.pursuit.has_cmd[i] or i in self.retired:
                 continue
             last = self._last_sent[i]
             if last is not None and self.alive[i] and not self.hub.echo_matches(
@@ -290,6 +353,9 @@ class MissionRunner:
                 return pending
 
     # ------------------------------------------------------------------ ticks
+    def _by_sysid(self, text: str) -> str:
+        return name_drones(text, self.mission.vehicles)
+
     def _apply(self, t_s: float, pending: _Pending) -> None:
         """The worker finished a tick: write its row, vet its plan and fly it (or hold)."""
         sol: TickSolution = pending.future.result()  # the solver keeps GcsLocErrors inside
@@ -304,9 +370,10 @@ class MissionRunner:
             alive, start = self.alive.copy(), here
         decision = self.core.apply(sol, here, t_s, alive, start)
         if decision.fallback:
-            self.view.say(f"planner fallback: {decision.fallback}")
+            self.view.say(f"planner fallback: {self._by_sysid(str(decision.fallback))}")
         if decision.reasons:
-            self.view.say("refusing the plan (" + "; ".join(decision.reasons) + "): holding")
+            self.view.say("refusing the plan (" + "; ".join(map(self._by_sysid, decision.reasons))
+                          + "): holding")
         if decision.action == "hold" and decision.why is not None:
             self.view.say(f"{decision.why}: the swarm holds")
         self._stream(t_s)  # the new step goes out at once, before the outputs are written
@@ -435,6 +502,7 @@ class MissionRunner:
 
     def _mission_loop(self) -> None:
         tick = self.tick_s
+        self._flying = True
         t_now = self.clock.now_s()
         self.t_mission_start_s = t_now
         here = self._here_m(t_now)
@@ -463,11 +531,38 @@ class MissionRunner:
 
     # ------------------------------------------------------------------ run
     def summary(self, status: str, error: str | None = None) -> dict[str, Any]:
-        """The ``summary.json`` object as of now."""
-        return self.core.summary(status, mission=self.mission.name, frame=self.frame,
-                                 vehicles_lost=len(self.lost_ever),
-                                 counters=dict(self.hub.counters), error=error,
-                                 rejected=self._rejected())
+        """The ``summary.json`` object as of now; after the return, with ``vehicles_landed``
+        and each drone's end (``vehicle_end_states``, docs/contracts.md §5.4)."""
+        out = self.core.summary(status, mission=self.mission.name, frame=self.frame,
+                                vehicles_lost=len(self.lost_ever),
+                                counters=dict(self.hub.counters), error=error,
+                                rejected=self._rejected())
+        if self.ends is not None:
+            out["vehicles_landed"] = sum(e.state == "landed" for e in self.ends)
+            out["vehicle_end_states"] = [e.as_dict() for e in self.ends]
+        return out
+
+    def _return_and_land(self) -> BaseException | None:
+        """Every drone home, landed and disarmed (or timed out): the same at every ending.
+        Writes nothing; returns a stop signal that came while waiting (the wait went on)."""
+        ending = self.settings.ending
+        if self.mission.safety.return_stagger_m > 0:
+            ending = dataclasses.replace(ending, stagger_m=self.mission.safety.return_stagger_m)
+        self._flying = False
+        ends, late = return_and_land(
+            self.hub, self.clock, self.sysids, self.frame, float(self.mission.constraints.vmax_mps),
+            self.view.say, ending, altitude_m=self.altitude_m)
+        self.ends = ends
+        landed = sum(e.state == "landed" for e in ends)
+        self.view.say(f"{landed} of {self.m} drones landed and disarmed")
+        return late
+
+    def _record_outputs_error(self, status: str, err: BaseException | None,
+                              exc: BaseException) -> tuple[str, BaseException | None]:
+        self.view.say(str(exc))
+        if status != "failed":
+            return "failed", exc
+        return status, err
 
     def run(self) -> RunResult:
         """Fly the mission; always ends with RTL for every drone and a final summary.
@@ -484,7 +579,7 @@ class MissionRunner:
             self._executor.submit(self._warm_up)
         try:
             run_preflight(self.hub, self.mission, self.clock, self._pump_preflight,
-                          self.view.say, self.settings.preflight)
+                          self.view.say, self.settings.preflight, self._confirm)
             self._pump()
             self._mission_loop()
             status = "completed"
@@ -494,21 +589,31 @@ class MissionRunner:
             self.view.say(f"{why}: returning every drone to launch")
         except Exception as exc:  # noqa: BLE001 - any failure ends the mission safely
             status, err = "failed", exc
-            self.view.say(f"mission failed: {exc}")
+            # the sentence itself is the command's error line (printed once, by the caller)
+            self.view.say(f"mission failed ({type(exc).__name__}): returning every drone to "
+                          "launch")
         finally:
             self._executor.shutdown(wait=False, cancel_futures=True)
-        problems = return_all_to_launch(self.hub, self.sysids, self.view.say)
+        late = self._return_and_land()
+        if late is not None and status == "completed":
+            status, err = "aborted", late
+        # only now the files: a full disk is recorded after the drones are down, never instead
+        try:
+            self.hub.flush_tlog()
+        except (GcsLocError, OSError) as exc:
+            status, err = self._record_outputs_error(status, err, exc)
         error = None
         if status == "failed":
             error = str(err) if isinstance(err, GcsLocError) else f"{type(err).__name__}: {err}"
-        if problems:
-            self.view.say("; ".join(problems))
         summary = self.summary(status, error)
-        self.hub.flush_tlog()
-        self.outputs.write_summary(summary)
+        try:
+            self.outputs.write_summary(summary)
+        except (GcsLocError, OSError) as exc:
+            status, err = self._record_outputs_error(status, err, exc)
+            summary["status"] = status
         try:
             self.outputs.write_final(self.mission, f"{self.mission.name} ({status})", error)
-        except GcsLocError as exc:
+        except (GcsLocError, OSError) as exc:
             self.view.say(str(exc))
         self.view.close()
         return RunResult(status, summary, err)

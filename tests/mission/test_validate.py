@@ -58,7 +58,7 @@ def test_negative_count_and_nan_and_unknown_key_all_listed():
     probs = dict(_problems(d))
     assert probs["planner.particles"] == "must be >= 2"
     assert probs["constraints.vmax_mps"] == "must be a finite number"
-    assert probs["planner.partcles"] == "unknown key"
+    assert probs["planner.partcles"] == "unknown key (did you mean 'particles'?)"
     assert probs["vehicles[1].colour"] == "unknown key"
 
 
@@ -125,6 +125,13 @@ def test_schema_is_json(capsys):
     assert main(["validate", "--schema"]) == 0
     schema = json.loads(capsys.readouterr().out)
     assert "planner" in schema["properties"]
+    # every key of every section has a description (an editor's hover help)
+    models = {"Mission": schema, **schema["$defs"]}
+    undescribed = [f"{name}.{key}" for name, m in models.items()
+                   for key, prop in m.get("properties", {}).items()
+                   if not prop.get("description")]
+    assert undescribed == []
+    assert sum(len(m.get("properties", {})) for m in models.values()) >= 68  # all of them
 
 
 @pytest.mark.integration
