@@ -46,8 +46,9 @@ from gcs_loc.guidance.ending import (
 from gcs_loc.link.protocol import VehicleLink
 from gcs_loc.mission import Mission
 from gcs_loc.planning import SwarmState
-from gcs_loc.service.clock import VehicleClock
+from gcs_loc.service.clock import HubVehicleClock, VehicleClock
 from gcs_loc.service.live import LiveView, NullView
+from gcs_loc.service.monitor import SafetyMonitor
 from gcs_loc.service.outputs import RunOutputs, TrackRow, rejected_samples
 from gcs_loc.service.preflight import PreflightSettings, run_preflight
 from gcs_loc.service.tick import TickCore, TickInput, TickSolution
@@ -238,6 +239,12 @@ class MissionRunner:
         self.status = "running"
         self.error: str | None = None
         self.ends: list[DroneEnd] | None = None  # set by the return-and-land sequence
+        # what the drones did that this station did not command (docs/contracts.md §3.7)
+        self.monitor = SafetyMonitor(self.sysids, mission.constraints.min_separation_m,
+                                     self.view.say)
+        self._let_go: set[int] = set()
+        if isinstance(clock, HubVehicleClock) and clock.on_event is None:
+            clock.on_event = self._watch  # noticed while vehicle time stands still
         self._executor: Any = (_InlineExecutor() if inline else
                                ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner"))
 
@@ -269,11 +276,42 @@ class MissionRunner:
             return True
         return False
 
+    def _watch(self) -> None:
+        """Hand the link's events to the safety monitor; RTL a drone whose sysid has a second
+        source (the policy of docs/contracts.md §3.7)."""
+        t_s = self.clock.now_s()
+        for ev in self.monitor.link_events(self.hub.drain_events(), t_s):
+            if ev.kind != "duplicate_sysid" or ev.sysid is None:
+                continue
+            try:
+                self.hub.rtl(ev.sysid)
+                self.view.say(f"vehicle {ev.sysid}: a second source claims its sysid: RTL sent")
+            except GcsLocError as exc:
+                self.view.say(f"vehicle {ev.sysid}: RTL after the duplicate failed ({exc})")
+
+    def _sample_separation(self) -> None:
+        states = [self.hub.state(s) for s in self.sysids]
+        t_s = max((st.position_time_boot_ms for st in states), default=-1) / 1000.0
+        lat = np.array([st.lat_deg for st in states])
+        lon = np.array([st.lon_deg for st in states])
+        xy = np.asarray(self.frame.to_local(lat, lon), dtype=np.float64).reshape(-1, 3)[:, :2]
+        self.monitor.positions(xy, [st.relative_alt_m for st in states], t_s)
+
     def _pump(self) -> None:
-        """Drain the link's samples into the ingest; follow the drones' links."""
+        """Drain the link's samples into the ingest; follow the drones' links and the safety
+        monitor (a drone someone else flies leaves the plan and gets no more setpoints)."""
         self.ingest.add_positions(self.hub.drain_positions())
         self.ingest.add_rss(self.hub.drain_rss())
+        self._watch()
+        self._sample_separation()
         for i, s in enumerate(self.sysids):
+            if s in self.monitor.released:
+                if s not in self._let_go:
+                    self._let_go.add(s)
+                    self.view.say(f"vehicle {s} is not under this station's control: it "
+                                  "leaves the plan and gets no more setpoints")
+                self.alive[i] = False
+                continue
             st = self.hub.state(s)
             lost = bool(st.lost)
             if i in self.retired or (self._flying and not lost and self._goes_home(st)):
@@ -318,7 +356,7 @@ class MissionRunner:
         lat, lon, _ = self.frame.to_geodetic(pos[:, 0], pos[:, 1], 0.0)
         lat, lon = np.atleast_1d(lat), np.atleast_1d(lon)
         for i, s in enumerate(self.sysids):
-            if not self.core.pursuit.has_cmd[i] or i in self.retired:
+            if not self.core.pursuit.has_cmd[i] or i in self.retired or s in self.monitor.released:
                 continue
             last = self._last_sent[i]
             if last is not None and self.alive[i] and not self.hub.echo_matches(
@@ -531,12 +569,14 @@ class MissionRunner:
 
     # ------------------------------------------------------------------ run
     def summary(self, status: str, error: str | None = None) -> dict[str, Any]:
-        """The ``summary.json`` object as of now; after the return, with ``vehicles_landed``
-        and each drone's end (``vehicle_end_states``, docs/contracts.md §5.4)."""
+        """The ``summary.json`` object as of now (with the safety monitor's keys); after the
+        return, with ``vehicles_landed`` and each drone's end (``vehicle_end_states``,
+        docs/contracts.md §5.4)."""
         out = self.core.summary(status, mission=self.mission.name, frame=self.frame,
                                 vehicles_lost=len(self.lost_ever),
                                 counters=dict(self.hub.counters), error=error,
                                 rejected=self._rejected())
+        out.update(self.monitor.summary_fields())
         if self.ends is not None:
             out["vehicles_landed"] = sum(e.state == "landed" for e in self.ends)
             out["vehicle_end_states"] = [e.as_dict() for e in self.ends]
@@ -570,7 +610,8 @@ class MissionRunner:
         Returns
         -------
         RunResult
-            ``status`` is ``completed``, ``aborted`` (Ctrl-C) or ``failed``; a failure's
+            ``status`` is ``completed``, ``completed_with_events`` (completed, but the safety
+            monitor reported something), ``aborted`` (Ctrl-C) or ``failed``; a failure's
             exception is in ``error`` (the command re-raises it).
         """
         err: BaseException | None = None
@@ -597,6 +638,8 @@ class MissionRunner:
         late = self._return_and_land()
         if late is not None and status == "completed":
             status, err = "aborted", late
+        self._watch()
+        status = self.monitor.status(status)  # "completed" only when nothing happened
         # only now the files: a full disk is recorded after the drones are down, never instead
         try:
             self.hub.flush_tlog()

@@ -1,15 +1,17 @@
-"""The plausibility gates live: a small mission flown over real UDP against sitl_sim while an
-attacker on the loopback link, playing the drones, sends the ground station RSS of ±1e30 dBm
-(with the drones' current clock) and, ten at a time, positions 5 km away stamped an hour in the
-future. Before the gates this aborted the mission (exit 3) and tripled the error. Now the
-mission completes, every spoofed sample is counted in ``rejected_samples`` and none reaches the
-estimate; safety is judged by the vehicles' truth, sampled by the attacker thread itself."""
+"""The plausibility gates live: a small mission flown over real UDP against sitl_sim while the
+drones' own links (frames sent from each vehicle's socket, as a faulty on-board script or a
+corrupting radio would) also carry RSS of ±1e30 dBm (with the drone's current clock) and, ten
+at a time, positions 5 km away stamped an hour in the future. With the gates switched off the
+same flight failed (VehicleTimeout, exit 3: the mission's clock had jumped an hour ahead) before
+the link-trust changes, and now ends ``completed_with_events`` (the spoofed fixes put every
+drone at one point: 0 m separation events). With them it completes, every injected sample is
+counted in ``rejected_samples`` and none reaches the estimate; safety is judged by the
+vehicles' truth, sampled by the injecting thread itself."""
 
 from __future__ import annotations
 
 import contextlib
 import math
-import socket
 import threading
 from pathlib import Path
 
@@ -25,7 +27,7 @@ from .flights import constraint_problems, small_mission
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
 
 
-class WireAttacker:
+class WireInjector:
     """Every 0.2 wall seconds while the mission flies: per drone two RSS frames of ±1e30 dBm at
     its current ``time_boot_ms``, and, in three bursts, ten future-stamped far positions."""
 
@@ -35,7 +37,6 @@ class WireAttacker:
         self.future_sent = 0
         self.truth: list[tuple[float, float, bool]] = []  # (x, y, armed) of every drone
         self._stop = threading.Event()
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self) -> None:
@@ -57,24 +58,23 @@ class WireAttacker:
                     continue
                 t_ms = int(self.swarm.sim_time_s * 1000)
                 for k, value in enumerate((1e30, -1e30)):
-                    self._sock.sendto(enc.named_value_float_encode(
+                    world.sockets[i].sendto(enc.named_value_float_encode(
                         t_ms + 3 + k, b"RSS", value).pack(enc), addr)
                     self.rss_sent += 1
                 if rounds in (1, 10, 20):
                     for k in range(10):
-                        self._sock.sendto(enc.global_position_int_encode(
+                        world.sockets[i].sendto(enc.global_position_int_encode(
                             t_ms + 3_600_000 + 1000 * k, 473977420, 84800000, 588000, 100000,
                             0, 0, 0, 0).pack(enc), addr)
                         self.future_sent += 1
 
-    def __enter__(self) -> WireAttacker:
+    def __enter__(self) -> WireInjector:
         self._thread.start()
         return self
 
     def __exit__(self, *exc: object) -> None:
         self._stop.set()
         self._thread.join(5.0)
-        self._sock.close()
 
 
 def test_spoofed_rss_and_future_clocks_are_rejected_and_the_mission_completes(
@@ -82,11 +82,11 @@ def test_spoofed_rss_and_future_clocks_are_rejected_and_the_mission_completes(
     import sitl_sim
 
     mission = load_mission(small_mission(tmp_path, 360.0))
-    seen: dict[str, WireAttacker] = {}
+    seen: dict[str, WireInjector] = {}
 
     @contextlib.contextmanager
     def start_with_attacker(cfg):
-        with sitl_sim.start_swarm(cfg) as swarm, WireAttacker(swarm) as attacker:
+        with sitl_sim.start_swarm(cfg) as swarm, WireInjector(swarm) as attacker:
             seen["attacker"] = attacker
             yield swarm
 
@@ -95,7 +95,7 @@ def test_spoofed_rss_and_future_clocks_are_rejected_and_the_mission_completes(
                          start_swarm=start_with_attacker)
     s = result.summary
     atk = seen["attacker"]
-    assert result.status == "completed", s.get("error")
+    assert result.status == "completed", (s.get("error"), s.get("safety_events"))
     assert s["ticks"] == mission.ticks
     assert atk.rss_sent > 100 and atk.future_sent >= 30 * len(mission.vehicles) // 3
     rej = s["rejected_samples"]
