@@ -231,8 +231,7 @@ def test_resync_over_fake_headers_is_linear(tmp_path) -> None:
 @pytest.mark.integration
 @pytest.mark.parametrize("junk", ["fake_v2_headers", "all_fd"])
 def test_50_mb_of_junk_replays_in_under_30_s_and_500_mb(tmp_path, junk) -> None:
-    """The whole command in a process of its own: wall time and peak memory (ru_maxrss, KiB
-    on Linux)."""
+    """The whole command in a process of its own: wall time and peak resident memory."""
     rng = np.random.default_rng(1)
     recs = swarm_records(240.0, seed=3)
     size = 50 << 20
@@ -244,9 +243,11 @@ def test_50_mb_of_junk_replays_in_under_30_s_and_500_mb(tmp_path, junk) -> None:
         f.write(body)
         f.write(b"".join(tlog_timestamp(t) + fr for t, fr in recs[k:]))
     assert path.stat().st_size > size
-    code = ("import sys, resource; from gcs_loc.cli import main; c = main(sys.argv[1:]); "
-            "print('maxrss_kb', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); "
-            "sys.exit(c)")
+    # the peak is VmHWM (of this process's own address space: ru_maxrss would carry over the
+    # forking test process's peak)
+    code = ("import sys; from gcs_loc.cli import main; c = main(sys.argv[1:]); "
+            "hwm = [ln for ln in open('/proc/self/status') if ln.startswith('VmHWM')][0]; "
+            "print('maxrss_kb', hwm.split()[1]); sys.exit(c)")
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-c", code, "replay", str(path), "--out",
                            str(tmp_path / "out"), "--quiet"], capture_output=True, text=True,
