@@ -128,6 +128,8 @@ FIELD_DESCRIPTIONS: dict[str, dict[str, str]] = {
         "alpha": "Exponent of the distance in the noise variance sigma0^2 * d^alpha.",
         "sigma0_db": "Noise standard deviation at 1 m, dB.",
         "rss_name": "NAMED_VALUE_FLOAT name that carries the RSS, 1 to 10 characters.",
+        "rss_min_dbm": "Lowest plausible RSS, dBm; below it a sample is rejected.",
+        "rss_max_dbm": "Highest plausible RSS, dBm; above it a sample is rejected.",
     },
     "Planner": {
         "tick_s": "Planning tick, seconds of vehicle time.",

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from gcs_loc.assembly import gate_of
 from gcs_loc.errors import GcsLocError
 from gcs_loc.estimation import InterpolatingRssIngest
 from gcs_loc.geo import LocalFrame
@@ -48,7 +49,7 @@ from gcs_loc.planning import SwarmState
 from gcs_loc.service.clock import HubVehicleClock, VehicleClock
 from gcs_loc.service.live import LiveView, NullView
 from gcs_loc.service.monitor import SafetyMonitor
-from gcs_loc.service.outputs import RunOutputs, TrackRow
+from gcs_loc.service.outputs import RunOutputs, TrackRow, rejected_samples
 from gcs_loc.service.preflight import PreflightSettings, run_preflight
 from gcs_loc.service.tick import TickCore, TickInput, TickSolution
 
@@ -220,7 +221,8 @@ class MissionRunner:
         self.m = len(self.sysids)
         self.altitude_m = np.array([v.altitude_m for v in mission.vehicles], dtype=np.float64)
         self.tick_s = float(mission.planner.tick_s)
-        self.ingest = InterpolatingRssIngest(self.frame, self.sysids)
+        self.ingest = InterpolatingRssIngest(self.frame, self.sysids, gate=gate_of(mission))
+        self._rejected_said = 0
         self.alive = np.zeros(self.m, dtype=bool)
         self.lost_ever: set[int] = set()
         # drones that went home alone mid-mission (their own failsafe, or a low battery): out of
@@ -428,7 +430,20 @@ class MissionRunner:
                 self.core.add_flight(pos, np.concatenate(speeds))
         return batch
 
+    def _rejected(self) -> dict[str, int]:
+        return rejected_samples(self.hub.counters, self.ingest.counters.rejected())
+
+    def _say_rejected(self) -> None:
+        """One line when the plausibility gates kept more samples from the estimate."""
+        rejected = self._rejected()
+        total = sum(rejected.values())
+        if total > self._rejected_said:
+            self._rejected_said = total
+            self.view.say("implausible samples kept from the estimate so far: " + ", ".join(
+                f"{n} {reason.replace('_', ' ')}" for reason, n in rejected.items() if n))
+
     def _write_row(self, row: TrackRow) -> None:
+        self._say_rejected()
         self.outputs.write_row(row)
         self.ticks_done += 1
         self.hub.flush_tlog()
@@ -559,7 +574,8 @@ class MissionRunner:
         docs/contracts.md §5.4)."""
         out = self.core.summary(status, mission=self.mission.name, frame=self.frame,
                                 vehicles_lost=len(self.lost_ever),
-                                counters=dict(self.hub.counters), error=error)
+                                counters=dict(self.hub.counters), error=error,
+                                rejected=self._rejected())
         out.update(self.monitor.summary_fields())
         if self.ends is not None:
             out["vehicles_landed"] = sum(e.state == "landed" for e in self.ends)
