@@ -171,10 +171,10 @@ class _Return:
                 continue
             except (GcsLocError, OSError) as exc:
                 self.ends[sysid].rtl = f"not confirmed ({exc})"
-                self.say(f"vehicle {sysid}: RTL not confirmed ({exc})")
+                self.say(f"vehicle sysid {sysid}: RTL not confirmed ({exc})")
                 return
             self.ends[sysid].rtl = "confirmed"
-            self.say(f"vehicle {sysid}: RTL confirmed")
+            self.say(f"vehicle sysid {sysid}: RTL confirmed")
             return
 
     def start(self, frame: LocalFrame, speed_mps: float) -> None:
@@ -205,11 +205,11 @@ class _Return:
                 end.state, end.t_landed_s = "landed", t
                 self.pending.discard(s)
                 if end.rtl == "confirmed":
-                    self.say(f"vehicle {s}: landed and disarmed")
+                    self.say(f"vehicle sysid {s}: landed and disarmed")
             elif t >= self.deadline[s]:
                 end.state = "lost" if st.lost else "airborne"
                 self.pending.discard(s)
-                self.say(f"vehicle {s}: not landed within {self.deadline[s] - self.t0:.0f} s "
+                self.say(f"vehicle sysid {s}: not landed within {self.deadline[s] - self.t0:.0f} s "
                          f"({end.state})")
             elif t - self.last_try.get(s, -math.inf) < self.s.resend_s:
                 continue
@@ -225,10 +225,10 @@ class _Return:
         except KeyboardInterrupt as exc:
             self.interrupted = exc
         except (GcsLocError, OSError) as exc:
-            self.say(f"vehicle {sysid}: disarm on the ground not confirmed ({exc})")
+            self.say(f"vehicle sysid {sysid}: disarm on the ground not confirmed ({exc})")
         else:
             self.ends[sysid].rtl = "not_needed"
-            self.say(f"vehicle {sysid}: on the ground, disarmed")
+            self.say(f"vehicle sysid {sysid}: on the ground, disarmed")
 
     def wait(self, t_s: float) -> float | None:
         """Vehicle time one step on; None when every drone fell silent (the clock stalled)."""

@@ -198,7 +198,8 @@ def test_signed_heartbeats_replayed_onto_every_link_are_refused_and_every_drone_
     # every drone commanded RTL and in RTL, per the SITL
     assert _rtl_sent(out) == {1, 2, 3, 4, 5}
     assert [v.custom_mode for v in truth] == [RTL] * 5, truth
-    assert all(v.armed for v in truth)
+    # and the return-and-land sequence saw each of them down: on the ground, disarmed
+    assert all(not v.armed and v.pos_m[2] < 1.0 for v in truth), truth
     # every replay refused by signing (counted bad, never decoded: the tlog holds every frame
     # that decoded, and no drone's heartbeat says "disarmed" once it armed)
     assert s["messages_bad"] >= 1000

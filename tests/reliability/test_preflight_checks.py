@@ -63,7 +63,10 @@ CASES = {
     "far-from-start": ({"v5": {"start_x_m": 5000.0}}, {},
                        ["vehicle 5 (uav5)", "from its start", "max_start_distance_m"]),
     "outside-geofence": ({}, {"constraints.geofence": [[-500, -500], [250, -500], [250, 500],
-                                                       [-500, 500]]},
+                                                       [-500, 500]],
+                              # the simulated emitter inside the fence too (validate's rule)
+                              "scenario.emitter_start": {"x_m": 0.0, "y_m": 200.0,
+                                                         "speed_mps": 1.0}},
                          ["vehicle 5 (uav5)", "outside the geofence"]),
 }
 

@@ -196,7 +196,11 @@ def _crossing_return(tmp_path: Path, seed: int, stagger_m: float) -> tuple[float
     out = tmp_path / "run"
     result = sim_mission(mission, out, speedup=30.0, seed=seed, view=view, settings=SETTINGS,
                          start_swarm=truth)
-    assert result.status == "completed", view.said
+    # the swapped homes make the drones cross on their way out to their starts too: separation
+    # events there are what the monitor must report (docs/contracts.md §3.7), nothing else
+    kinds = {e["kind"] for e in result.summary.get("safety_events", [])}
+    assert result.status in ("completed", "completed_with_events") and kinds <= {"separation"}, \
+        view.said
     _assert_all_down(truth, len(mission.vehicles), view.said)
     assert _summary(out)["vehicles_landed"] == len(mission.vehicles)
     with open(out / "track.csv", newline="") as fh:
@@ -260,7 +264,11 @@ def test_a_low_battery_drone_returns_alone_while_the_others_fly_on(
     out = tmp_path / "run"
     result = sim_mission(mission, out, speedup=30.0, view=view, settings=SETTINGS,
                          start_swarm=truth)
-    assert result.status == "completed", view.said
+    # a drone that goes home on its own changed mode without our command: reported
+    # (docs/contracts.md §3.7), and only for that drone
+    events = result.summary.get("safety_events", [])
+    assert result.status in ("completed", "completed_with_events"), view.said
+    assert {e["sysid"] for e in events if e["kind"] != "separation"} <= {2}, events
     n = len(mission.vehicles)
     _assert_all_down(truth, n, view.said)
     assert any(re.match(said, t) for t in view.said), view.said

@@ -100,7 +100,7 @@ def test_every_drone_sent_home_and_waited_for_until_landed() -> None:
     assert ends[1].state == ends[2].state == "landed"
     assert ends[1].t_landed_s == 30.0 and ends[2].t_landed_s == 60.0
     assert hub.t_s == 60.0  # waited exactly until the last one landed
-    assert "vehicle 2: landed and disarmed" in said
+    assert "vehicle sysid 2: landed and disarmed" in said
 
 
 def test_a_drone_that_never_lands_times_out_after_its_own_limit() -> None:

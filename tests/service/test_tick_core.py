@@ -37,7 +37,7 @@ SMALL = Path(__file__).resolve().parents[1] / "experiments" / "small.yaml"
 
 def _fly_runner_on_fake(mission, seeds, tmp_path, ticks):
     """MissionRunner over a FakeLink whose world is the lockstep world of ``seeds``."""
-    rss_ss, gcs_ss = seeds.spawn(2)
+    rss_ss, gcs_ss, est_ss = seeds.spawn(3)  # as fly_lockstep spawns them
     settings = LockstepSettings()
     world = LockstepWorld(mission, np.random.default_rng(rss_ss), settings)
     frame = LocalFrame(mission.origin.lat_deg, mission.origin.lon_deg, mission.origin.alt_m)
@@ -45,7 +45,7 @@ def _fly_runner_on_fake(mission, seeds, tmp_path, ticks):
                     rss_period_s=1.0 / mission.sim.rss_rate_hz)
     solver = build_solver(mission, rng=np.random.default_rng(gcs_ss),
                           stages=(build_predictor(mission.predictor), build_planner(mission)),
-                          warm=True)
+                          warm=True, estimator_rng=np.random.default_rng(est_ss))
     core = build_core(mission, solver, settings.runner)
     outputs = RunOutputs(tmp_path, len(mission.vehicles))
     flown = mission.model_copy(update={"duration_s": ticks * mission.planner.tick_s})
