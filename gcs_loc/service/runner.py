@@ -305,20 +305,22 @@ class MissionRunner:
         self._watch()
         self._sample_separation()
         for i, s in enumerate(self.sysids):
+            st = self.hub.state(s)
+            lost = bool(st.lost)
+            # a drone going home on its own (a failsafe) is that, before it is "someone else's"
+            if i in self.retired or (self._flying and not lost and s not in self._let_go
+                                     and self._goes_home(st)):
+                if i not in self.retired:
+                    self.retired.add(i)
+                    t_s = self.clock.now_s()
+                    self.core.hold(i, self._here_m(t_s), t_s)
+                self.alive[i] = False
+                continue
             if s in self.monitor.released:
                 if s not in self._let_go:
                     self._let_go.add(s)
                     self.view.say(f"vehicle {s} is not under this station's control: it "
                                   "leaves the plan and gets no more setpoints")
-                self.alive[i] = False
-                continue
-            st = self.hub.state(s)
-            lost = bool(st.lost)
-            if i in self.retired or (self._flying and not lost and self._goes_home(st)):
-                if i not in self.retired:
-                    self.retired.add(i)
-                    t_s = self.clock.now_s()
-                    self.core.hold(i, self._here_m(t_s), t_s)
                 self.alive[i] = False
                 continue
             if lost and self.alive[i]:

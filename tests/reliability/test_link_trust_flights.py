@@ -209,7 +209,7 @@ def test_signed_heartbeats_replayed_onto_every_link_are_refused_and_every_drone_
             continue
         if r.msg.base_mode & 0x80:
             armed.add(r.msg.get_srcSystem())
-        else:
+        elif r.msg.custom_mode != RTL:  # the vehicles' own disarm after their RTL landing
             assert r.msg.get_srcSystem() not in armed, "a replayed disarmed heartbeat decoded"
     assert armed == {1, 2, 3, 4, 5}
     assert s["status"] == "completed", s["safety_events"]
