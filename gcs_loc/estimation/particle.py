@@ -91,14 +91,6 @@ class ChannelPrior:
     sigma_prior_dof: float = 4.0
     offset_sd_db: float = 0.0
 
-    @classmethod
-    def of_model(cls, model: LogDistanceRssModel, *, p0_unknown: bool = False,
-                 p0_sd_db: float = 20.0, **kw: float | bool) -> ChannelPrior:
-        """The prior of a known model (p0 given a wide prior when ``p0_unknown``)."""
-        return cls(p0_dbm=model.p0_dbm, p0_sd_db=p0_sd_db if p0_unknown else 0.0,
-                   gamma=model.gamma, alpha=model.alpha, sigma0_db=model.sigma0_db,
-                   **kw)  # type: ignore[arg-type]
-
 
 @dataclass(frozen=True)
 class ParticleSettings:

@@ -107,6 +107,15 @@ class LockstepWorld:
         self.altitude_m = alt
         self.rss_model = rss_model_of(mission)
         self.rng = rng
+        # the scenario's simulated RF channel (sitl_sim.channel), as gcs-loc sim flies it; its
+        # seed is drawn from the RSS stream only when it is on, so without one the stream is
+        # what it always was
+        chan = getattr(self.scenario, "channel", None)
+        self.channel = None
+        if chan is not None and chan.enabled:
+            from sitl_sim.channel import Channel
+
+            self.channel = Channel(chan, m, np.random.SeedSequence(int(rng.integers(2**63))))
         self.dt_s = float(s.physics_dt_s)
         self.step_count = 0
 
@@ -141,10 +150,15 @@ class LockstepWorld:
         self.model.ff_mps[:, 2] = 0.0
 
     def rss(self) -> tuple[NDArray, NDArray]:
-        """One RSS epoch: (M,) dBm of every drone and its (M, 3) true position."""
+        """One RSS epoch: (M,) dBm of every drone (NaN: not received, with a channel) and its
+        (M, 3) true position."""
         tgt = self.truth(self.t_s)
         pos = self.model.pos_m.copy()
-        return self.rss_model.simulate(pos, tgt, self.rng), pos
+        rss = self.rss_model.simulate(pos, tgt, self.rng)
+        if self.channel is not None:  # NaN where the receiver got nothing (dropped by _cut)
+            m = self.model
+            rss = self.channel.apply(rss, self.t_s, pos, m.vel_mps, m.acc_mps2, m.yaw_rad, tgt)
+        return rss, pos
 
     def truth(self, t_s: float) -> NDArray[np.float64]:
         return np.asarray(self.scenario.emitter_truth(t_s), dtype=np.float64)
