@@ -11,8 +11,9 @@ Every run flies ``missions/paper.yaml`` (or ``ExperimentOptions.mission``) in lo
 * ``tables``: the timing of Tables 2–3 (and errors) from the runs of ``fig13`` and ``fig14``, with
   the same seeds (their stored runs are reused when present).
 
-Every method runs the same estimator (ML fix per tick + CV Kalman tracker), so the comparison
-isolates prediction and planning.
+Every method runs the same estimator (the mission's: the particle filter by default since
+protocol 3, the ML fix per tick + CV Kalman tracker before), so the comparison isolates
+prediction and planning.
 """
 
 from __future__ import annotations
@@ -37,7 +38,8 @@ __all__ = ["MissionExperiment", "Fig13Pipelines", "Fig14Optimisers", "TablesTimi
            "MISSION_PROTOCOL", "METHODS", "load_experiment_mission"]
 
 #: version shared by fig13, fig14 and tables (their runs are interchangeable): bump on change
-MISSION_PROTOCOL = 2
+#: (3: the default estimator is the particle filter)
+MISSION_PROTOCOL = 3
 
 #: a run whose final error (mean of the last 10 ticks) exceeds this has lost the emitter
 DIVERGED_M = 1000.0
