@@ -233,6 +233,11 @@ def _report(result: RunResult, out: Path, quiet: bool) -> None:
     if fin.get("lat_deg") is not None:
         answer = (f"emitter at {fin['lat_deg']:.6f}, {fin['lon_deg']:.6f} "
                   f"(local {fin['x_m']:.0f}, {fin['y_m']:.0f} m)")
+        ell = fin.get("ellipse95") or {}
+        if all(isinstance(ell.get(k), float | int) for k in
+               ("semi_major_m", "semi_minor_m", "orientation_deg")):
+            answer += (f", 95 % ellipse {ell['semi_major_m']:.0f} × {ell['semi_minor_m']:.0f} m "
+                       f"(major axis {ell['orientation_deg']:.0f}° from east)")
     else:
         answer = "no emitter fix"
     print(f"{s['mission']}: {s['status']} after {s['ticks']} ticks; {answer}; outputs in {out}")

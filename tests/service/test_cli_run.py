@@ -180,9 +180,12 @@ def test_quiet_sim_prints_the_answer_and_the_folder_and_a_rerun_is_refused(tmp_p
     s = json.loads((out / "summary.json").read_text())
     fin = s["final_estimate"]
     assert fin["lat_deg"] is not None
+    ell = fin["ellipse95"]
     assert proc.stdout.splitlines() == [
         f"quick: completed after {s['ticks']} ticks; emitter at {fin['lat_deg']:.6f}, "
-        f"{fin['lon_deg']:.6f} (local {fin['x_m']:.0f}, {fin['y_m']:.0f} m); outputs in {out}"]
+        f"{fin['lon_deg']:.6f} (local {fin['x_m']:.0f}, {fin['y_m']:.0f} m), 95 % ellipse "
+        f"{ell['semi_major_m']:.0f} × {ell['semi_minor_m']:.0f} m (major axis "
+        f"{ell['orientation_deg']:.0f}° from east); outputs in {out}"]
     before = (out / "telemetry.tlog").read_bytes()
     again = subprocess.run(argv, capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert again.returncode == 2
