@@ -25,6 +25,7 @@ from gcs_loc.experiments.base import Experiment, ExperimentOptions, RunTask
 from gcs_loc.experiments.definitions.missions import load_experiment_mission
 from gcs_loc.experiments.report import write_csv, write_markdown
 from gcs_loc.experiments.stats import (
+    MIN_RUNS_FOR_CI,
     median_ci,
     paired_median_ratio_ci,
     wilcoxon_p,
@@ -38,6 +39,18 @@ LOST_M = 500.0
 
 LABELS = {"particle": "particle filter", "ml-kalman": "ML fix + Kalman (baseline)",
           "particle-unknown": "particle filter, p0 and γ unknown"}
+
+
+def _finite_mean(x: np.ndarray) -> float:
+    x = x[np.isfinite(x)]
+    return float(x.mean()) if x.size else float("nan")
+
+
+def _ci(lo: float, hi: float, digits: int) -> str:
+    """``[lo, hi]``, or ``(no interval)`` with fewer runs than intervals need."""
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        return f"(no interval below {MIN_RUNS_FOR_CI} runs)"
+    return f"[{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
 def mission_for(options: ExperimentOptions, method: str):
@@ -119,8 +132,8 @@ class EstimatorComparison(Experiment):
                 "rmse_median_m": median_ci(col(m, "rmse_m"), rng),
                 "final_error_median_m": median_ci(fin, rng),
                 "lost": [lost, *wilson_ci(lost, fin.size)[1:]],
-                "cover95_mean": float(np.nanmean(col(m, "cover95"))),
-                "est_ms_median": float(np.nanmedian(col(m, "est_ms_median"))),
+                "cover95_mean": _finite_mean(col(m, "cover95")),
+                "est_ms_median": float(np.median(col(m, "est_ms_median"))),
             }
         paired: dict[str, Any] = {}
 
@@ -141,14 +154,15 @@ class EstimatorComparison(Experiment):
             pair("particle-unknown", "particle", key)
         rows = []
         for m, s in methods.items():
-            r, f = s["rmse_median_m"], s["final_error_median_m"]
-            rows.append([LABELS.get(m, m), str(s["n"]), f"{r[0]:.1f} [{r[1]:.1f}, {r[2]:.1f}]",
-                         f"{f[0]:.1f} [{f[1]:.1f}, {f[2]:.1f}]",
-                         f"{s['lost'][0]}/{s['n']} [{s['lost'][1]:.2f}, {s['lost'][2]:.2f}]",
-                         f"{s['cover95_mean']:.3f}", f"{s['est_ms_median']:.1f}"])
-        notes = [f"{k}: median ratio {v['median_ratio'][0]:.3f} [{v['median_ratio'][1]:.3f}, "
-                 f"{v['median_ratio'][2]:.3f}], Wilcoxon p = {v['wilcoxon_p']:.3g} "
-                 f"({v['n']} paired runs)" for k, v in paired.items()]
+            r, f, lost = s["rmse_median_m"], s["final_error_median_m"], s["lost"]
+            rows.append([LABELS.get(m, m), str(s["n"]), f"{r[0]:.1f} {_ci(r[1], r[2], 1)}",
+                         f"{f[0]:.1f} {_ci(f[1], f[2], 1)}",
+                         f"{lost[0]}/{s['n']} {_ci(lost[1], lost[2], 2)}",
+                         f"{s['cover95_mean']:.3f}" if np.isfinite(s["cover95_mean"])
+                         else "— (no tick after the fifth)", f"{s['est_ms_median']:.1f}"])
+        notes = [f"{k}: median ratio {v['median_ratio'][0]:.3f} "
+                 f"{_ci(v['median_ratio'][1], v['median_ratio'][2], 3)}, Wilcoxon p = "
+                 f"{v['wilcoxon_p']:.3g} ({v['n']} paired runs)" for k, v in paired.items()]
         notes.append("Medians with 95 % percentile-bootstrap intervals; lost: final error "
                      f"> {LOST_M:.0f} m, Wilson 95 % interval; cover: fraction of ticks after "
                      "the fifth whose truth lies in the 95 % ellipse, mean over runs; est ms: "
