@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gcs_loc.estimation.base import TickBatch, TrackEstimate
-from gcs_loc.estimation.particle_kernels import accumulate_groups
+from gcs_loc.estimation.particle_kernels import accumulate_groups, shrink_resample
 from gcs_loc.estimation.pipeline import TickEstimate
 from gcs_loc.estimation.posterior import (
     ChannelEstimate,
@@ -414,17 +414,23 @@ class RaoBlackwellParticleEstimator:
         out: dict[int, float] = {}
         n = self.state.shape[0]
         k = max(0, int(0.005 * n) - 1)
+        sids, centres, h2 = [], [], []
         for sid in np.unique(batch.sysid):
             u = batch.uav_m[batch.sysid == sid]
             u = u[np.all(np.isfinite(u), axis=1)]
             if u.size == 0:
                 out[int(sid)] = s.span_min_m
                 continue
-            c = u.mean(axis=0)
-            d2 = np.sum((self.state[:, :2] - c[:2]) ** 2, axis=1)
-            near = float(np.partition(d2, k)[k])
-            h2 = float(np.mean(u[:, 2] ** 2)) if u.shape[1] > 2 else 0.0
-            out[int(sid)] = max(s.span_min_m, s.span_fraction * math.sqrt(near + h2))
+            sids.append(int(sid))
+            centres.append(u[:, :2].mean(axis=0))
+            h2.append(float(np.mean(u[:, 2] ** 2)) if u.shape[1] > 2 else 0.0)
+        if sids:
+            c = np.array(centres)  # (D, 2): every drone against every particle at once
+            d2 = ((self.state[None, :, 0] - c[:, None, 0]) ** 2
+                  + (self.state[None, :, 1] - c[:, None, 1]) ** 2)
+            near = np.partition(d2, k, axis=1)[:, k]
+            for sid, nr, hh in zip(sids, near, h2, strict=True):
+                out[sid] = max(s.span_min_m, s.span_fraction * math.sqrt(float(nr) + hh))
         return out
 
     # ------------------------------------------------------------------ cloud
@@ -583,12 +589,12 @@ class RaoBlackwellParticleEstimator:
 
     def _next_step(self, inc: NDArray, left: float) -> float:
         """The largest tempering step ≤ ``left`` keeping ESS ≥ anneal_ess_fraction N
-        (bisection to 2⁻¹⁴ of ``left``)."""
+        (bisection to 2⁻⁸ of ``left``: a slightly smaller step only adds a stage)."""
         target = self.settings.anneal_ess_fraction * inc.shape[0]
         if self._ess_of(self.logw + left * inc) >= target:
             return left
         lo, hi = 0.0, left
-        for _ in range(14):
+        for _ in range(8):
             mid = 0.5 * (lo + hi)
             if self._ess_of(self.logw + mid * inc) >= target:
                 lo = mid
@@ -624,34 +630,18 @@ class RaoBlackwellParticleEstimator:
         n = self.state.shape[0]
         w = self.weights()
         labels, _ = mode_labels(self.state[:, :2], w, s.mode_cell_m)
-        n_lab = int(labels.max()) + 1
-        u = (self.rng.random() + np.arange(n)) / n
-        idx = np.minimum(np.searchsorted(np.cumsum(w), u), n - 1)
         self.resamples += 1
         h = (4.0 / (n * 6.0)) ** (1.0 / 8.0)
         a = math.sqrt(1.0 - h * h)
-        mov = ~self.static
-        mean = np.empty((n_lab, 4))
-        sd = np.empty((n_lab, 4))
-        for c in range(4):
-            wc = w * mov if c >= 2 else w
-            wl = np.bincount(labels, weights=wc, minlength=n_lab)
-            ok = wl > 0
-            safe = np.where(ok, wl, 1.0)
-            m1 = np.bincount(labels, weights=wc * self.state[:, c], minlength=n_lab) / safe
-            m2 = np.bincount(labels, weights=wc * self.state[:, c] ** 2, minlength=n_lab) / safe
-            mean[:, c] = np.where(ok, m1, 0.0)
-            sd[:, c] = np.where(ok, np.sqrt(np.maximum(m2 - m1 * m1, 0.0)), 0.0)
-        lab = labels[idx]
-        self.state = self.state[idx]
+        u0 = float(self.rng.random())
+        eps = self.rng.standard_normal((n, 4))
+        out = np.empty((n, 4))
+        idx = np.empty(n, dtype=np.int64)
+        shrink_resample(np.ascontiguousarray(self.state), self.static, w, labels,
+                        int(labels.max()) + 1, u0, eps, h, s.jitter_max_m / max(h, 1e-12),
+                        float(s.vmax_mps), out, idx)
+        self.state = out
         self.static = self.static[idx]
-        eps = self.rng.normal(0.0, 1.0, (n, 4))
-        pos_sd = np.minimum(sd[lab, :2], s.jitter_max_m / max(h, 1e-12))
-        self.state[:, :2] = (a * self.state[:, :2] + (1.0 - a) * mean[lab, :2]
-                             + h * pos_sd * eps[:, :2])
-        vel = a * self.state[:, 2:] + (1.0 - a) * mean[lab, 2:] + h * sd[lab, 2:] * eps[:, 2:]
-        self.state[:, 2:] = self._cap(vel)
-        self.state[self.static, 2:] = 0.0
         self.gamma = self.gamma[idx]
         if self.channel.gamma_sd > 0:
             wg = np.full(n, 1.0 / n)

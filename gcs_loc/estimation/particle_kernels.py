@@ -29,7 +29,7 @@ import math
 import numba as nb
 import numpy as np
 
-__all__ = ["accumulate_groups"]
+__all__ = ["accumulate_groups", "shrink_resample"]
 
 _LOG10E = 1.0 / math.log(10.0)
 _LN2PI = math.log(2.0 * math.pi)
@@ -90,3 +90,94 @@ def accumulate_groups(state: np.ndarray, gamma: np.ndarray, t_ref: float,
             T[c, i] += w * (a1 + ng * pl)
             Q[c, i] += w * (a2 + 2.0 * pl * a1 + ng * pl * pl)
             L[i] += l_coef * (_LN2PI + ln_s0 + alpha * lnd)
+
+
+@nb.njit(cache=True, nogil=True)
+def shrink_resample(state: np.ndarray, static: np.ndarray, w: np.ndarray, labels: np.ndarray,
+                    n_lab: int, u0: float, eps: np.ndarray, h: float, pos_sd_cap: float,
+                    vmax: float, out: np.ndarray, idx: np.ndarray) -> None:
+    """Systematic resampling and a per-mode shrinkage (Liu–West) kernel in one pass.
+
+    Parameters
+    ----------
+    state : ndarray, shape (N, 4)
+        x, y (m), vx, vy (m/s) before resampling.
+    static : ndarray of bool, shape (N,)
+        Particles of the static model (zero velocity, kept zero).
+    w : ndarray, shape (N,)
+        Normalised weights.
+    labels : ndarray of int64, shape (N,)
+        Each particle's mode, 0 .. n_lab − 1.
+    u0 : float
+        The systematic resampler's offset in [0, 1).
+    eps : ndarray, shape (N, 4)
+        Standard normal draws.
+    h : float
+        Kernel bandwidth factor; the shrinkage is ``a = sqrt(1 − h²)``.
+    pos_sd_cap : float
+        Cap of a mode's position sd used by the kernel, m.
+    vmax : float
+        Speed cap, m/s.
+    out : ndarray, shape (N, 4)
+        Written: the moved copies. ``out[i]`` is a copy of ``state[idx[i]]``,
+        moved to ``a·x + (1 − a)·μ + h·σ·ε`` with the mode's weighted mean μ and sd σ (velocity
+        moments over the mode's moving particles).
+    idx : ndarray of int64, shape (N,)
+        Written: the resampled indices.
+    """
+    n = state.shape[0]
+    a = math.sqrt(1.0 - h * h)
+    sw = np.zeros((n_lab, 2))
+    m1 = np.zeros((n_lab, 4))
+    m2 = np.zeros((n_lab, 4))
+    for j in range(n):
+        lab = labels[j]
+        wj = w[j]
+        sw[lab, 0] += wj
+        for c in range(2):
+            m1[lab, c] += wj * state[j, c]
+            m2[lab, c] += wj * state[j, c] * state[j, c]
+        if not static[j]:
+            sw[lab, 1] += wj
+            for c in range(2, 4):
+                m1[lab, c] += wj * state[j, c]
+                m2[lab, c] += wj * state[j, c] * state[j, c]
+    mean = np.zeros((n_lab, 4))
+    sd = np.zeros((n_lab, 4))
+    for lab in range(n_lab):
+        for c in range(4):
+            tot = sw[lab, 0] if c < 2 else sw[lab, 1]
+            if tot > 0.0:
+                mu = m1[lab, c] / tot
+                mean[lab, c] = mu
+                var = m2[lab, c] / tot - mu * mu
+                sd[lab, c] = math.sqrt(var) if var > 0.0 else 0.0
+        for c in range(2):
+            if sd[lab, c] > pos_sd_cap:
+                sd[lab, c] = pos_sd_cap
+    # systematic resampling: the i-th pointer (u0 + i) / n walks the cumulative weights once
+    cum = 0.0
+    j = 0
+    for i in range(n):
+        u = (u0 + i) / n
+        while j < n - 1 and cum + w[j] < u:
+            cum += w[j]
+            j += 1
+        idx[i] = j
+    for i in range(n):
+        j = idx[i]
+        lab = labels[j]
+        for c in range(2):
+            out[i, c] = a * state[j, c] + (1.0 - a) * mean[lab, c] + h * sd[lab, c] * eps[i, c]
+        if static[j]:
+            out[i, 2] = 0.0
+            out[i, 3] = 0.0
+            continue
+        vx = a * state[j, 2] + (1.0 - a) * mean[lab, 2] + h * sd[lab, 2] * eps[i, 2]
+        vy = a * state[j, 3] + (1.0 - a) * mean[lab, 3] + h * sd[lab, 3] * eps[i, 3]
+        sp = math.sqrt(vx * vx + vy * vy)
+        if sp > vmax:
+            vx *= vmax / sp
+            vy *= vmax / sp
+        out[i, 2] = vx
+        out[i, 3] = vy

@@ -173,11 +173,11 @@ def mode_labels(xy: ArrayLike, w: ArrayLike, cell_m: float,
     span = pts.max(axis=0) - lo
     cell = max(float(cell_m), float(span.max()) / max_cells, 1e-6)
     idx = np.minimum((((pts - lo) / cell).astype(np.int64)), (span / cell).astype(np.int64))
-    shape = tuple(int(s) + 1 for s in idx.max(axis=0))
-    hist = np.zeros(shape)
-    np.add.at(hist, (idx[:, 0], idx[:, 1]), wt)
+    nx, ny = (int(s) + 1 for s in idx.max(axis=0))
+    flat = idx[:, 0] * ny + idx[:, 1]
+    hist = np.bincount(flat, weights=wt, minlength=nx * ny).reshape(nx, ny)
     labels, n_lab = ndimage.label(hist >= 1e-4, structure=np.ones((3, 3), bool))
-    lab_of = labels[idx[:, 0], idx[:, 1]].astype(np.int64)
+    lab_of = labels.ravel()[flat].astype(np.int64)
     return lab_of, np.bincount(lab_of, weights=wt, minlength=n_lab + 1)
 
 
