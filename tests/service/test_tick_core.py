@@ -67,7 +67,14 @@ def test_fake_link_is_a_vehicle_link() -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2])
 def test_runner_on_a_fake_link_flies_the_lockstep_ticks(seed, tmp_path) -> None:
+    # the runner's samples come through the link (positions as WGS-84 degrees, 1e-7 deg
+    # steps), the lockstep loop's straight from the world: centimetres apart. The deterministic
+    # ml-kalman estimator turns that into estimates ~1e-4 of the CRLB apart; the particle
+    # filter's resampling is chaotic in its inputs (a weight moved by 1e-9 can pick another
+    # parent), so the scheduling is compared tick for tick with ml-kalman
     mission = load_mission(SMALL)
+    mission = mission.model_copy(update={"estimator": mission.estimator.model_copy(
+        update={"method": "ml-kalman"})})
     ticks = 6
     seeds = np.random.SeedSequence([7, seed])
     rec = fly_lockstep(mission, build_predictor(mission.predictor), build_planner(mission),
