@@ -43,11 +43,12 @@ DEFAULT_GAMMA_SD = 1.0
 DEFAULT_SIGMA_DB = 4.0
 # Prior sd of each receiver's offset (dB): receivers are rarely calibrated.
 DEFAULT_OFFSET_SD_DB = 6.0
-# A static or slow emitter.
+# A static emitter (the particles of a moving model, even 5 % of them at 0.1 m/s, took the
+# real indoor recordings' estimates from ~4 m to 20-35 m; a mission file can say otherwise).
 DEFAULT_SPEED_SD_MPS = 0.1
 DEFAULT_VMAX_MPS = 2.0
 DEFAULT_ACCEL_SD_MPS2 = 0.0005
-DEFAULT_STATIC_FRACTION = 0.5
+DEFAULT_STATIC_FRACTION = 1.0
 # Its region: the flown positions' box widened by this factor × its larger side, clipped.
 REGION_MARGIN_FACTOR = 3.0
 REGION_MARGIN_MIN_M = 100.0
@@ -319,6 +320,9 @@ def assumptions(mission: Mission, content: LogContent) -> list[str]:
         f"assumed: p0 unknown, estimated (start guess {em.p0_guess_dbm:g} dBm)",
         *_channel_assumptions(mission),
         "assumed: the emitter is on the ground, each drone at the log's relative altitude",
+        *(["assumed: the emitter does not move (give a mission to track a moving one)"]
+          if mission.estimator.method == "particle"
+          and mission.estimator.static_fraction >= 1.0 else []),
         f"assumed: region (geofence) x {lo[0]:.0f}..{hi[0]:.0f} m, y {lo[1]:.0f}..{hi[1]:.0f} m: "
         f"the flown positions widened by {margin:.0f} m",
         f"assumed: one tick every {mission.planner.tick_s:g} s",

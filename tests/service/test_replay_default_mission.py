@@ -44,3 +44,8 @@ def test_the_region_is_the_flown_box_widened_by_three_extents_within_limits(exte
     assert all(line.startswith("assumed: ") for line in lines)
     assert any(f"widened by {margin_m:.0f} m" in line for line in lines)
     assert any("[3, 9]" in line for line in lines)
+    # the particle filter learns the channel and assumes a static emitter, and says so
+    est = mission.estimator
+    assert est.method == "particle" and est.gamma == "unknown" and est.sigma == "unknown"
+    assert est.static_fraction == 1.0 and est.receiver_offset_sd_db > 0
+    assert any("does not move" in line for line in lines)
