@@ -552,8 +552,9 @@ class RaoBlackwellParticleEstimator:
         """Annealed update with the tick's groups; True when the tick says the cloud is lost.
 
         The likelihood increment is taken in tempered steps β₁ < β₂ < … = 1, each as large as
-        keeps ESS ≥ ``ess_fraction`` N; between steps the cloud is resampled and regularised and
-        the increment is re-evaluated at the moved particles.
+        keeps ESS ≥ ``anneal_ess_fraction`` N; between steps the cloud is resampled and
+        regularised and the increment is re-evaluated at the moved particles; after the last,
+        the cloud is resampled when ESS < ``ess_fraction`` N.
         """
         s = self.settings
         tau = self._tau(groups)
