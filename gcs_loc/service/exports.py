@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gcs_loc.errors import OutputError
+from gcs_loc.estimation.posterior import CHI2_2DOF_95, ellipse_of
 from gcs_loc.geo import LocalFrame
 from gcs_loc.mission import Constraints
 
@@ -46,7 +47,7 @@ __all__ = [
     "write_kml",
 ]
 
-CHI2_95_2DOF = 5.991464547107979  # chi-square quantile 0.95, 2 degrees of freedom
+CHI2_95_2DOF = CHI2_2DOF_95  # chi-square quantile 0.95, 2 degrees of freedom
 KML_NS = "http://www.opengis.net/kml/2.2"
 RING_VERTICES = 72
 COORD_DIGITS = 7
@@ -95,15 +96,10 @@ def error_ellipse(cov_m2: ArrayLike, chi2: float = CHI2_95_2DOF,
         None when the covariance is not finite, or not positive definite.
     """
     c = np.asarray(cov_m2, dtype=np.float64).reshape(2, 2)
-    if not np.all(np.isfinite(c)):
+    if not np.all(np.isfinite(c)) or not np.linalg.eigvalsh(0.5 * (c + c.T))[0] > 0.0:
         return None
-    c = 0.5 * (c + c.T)
-    lam, vec = np.linalg.eigh(c)  # ascending
-    if not lam[0] > 0.0:
-        return None
-    major = vec[:, 1]
-    ang = math.degrees(math.atan2(major[1], major[0])) % 180.0
-    return Ellipse(float(np.sqrt(chi2 * lam[1])), float(np.sqrt(chi2 * lam[0])), float(ang),
+    e = ellipse_of(c, chi2)  # the estimator's ellipse; its orientation here in [0, 180)
+    return Ellipse(e.semi_major_m, e.semi_minor_m, float(e.orientation_deg % 180.0),
                    float(confidence))
 
 
