@@ -11,6 +11,8 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 __all__ = [
+    "COPTER_MODES",
+    "copter_mode_name",
     "GCS_SYSID",
     "GCS_COMPID",
     "AUTOPILOT_COMPID",
@@ -240,3 +242,21 @@ class LinkEvent(NamedTuple):
     kind: str
     t_unix_s: float
     text: str = ""
+
+
+# ArduCopter flight modes (custom_mode of its HEARTBEAT), for messages.
+COPTER_MODES = {
+    0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
+    7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP", 15: "AUTOTUNE",
+    16: "POSHOLD", 17: "BRAKE", 18: "THROW", 19: "AVOID_ADSB", 20: "GUIDED_NOGPS",
+    21: "SMART_RTL", 22: "FLOWHOLD", 23: "FOLLOW", 24: "ZIGZAG", 25: "SYSTEMID",
+    26: "AUTOROTATE", 27: "AUTO_RTL",
+}
+
+
+def copter_mode_name(custom_mode: int) -> str:
+    """``GUIDED (4)`` for 4; ``unknown`` before any heartbeat (-1); ``mode 99`` if unnamed."""
+    if custom_mode < 0:
+        return "unknown (no heartbeat yet)"
+    name = COPTER_MODES.get(int(custom_mode))
+    return f"{name} ({custom_mode})" if name else f"mode {custom_mode}"

@@ -57,6 +57,7 @@ from gcs_loc.link.base import (
     RssSample,
     VehicleSpec,
     VehicleState,
+    copter_mode_name,
 )
 from gcs_loc.link.codec import (
     SIGNATURE_REASON,
@@ -84,24 +85,6 @@ _COMMANDING = frozenset({
 })
 COPTER_RTL = 6
 COPTER_LAND = 9
-
-
-# ArduCopter flight modes (custom_mode of its HEARTBEAT), for messages.
-COPTER_MODES = {
-    0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
-    7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP", 15: "AUTOTUNE",
-    16: "POSHOLD", 17: "BRAKE", 18: "THROW", 19: "AVOID_ADSB", 20: "GUIDED_NOGPS",
-    21: "SMART_RTL", 22: "FLOWHOLD", 23: "FOLLOW", 24: "ZIGZAG", 25: "SYSTEMID",
-    26: "AUTOROTATE", 27: "AUTO_RTL",
-}
-
-
-def copter_mode_name(custom_mode: int) -> str:
-    """``GUIDED (4)`` for 4; ``unknown`` before any heartbeat (-1); ``mode 99`` if unnamed."""
-    if custom_mode < 0:
-        return "unknown (no heartbeat yet)"
-    name = COPTER_MODES.get(int(custom_mode))
-    return f"{name} ({custom_mode})" if name else f"mode {custom_mode}"
 
 
 class _Connection:

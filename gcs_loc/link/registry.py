@@ -42,6 +42,7 @@ from gcs_loc.link.base import (
     PositionSample,
     RssSample,
     VehicleState,
+    copter_mode_name,
 )
 
 __all__ = ["VehicleRegistry"]
@@ -358,7 +359,8 @@ class VehicleRegistry:
         allowed = v.allowed_modes
         if allowed is not None and v.custom_mode not in allowed and v.custom_mode != prev_mode:
             self._event(v.sysid, "mode_change", t_unix_s,
-                        f"vehicle {v.sysid} changed to mode {v.custom_mode} without a command "
+                        f"vehicle {v.sysid} changed to mode {copter_mode_name(v.custom_mode)} "
+                        "without a command "
                         "from this station")
         if v.expect_armed and prev_armed and not v.armed:
             self._event(v.sysid, "disarmed", t_unix_s,

@@ -43,6 +43,7 @@ from gcs_loc.guidance.ending import (
     EndingSettings,
     return_and_land,
 )
+from gcs_loc.link.base import copter_mode_name
 from gcs_loc.link.protocol import VehicleLink
 from gcs_loc.mission import Mission
 from gcs_loc.planning import SwarmState
@@ -262,7 +263,8 @@ class MissionRunner:
         """Whether the drone leaves the mission now: it flies RTL/LAND on its own (a failsafe),
         or its battery fell below ``safety.return_battery_pct`` (then it is sent RTL here)."""
         if st.armed and st.custom_mode in (COPTER_RTL, COPTER_LAND):
-            self.view.say(f"vehicle {st.sysid} returns home on its own (mode {st.custom_mode}): "
+            self.view.say(f"vehicle {st.sysid} returns home on its own "
+                          f"(mode {copter_mode_name(st.custom_mode)}): "
                           f"it leaves the plan, the other drones fly on")
             return True
         limit = self.mission.safety.return_battery_pct

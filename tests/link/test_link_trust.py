@@ -118,7 +118,7 @@ def test_what_the_vehicle_did_without_our_command_is_reported() -> None:
         after_rtl = hub.drain_events()
         engaged = hub.engaged_sysids
     assert [(e.sysid, e.kind) for e in changed] == [(1, "mode_change")]
-    assert "mode 9" in changed[0].text
+    assert "LAND (9)" in changed[0].text
     assert [(e.sysid, e.kind) for e in disarmed] == [(1, "disarmed")]
     assert [e.kind for e in after_rtl] == []
     assert engaged == [1]

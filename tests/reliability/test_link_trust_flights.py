@@ -298,7 +298,7 @@ def test_an_unsigned_land_from_a_third_party_is_reported_and_that_drone_left_alo
     s = result.summary
     assert atk.rounds == 1
     ev = [e for e in s["safety_events"] if e["sysid"] == 2 and e["kind"] == "mode_change"]
-    assert ev and "mode 9" in ev[0]["text"], s["safety_events"]
+    assert ev and "LAND (9)" in ev[0]["text"], s["safety_events"]
     assert s["status"] == "completed_with_events"
     # after the LAND was seen, no more setpoints to vehicle 2 (the other station flies it)
     recs = list(read_tlog(out / "telemetry.tlog"))

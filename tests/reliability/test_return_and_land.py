@@ -244,7 +244,7 @@ class _LowBattery(_Truth):
 
 
 @pytest.mark.parametrize(("low_mah", "return_pct", "said"), [
-    (1500.0, 0.0, r"vehicle 2 returns home on its own \(mode 6\)"),
+    (1500.0, 0.0, r"vehicle 2 returns home on its own \(mode RTL \(6\)\)"),
     (0.0, 75.0, r"vehicle 2: battery 7[0-4] % < 75 %: sending it home alone"),
 ], ids=["vehicle-failsafe", "mission-threshold"])
 def test_a_low_battery_drone_returns_alone_while_the_others_fly_on(
