@@ -16,18 +16,35 @@ __all__ = ["SetpointGuard", "return_all_to_launch", "closing_pairs"]
 
 
 def closing_pairs(
-    pos_m: ArrayLike, vel_mps: ArrayLike, min_separation_m: float, horizon_s: float
+    pos_m: ArrayLike, vel_mps: ArrayLike, min_separation_m: float, horizon_s: float,
+    slack_m: float = 1.0,
 ) -> NDArray[np.bool_]:
     """(M,) drones that, flying on as commanded, would come within the minimum separation of
-    another within ``horizon_s`` while getting closer (the runtime guard of the stream)."""
+    another within ``horizon_s`` while getting closer (the runtime guard of the stream).
+
+    A pair already closer than ``min_separation_m + slack_m`` stops only when it would close
+    by more than ``slack_m`` within the horizon: the plan may fly such a pair apart or along
+    the gap (the pre-send check lets it open the gap, never close it), and a stop on any
+    closing at all would freeze a drone for good next to one that does not move (a drone
+    that went home and landed), the noise of a hovering drone's position being enough.
+
+    Parameters
+    ----------
+    pos_m, vel_mps : array_like, shape (M, 2)
+        Where the drones are (NaN: unknown, never stopped on its account) and their
+        commanded velocities.
+    min_separation_m, horizon_s, slack_m : float
+    """
     p = np.asarray(pos_m, dtype=np.float64)
     v = np.asarray(vel_mps, dtype=np.float64)
     known = np.all(np.isfinite(p), axis=1)
     p = np.where(known[:, None], p, 0.0)
     d_min = pair_path_min_distance(p, p + v * horizon_s)
+    d_now = np.sqrt(np.sum((p[:, None] - p[None, :]) ** 2, axis=-1))
     rel_v = v[:, None] - v[None, :]
     closing = np.sum((p[:, None] - p[None, :]) * rel_v, axis=-1) < 0
-    pair = (d_min < min_separation_m) & closing & known[:, None] & known[None, :]
+    limit = np.minimum(min_separation_m, d_now - slack_m)
+    pair = (d_min < limit) & closing & known[:, None] & known[None, :]
     np.fill_diagonal(pair, False)
     return np.any(pair, axis=1)
 

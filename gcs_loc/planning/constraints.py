@@ -235,24 +235,33 @@ def pair_path_min_distance(prev_m: NDArray, next_m: NDArray) -> NDArray[np.float
 def path_separation_violation(
     prev_m: NDArray, next_m: NDArray, min_sep_m: float, fixed_m: NDArray | None = None
 ) -> NDArray:
-    """Σ over pairs of ``max(0, min_sep − closest approach)`` along one step (continuous time).
+    """Σ over pairs of ``max(0, min(min_sep, d0) − closest approach)`` along one step
+    (continuous time), ``d0`` the pair's distance at the start.
+
+    A pair that starts closer than ``min_sep`` (a drone that left the plan hovers near one
+    that is in it, a drone came back from a fault) violates only if the step brings it closer
+    still: without that, every step of such a pair — holding included — would violate, and the
+    plan could never open the gap again.
 
     Parameters
     ----------
     prev_m, next_m : ndarray, shape (..., M, 2)
         Positions at the start and the end of the step.
     fixed_m : ndarray, shape (L, 2), optional
-        Lost drones (they hold): distance from each moving drone's segment to each point.
+        Drones outside the plan (they hold): distance from each moving drone's segment to
+        each point.
 
     Returns
     -------
     ndarray, shape (...)
-        Metres; at least the same sum of the distances at ``next_m`` (the end is on the path).
+        Metres; at least the same sum of the distances at ``next_m`` (the end is on the path)
+        for the pairs that start at least ``min_sep`` apart.
     """
     m = next_m.shape[-2]
     iu = np.triu_indices(m, 1)
     d = pair_path_min_distance(prev_m, next_m)[..., iu[0], iu[1]]
-    out = np.sum(np.maximum(min_sep_m - d, 0.0), axis=-1)
+    d0 = _pairwise(prev_m)[..., iu[0], iu[1]]
+    out = np.sum(np.maximum(np.minimum(min_sep_m, d0) - d, 0.0), axis=-1)
     if fixed_m is not None and len(fixed_m):
         a = prev_m[..., :, None, :]
         ab = next_m[..., :, None, :] - a
@@ -260,7 +269,8 @@ def path_separation_violation(
         t = np.clip(np.sum((fixed_m - a) * ab, axis=-1) / np.where(den > 0, den, 1.0), 0.0, 1.0)
         r = fixed_m - a - t[..., None] * ab
         dist = np.sqrt(np.sum(r * r, axis=-1))
-        out = out + np.sum(np.maximum(min_sep_m - dist, 0.0), axis=(-1, -2))
+        start = np.sqrt(np.sum((fixed_m - a) ** 2, axis=-1))
+        out = out + np.sum(np.maximum(np.minimum(min_sep_m, start) - dist, 0.0), axis=(-1, -2))
     return out
 
 
@@ -383,8 +393,10 @@ def check_positions(prev_pos_m: ArrayLike, next_pos_m: ArrayLike, constraints, a
         Positions now and commanded for the end of the tick, local metres.
     constraints : gcs_loc.mission.Constraints or ConstraintArrays
     alive : array_like of bool, shape (M,)
-        Lost drones hold at ``prev_pos_m``: the separation is checked along every live
-        drone's straight segment (continuous time, the pair flying in step) against them too.
+        Drones outside the plan hold at ``prev_pos_m``: the separation is checked along every
+        live drone's straight segment (continuous time, the pair flying in step) against them
+        too. A pair that starts closer than ``min_separation_m`` passes when the step does not
+        bring it closer (it may open the gap; holding keeps it).
 
     Returns
     -------
@@ -415,11 +427,21 @@ def check_positions(prev_pos_m: ArrayLike, next_pos_m: ArrayLike, constraints, a
                     f"drone {i}: passes {d:.1f} m from the obstacle at ({o[0]:.0f}, {o[1]:.0f}) m, "
                     f"closer than {o[2]:.1f} m"
                 )
-    # separation along the step (a lost drone holds at its position)
+    # separation along the step (a drone outside the plan holds at its position); a pair
+    # already closer than the minimum may open the gap, not close it further
     d = pair_path_min_distance(prev, np.where(live[:, None], nxt, prev))
+    d0 = _pairwise(prev)
     for i in range(len(nxt)):
         for j in range(i + 1, len(nxt)):
-            if (live[i] or live[j]) and d[i, j] < c.min_separation_m - TOL_M:
+            if not (live[i] or live[j]):
+                continue
+            if d0[i, j] < c.min_separation_m:
+                if d[i, j] < d0[i, j] - TOL_M:
+                    out.append(
+                        f"drones {i} and {j}, {d0[i, j]:.1f} m apart (minimum "
+                        f"{c.min_separation_m:.1f} m), would close to {d[i, j]:.1f} m"
+                    )
+            elif d[i, j] < c.min_separation_m - TOL_M:
                 out.append(
                     f"the paths of drones {i} and {j} pass {d[i, j]:.1f} m apart "
                     f"(minimum {c.min_separation_m:.1f} m)"

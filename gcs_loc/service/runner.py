@@ -314,13 +314,13 @@ class MissionRunner:
                                      and self._goes_home(st)):
                 if i not in self.retired:
                     self.retired.add(i)
-                    t_s = self.clock.now_s()
-                    self.core.hold(i, self._here_m(t_s), t_s)
+                    self.core.release(i)
                 self.alive[i] = False
                 continue
             if s in self.monitor.released:
                 if s not in self._let_go:
                     self._let_go.add(s)
+                    self.core.release(i)
                     self.view.say(f"vehicle {s} is not under this station's control: it "
                                   "leaves the plan and gets no more setpoints")
                 self.alive[i] = False

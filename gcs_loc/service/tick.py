@@ -368,6 +368,8 @@ class TickCore:
         self.acc = SummaryAccumulator(constraints, self.m)
         self.last_track: TrackEstimate | None = None
         self.holds = 0
+        #: drones this station no longer commands (gone home, flown by someone else)
+        self.released = np.zeros(self.m, dtype=bool)
 
     # ------------------------------------------------------------------ numeric tick
     def solve(self, inp: TickInput) -> TickSolution:
@@ -422,8 +424,18 @@ class TickCore:
         """(M, 2) setpoints and (M, 2) feed-forward velocities for drones at ``here_m``."""
         return self.pursuit.carrot(here_m, t_s)
 
+    def release(self, i: int) -> None:
+        """Drone ``i`` leaves this station's command for good (it flies home on its own, or
+        someone else flies it): it gets no more steps, and the plan is vetted against where it
+        is reported (the plan's start), not against its last setpoint."""
+        self.released[i] = True
+        self.pursuit.has_cmd[i] = False
+        self.pursuit.speed_mps[i] = 0.0  # its own motion is unknown here, not our last step
+
     def _hold_at(self, i: int, carrot_m: NDArray, here_m: NDArray, t_s: float) -> None:
         """Drone ``i`` holds at its setpoint ``carrot_m[i]`` (at ``here_m[i]`` without one)."""
+        if self.released[i]:
+            return
         where = carrot_m[i] if self.pursuit.has_cmd[i] else here_m[i]
         if np.all(np.isfinite(where)):
             self.pursuit.command(i, t_s, where, where)
@@ -454,7 +466,8 @@ class TickCore:
         alive : array_like of bool, shape (M,)
             Drones that may fly the plan (the others hold).
         plan_pos_m : ndarray, shape (M, 2)
-            Where the plan started from (a drone's step starts there when it has no setpoint).
+            Where the plan started from (a drone's step starts there when it has no setpoint;
+            a released drone is vetted there).
         """
         if sol.result is None:
             if not sol.planned:
@@ -463,7 +476,7 @@ class TickCore:
             return Decision("hold", why=sol.why)
         carrot = self.carrot(here_m, t_s)[0]
         prev = np.where(self.pursuit.has_cmd[:, None], carrot, plan_pos_m)
-        ok = np.asarray(alive, dtype=bool)
+        ok = np.asarray(alive, dtype=bool) & ~self.released
         step, reasons = self.guard.vet(prev, sol.result.next_pos_m, ok)
         if reasons:
             self.holds += 1

@@ -101,7 +101,36 @@ def test_obstacle_violation_along_segment():
 def test_separation_counts_fixed_drones():
     pos = np.array([[0.0, 0.0], [100.0, 0.0]])  # hovering: the path is a point
     assert path_separation_violation(pos, pos, 30.0) == 0.0
-    assert path_separation_violation(pos, pos, 30.0, np.array([[10.0, 0.0]])) == pytest.approx(20.0)
+    fixed = np.array([[50.0, 0.0]])
+    # a step towards a drone outside the plan, from 50 m to 10 m of it: 20 m inside the limit
+    toward = np.array([[40.0, 0.0], [100.0, 0.0]])
+    assert path_separation_violation(pos, toward, 30.0, fixed) == pytest.approx(20.0)
+
+
+def test_a_pair_already_too_close_may_open_the_gap_not_close_it():
+    """Two drones (or a drone and one outside the plan) that start 10 m apart, under the 30 m
+    minimum: holding or moving apart passes, coming closer violates by how much closer."""
+    prev = np.array([[0.0, 0.0], [10.0, 0.0]])
+    assert path_separation_violation(prev, prev, 30.0) == 0.0
+    apart = np.array([[-50.0, 0.0], [10.0, 0.0]])
+    assert path_separation_violation(prev, apart, 30.0) == 0.0
+    closer = np.array([[4.0, 0.0], [10.0, 0.0]])
+    assert path_separation_violation(prev, closer, 30.0) == pytest.approx(4.0)
+    # crossing: the pair passes through each other although the end points are 10 m apart
+    crossed = np.array([[10.0, 0.0], [0.0, 0.0]])
+    assert path_separation_violation(prev, crossed, 30.0) == pytest.approx(10.0)
+    one = prev[:1]
+    fixed = prev[1:]
+    assert path_separation_violation(one, one, 30.0, fixed) == 0.0
+    assert path_separation_violation(one, apart[:1], 30.0, fixed) == 0.0
+    assert path_separation_violation(one, closer[:1], 30.0, fixed) == pytest.approx(4.0)
+    # the pre-send check: the same rule, both for a live pair and against a held drone
+    c = Constraints(min_separation_m=30)
+    for alive in (np.ones(2, bool), np.array([True, False])):
+        assert check_positions(prev, prev, c, alive) == []
+        assert check_positions(prev, apart, c, alive) == []
+        msgs = check_positions(prev, closer, c, alive)
+        assert msgs == ["drones 0 and 1, 10.0 m apart (minimum 30.0 m), would close to 6.0 m"]
 
 
 def test_path_separation_matches_dense_time_sampling():
@@ -123,13 +152,17 @@ def test_path_separation_matches_dense_time_sampling():
     a, ab = prev[:, :, None, :], (nxt - prev)[:, :, None, :]
     t = np.clip(np.sum((fixed - a) * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-300), 0, 1)
     dfix = np.linalg.norm(fixed - a - t[..., None] * ab, axis=-1)
-    want = (np.maximum(60.0 - dense[:, iu[0], iu[1]], 0).sum(-1)
-            + np.maximum(60.0 - dfix, 0).sum((-1, -2)))
+    # the limit of a pair that starts closer than 60 m is its start distance (dense[s=0])
+    d0 = np.linalg.norm(prev[:, :, None] - prev[:, None], axis=-1)[:, iu[0], iu[1]]
+    f0 = np.linalg.norm(prev[:, :, None] - fixed, axis=-1)
+    want = (np.maximum(np.minimum(60.0, d0) - dense[:, iu[0], iu[1]], 0).sum(-1)
+            + np.maximum(np.minimum(60.0, f0) - dfix, 0).sum((-1, -2)))
     assert np.allclose(v, want, atol=0.6)
     # never below the same measure at the end points alone (the end is on the path)
     d_end = np.linalg.norm(nxt[:, :, None] - nxt[:, None], axis=-1)[:, iu[0], iu[1]]
     d_fix = np.linalg.norm(nxt[:, :, None] - fixed, axis=-1)
-    at_end = np.maximum(60.0 - d_end, 0).sum(-1) + np.maximum(60.0 - d_fix, 0).sum((-1, -2))
+    at_end = (np.maximum(np.minimum(60.0, d0) - d_end, 0).sum(-1)
+              + np.maximum(np.minimum(60.0, f0) - d_fix, 0).sum((-1, -2)))
     assert np.all(v >= at_end - 1e-9)
 
 

@@ -57,6 +57,21 @@ def test_runtime_guard_stops_drones_about_to_meet() -> None:
     assert not closing_pairs(pos, -vel, 30.0, 3.0).any()  # moving apart
 
 
+def test_runtime_guard_lets_a_pair_inside_the_limit_fly_along_or_apart() -> None:
+    """Drone 0 hovers 29 m from drone 1, which stands still (it went home and landed): a
+    move along the gap (closing by less than a hovering drone's position noise) or away goes
+    on; one that closes by more than the 1 m slack stops."""
+    pos = np.array([[0.0, 0.0], [29.0, 0.0]])
+    along = np.array([[0.4, 6.0], [0.0, 0.0]])  # closing at first, by < 0.1 m at most
+    s = np.linspace(0.0, 3.0, 3001)[:, None]
+    closest = np.min(np.hypot(*(pos[1] - (pos[0] + s * along[0])).T))
+    assert 28.9 < closest < 29.0
+    assert not closing_pairs(pos, along, 35.0, 3.0).any()
+    assert not closing_pairs(pos, np.array([[-6.0, 0.0], [0.0, 0.0]]), 35.0, 3.0).any()
+    toward = np.array([[6.0, 0.0], [0.0, 0.0]])
+    assert closing_pairs(pos, toward, 35.0, 3.0).tolist() == [True, True]
+
+
 def _ring_batch(rng: np.random.Generator, model: LogDistanceRssModel, target,
                 spread_m: float = 60.0) -> TickBatch:
     """Five drones ``spread_m`` apart 1.5 km from the emitter: with 60 m the likelihood is an

@@ -193,3 +193,45 @@ def test_a_bad_weights_file_fails_the_flight_before_any_drone_hears_from_us(tmp_
     with pytest.raises(TimeoutError):
         listener.recvfrom(2048)  # the vehicles' port never heard a frame
     listener.close()
+
+
+def _plan_of(next_pos_m: np.ndarray) -> "TickSolution":
+    from gcs_loc.estimation.pipeline import TickEstimate
+    from gcs_loc.planning import PlanResult
+    from gcs_loc.service.tick import TickSolution
+
+    m = len(next_pos_m)
+    res = PlanResult(next_pos_m=next_pos_m, next_vel_mps=np.zeros((m, 2)),
+                     trajectory_m=next_pos_m[:, None, :], cost=0.0, feasible=True,
+                     fallback=None, evaluations=0)
+    return TickSolution(TickEstimate(None, None, False, None, None), planned=True, result=res)
+
+
+def test_a_drone_let_go_is_vetted_where_it_is_and_gets_no_more_steps() -> None:
+    """Drone 2 was holding at (60, 0) when it left the plan (it flies home on its own); it is
+    reported at (60, 400) now. Drone 1's step passes 20 m from (60, 0): vetted against the
+    stale setpoint it would be refused on every tick (the swarm held to the mission's end);
+    vetted where drone 2 is, it flies. Drone 2 itself is never commanded again."""
+    from gcs_loc.service.runner import RunnerSettings
+
+    mission = load_mission(SMALL)
+    core = build_core(mission, solver=None, pursuit_settings=RunnerSettings())
+    start = np.array([[0.0, 0.0], [60.0, 0.0], [0.0, 60.0]])
+    for i in range(3):
+        core.hold(i, start, 0.0)
+    now = np.array([[0.0, 0.0], [60.0, 400.0], [0.0, 60.0]])
+    core.release(1)
+    alive = np.array([True, False, True])
+    plan = np.array([[60.0, -20.0], [60.0, 0.0], [0.0, 160.0]])
+    decision = core.apply(_plan_of(plan), now, 1.0, alive, now)
+    assert decision.action == "plan" and decision.reasons == [], decision
+    assert np.allclose(core.pursuit.to_m[0], plan[0]) and np.allclose(core.pursuit.to_m[2], plan[2])
+    assert not core.pursuit.has_cmd[1]
+    core.hold_all(now, 2.0)
+    assert not core.pursuit.has_cmd[1]
+    # not released (a lost drone holds at its setpoint): vetted there, and refused
+    core2 = build_core(mission, solver=None, pursuit_settings=RunnerSettings())
+    for i in range(3):
+        core2.hold(i, start, 0.0)
+    decision = core2.apply(_plan_of(plan), now, 1.0, alive, now)
+    assert decision.reasons and "drones 0 and 1" in decision.reasons[0], decision
