@@ -25,10 +25,9 @@ import numpy as np
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.bench_sitl import _fly_all  # noqa: E402
+from benchmarks.bench_sitl import _fly_all, sustained_ratio, world_of  # noqa: E402
 from benchmarks.common import write_result  # noqa: E402
 from sitl_sim import RfConfig, Scenario, SwarmConfig, VehicleConfig  # noqa: E402
-from sitl_sim.runner import RealtimeSwarmRunner, SwarmWorld  # noqa: E402
 
 CHANNELS = {"off": {}, "realistic": {"preset": "realistic"}}
 
@@ -42,23 +41,10 @@ def _cfg(m: int, speedup: float, channel: str, rss_rate_hz: float) -> SwarmConfi
                        base_port=0, seed=1)
 
 
-def _world(cfg: SwarmConfig, sink: socket.socket) -> tuple[SwarmWorld, list[socket.socket]]:
-    socks = []
-    for _ in cfg.vehicles:
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.bind(("127.0.0.1", 0))
-        s.setblocking(False)
-        socks.append(s)
-    w = SwarmWorld(cfg, socks)
-    for ep in w.endpoints:
-        ep.gcs_addr = sink.getsockname()
-    return w, socks
-
-
 def compute_costs(m: int, rss_rate_hz: float, sim_s: float, repeats: int,
                   sink: socket.socket) -> dict[str, float]:
     """Median CPU ms per simulated second of each channel; the repeats alternate the two."""
-    worlds = {k: _world(_cfg(m, 100.0, k, rss_rate_hz), sink) for k in CHANNELS}
+    worlds = {k: world_of(_cfg(m, 100.0, k, rss_rate_hz), sink) for k in CHANNELS}
     out: dict[str, list[float]] = {k: [] for k in CHANNELS}
     try:
         for w, _ in worlds.values():
@@ -80,18 +66,7 @@ def compute_costs(m: int, rss_rate_hz: float, sim_s: float, repeats: int,
 
 def realtime_ratio(m: int, speedup: float, channel: str, wall_s: float, sink: socket.socket) -> float:
     """Sim/wall ratio the threaded runner achieves with this channel (GCS sink connected)."""
-    r = RealtimeSwarmRunner(_cfg(m, speedup, channel, 1.0))
-    for ep in r.world.endpoints:
-        ep.gcs_addr = sink.getsockname()
-    _fly_all(r.world)
-    r.start()
-    try:
-        time.sleep(0.3)                                  # benchmark pacing, not a poll
-        w0, s0 = time.monotonic(), r.world.t_s
-        time.sleep(wall_s)
-        return (r.world.t_s - s0) / (time.monotonic() - w0)
-    finally:
-        r.stop()
+    return sustained_ratio(_cfg(m, speedup, channel, 1.0), wall_s, sink)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -48,14 +48,15 @@ def _fly_all(world: SwarmWorld) -> None:
         ap.position_target(np.array([500.0 + 7 * i, 400.0, 40.0]), (2.0, 1.0, 0.0), 0x0DC0)
 
 
-def _world(m: int, speedup: float, sink: socket.socket) -> tuple[SwarmWorld, list[socket.socket]]:
+def world_of(cfg: SwarmConfig, sink: socket.socket) -> tuple[SwarmWorld, list[socket.socket]]:
+    """A stepped (not threaded) world of ``cfg`` whose vehicles all stream to ``sink``."""
     socks = []
-    for _ in range(m):
+    for _ in cfg.vehicles:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         s.bind(("127.0.0.1", 0))
         s.setblocking(False)
         socks.append(s)
-    w = SwarmWorld(_cfg(m, speedup), socks)
+    w = SwarmWorld(cfg, socks)
     for ep in w.endpoints:
         ep.gcs_addr = sink.getsockname()
     return w, socks
@@ -63,7 +64,7 @@ def _world(m: int, speedup: float, sink: socket.socket) -> tuple[SwarmWorld, lis
 
 def compute_cost(m: int, sim_s: float, repeats: int, sink: socket.socket) -> dict:
     """CPU ms per simulated second for m flying, streaming vehicles (speedup 60 caps)."""
-    w, socks = _world(m, 60.0, sink)
+    w, socks = world_of(_cfg(m, 60.0), sink)
     try:
         _fly_all(w)
         steps = int(round(sim_s / w.dt_s))
@@ -83,9 +84,10 @@ def compute_cost(m: int, sim_s: float, repeats: int, sink: socket.socket) -> dic
             "msgs_per_sim_s": tx / (sim_s * repeats)}
 
 
-def realtime_ratio(m: int, speedup: float, wall_s: float, sink: socket.socket) -> float:
-    """Sim/wall ratio the threaded runner achieves (GCS sink connected to every vehicle)."""
-    r = RealtimeSwarmRunner(_cfg(m, speedup))
+def sustained_ratio(cfg: SwarmConfig, wall_s: float, sink: socket.socket) -> float:
+    """Sim/wall ratio the threaded runner achieves on ``cfg`` (GCS sink connected to every
+    vehicle, every vehicle flying a guided leg)."""
+    r = RealtimeSwarmRunner(cfg)
     for ep in r.world.endpoints:
         ep.gcs_addr = sink.getsockname()
     _fly_all(r.world)
@@ -97,6 +99,11 @@ def realtime_ratio(m: int, speedup: float, wall_s: float, sink: socket.socket) -
         return (r.world.t_s - s0) / (time.monotonic() - w0)
     finally:
         r.stop()
+
+
+def realtime_ratio(m: int, speedup: float, wall_s: float, sink: socket.socket) -> float:
+    """Sim/wall ratio the threaded runner achieves with m vehicles."""
+    return sustained_ratio(_cfg(m, speedup), wall_s, sink)
 
 
 def main(argv: list[str] | None = None) -> int:

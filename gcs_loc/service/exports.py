@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gcs_loc.errors import OutputError
+from gcs_loc.estimation import posterior
 from gcs_loc.estimation.posterior import CHI2_2DOF_95, ellipse_of
 from gcs_loc.geo import LocalFrame
 from gcs_loc.mission import Constraints
@@ -54,27 +55,20 @@ COORD_DIGITS = 7
 
 
 @dataclass(frozen=True)
-class Ellipse:
-    """A confidence ellipse in the local frame.
+class Ellipse(posterior.Ellipse):
+    """A confidence ellipse in the local frame (:class:`gcs_loc.estimation.posterior.Ellipse`,
+    its orientation here in [0, 180)) and the probability mass it holds.
 
     Attributes
     ----------
-    semi_major_m, semi_minor_m : float
-        Semi-axes, m.
-    orientation_deg : float
-        Direction of the major axis, degrees counter-clockwise from east, in [0, 180).
     confidence : float
         Probability mass inside (0.95 for the chi-square 2-dof quantile 5.991).
     """
 
-    semi_major_m: float
-    semi_minor_m: float
-    orientation_deg: float
     confidence: float = 0.95
 
     def properties(self) -> dict[str, float]:
-        return {"semi_major_m": self.semi_major_m, "semi_minor_m": self.semi_minor_m,
-                "orientation_deg": self.orientation_deg, "confidence": self.confidence}
+        return {**self.as_dict(), "confidence": self.confidence}
 
 
 def error_ellipse(cov_m2: ArrayLike, chi2: float = CHI2_95_2DOF,

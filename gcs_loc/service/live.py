@@ -5,9 +5,9 @@ from __future__ import annotations
 import math
 from typing import Any, Protocol
 
-__all__ = ["LiveView", "NullView", "RichLiveView", "PrintView"]
+from gcs_loc.link.base import COPTER_MODES
 
-COPTER_MODES = {0: "STABILIZE", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND"}
+__all__ = ["LiveView", "NullView", "RichLiveView", "PrintView"]
 
 
 class LiveView(Protocol):
