@@ -165,7 +165,9 @@ def channel_prior_of(mission: Mission) -> ChannelPrior:
         gamma=float(em.gamma), gamma_sd=float(est.gamma_sd) if est.gamma == "unknown" else 0.0,
         alpha=float(em.alpha), sigma0_db=float(em.sigma0_db),
         sigma_unknown=est.sigma == "unknown",
-        offset_sd_db=float(est.receiver_offset_sd_db))
+        offset_sd_db=float(est.receiver_offset_sd_db),
+        shadowing_sd_db=float(est.shadowing_sd_db),
+        shadowing_decorrelation_m=float(est.shadowing_decorrelation_m))
 
 
 def build_estimator(mission: Mission, rng: np.random.Generator | None = None) -> Estimator:

@@ -56,6 +56,14 @@ constraints:
     - {x_m: 900, y_m: 1100, radius_m: 150}
   obstacle_margin_m: 20
   geofence: [[-4000, -4000], [6000, -4000], [6000, 6000], [-4000, 6000]]
+estimator:
+  # the channel's statistics as an operator would take them from a survey of the area (the
+  # realistic preset's figures, fitted to real data in docs/channel.md): samples taken within
+  # ~100 m of each other share their shadowing and count as what their mean tells; each
+  # drone's receiver has an unknown offset of a few dB (docs/estimation.md)
+  shadowing_sd_db: 6
+  shadowing_decorrelation_m: 100
+  receiver_offset_sd_db: 3
 scenario:
   emitter_start: {x_m: 2000, y_m: 1500, speed_mps: 1.5, heading_deg: 60}   # 90 m/min
   segments:

@@ -77,6 +77,12 @@ class ChannelPrior:
     sigma_prior_dof : float
     offset_sd_db : float
         Prior sd of each drone's receiver offset (dB); 0: receivers are calibrated.
+    shadowing_sd_db, shadowing_decorrelation_m : float
+        Log-normal shadowing the samples share where they were taken close together: sd σ_sh
+        (dB; 0: every sample's noise is independent) and decorrelation distance d_c (m) of an
+        exponential correlation ``exp(−Δ/d_c)`` over the drones' positions. With σ_sh > 0 the
+        samples of one place count only as much as their mean tells (see
+        :meth:`RaoBlackwellParticleEstimator.shadowing_tau`).
     """
 
     p0_dbm: float = 30.0
@@ -90,6 +96,8 @@ class ChannelPrior:
     sigma_unknown: bool = False
     sigma_prior_dof: float = 4.0
     offset_sd_db: float = 0.0
+    shadowing_sd_db: float = 0.0
+    shadowing_decorrelation_m: float = 100.0
 
 
 @dataclass(frozen=True)
@@ -345,6 +353,11 @@ class RaoBlackwellParticleEstimator:
         self.stages = 0
         self.dropped = 0
         self.last: PosteriorSummary | None = None
+        # where samples were taken (shadowing memory): group positions (K, 2), sample counts
+        self._hist_xy = np.zeros((0, 2))
+        self._hist_n = np.zeros(0)
+        self._range_m: dict[int, float] = {}  # each drone's slant range to the cloud, m
+        self._tau_shadow = np.ones(0)
 
     # ------------------------------------------------------------------ seam
     @property
@@ -369,6 +382,7 @@ class RaoBlackwellParticleEstimator:
         if groups.size:
             self._ensure_columns(groups.sysid)
             self._inject(self.settings.inject_fraction)
+            self._tau_shadow = self.shadowing_tau(groups)
             before = self._snapshot()
             if self._update(groups):
                 # the tick is taken once: back to the cloud before it, re-seed, update again
@@ -429,9 +443,48 @@ class RaoBlackwellParticleEstimator:
             d2 = ((self.state[None, :, 0] - c[:, None, 0]) ** 2
                   + (self.state[None, :, 1] - c[:, None, 1]) ** 2)
             near = np.partition(d2, k, axis=1)[:, k]
-            for sid, nr, hh in zip(sids, near, h2, strict=True):
+            typical = d2 @ self.weights() if self.channel.shadowing_sd_db > 0 else near
+            for sid, nr, hh, ty in zip(sids, near, h2, typical, strict=True):
                 out[sid] = max(s.span_min_m, s.span_fraction * math.sqrt(float(nr) + hh))
+                self._range_m[sid] = math.sqrt(float(ty) + hh)
         return out
+
+    def shadowing_tau(self, groups: TickGroups) -> NDArray[np.float64]:
+        """Each group's weight under spatially correlated shadowing (G,), in (0, 1]; the
+        groups join the filter's memory of where samples were taken.
+
+        A place's samples share one shadowing value s ~ N(0, σ_sh²): N of them, each with
+        measurement noise σ² (σ0² d^α at the cloud's weighted mean slant range d from the
+        drone), tell about the mean as much as ``I(N) = N / (σ² + N σ_sh²)`` — at most
+        1/σ_sh², however many. A group of n samples where ``N_prev = Σ_j n_j exp(−Δ_j/d_c)``
+        samples were taken before (every earlier group j at distance Δ_j, earlier groups of
+        this tick and of other drones included) adds ``I(N_prev + n) − I(N_prev)``; its
+        weight is that over the ``n/σ²`` its samples would add if independent. A first visit
+        gives ``1 / (1 + n σ_sh²/σ²)``; a place hovered over for long gives ever less. At one
+        place the sum is exactly the information of all the samples; between places it is
+        conservative (0.69–1 of the exact ``1ᵀ Σ⁻¹ 1`` for two groups, worst near 2 d_c;
+        ``tests/estimation/test_shadowing_tau.py``).
+        """
+        c = self.channel
+        g = groups.size
+        if c.shadowing_sd_db <= 0 or g == 0:
+            return np.ones(g)
+        var_sh = float(c.shadowing_sd_db) ** 2
+        xy = np.stack([groups.ux_m, groups.uy_m], axis=1)
+        hist_xy = np.concatenate([self._hist_xy, xy])
+        hist_n = np.concatenate([self._hist_n, groups.n])
+        k0 = self._hist_xy.shape[0]
+        tau = np.empty(g)
+        for j in range(g):
+            dist = np.hypot(*(hist_xy[:k0 + j] - xy[j]).T)
+            n_prev = float(hist_n[:k0 + j] @ np.exp(-dist / c.shadowing_decorrelation_m))
+            d_m = max(1.0, self._range_m.get(int(groups.sysid[j]), 1.0))
+            var = float(c.sigma0_db) ** 2 * d_m ** float(c.alpha)
+            n = float(groups.n[j])
+            info = (n_prev + n) / (var + (n_prev + n) * var_sh) - n_prev / (var + n_prev * var_sh)
+            tau[j] = min(1.0, info * var / n)
+        self._hist_xy, self._hist_n = hist_xy, hist_n
+        return tau
 
     # ------------------------------------------------------------------ cloud
     def _init_cloud(self, t_s: float) -> None:
@@ -537,9 +590,10 @@ class RaoBlackwellParticleEstimator:
 
     def _tau(self, groups: TickGroups) -> NDArray:
         m = self.settings.n_eff_max
+        tau = self._tau_shadow if self._tau_shadow.shape == groups.n.shape else 1.0
         if m is None:
-            return np.ones(groups.size)
-        return np.minimum(1.0, float(m) / groups.n)
+            return np.ones(groups.size) * tau
+        return np.minimum(1.0, float(m) / groups.n) * tau
 
     def _increment(self, groups: TickGroups, tau: NDArray, n_batch: float
                    ) -> tuple[NDArray, NDArray, tuple[NDArray, ...]]:

@@ -42,6 +42,10 @@ FIELD_DESCRIPTIONS: dict[str, dict[str, str]] = {
         "p0_sd_db": "Prior sd of p0 (dB) around emitter.p0_guess_dbm when p0_dbm is unknown.",
         "receiver_offset_sd_db": "Prior sd of each drone's receiver offset, dB; 0: "
                                  "calibrated receivers.",
+        "shadowing_sd_db": "Sd of the log-normal shadowing that samples taken close together "
+                           "share, dB; 0: every sample's noise is independent.",
+        "shadowing_decorrelation_m": "Distance over which the shadowing decorrelates "
+                                     "(exp(-distance/this)), m.",
         "accel_sd_mps2": "White-acceleration sd of the emitter's motion model, m/s^2.",
         "vmax_mps": "Speed cap of the emitter, m/s.",
         "speed_sd_mps": "Prior sd of each component of the emitter's velocity, m/s.",

@@ -179,7 +179,9 @@ class Estimator(_Strict):
     that learns the channel — p0 when ``emitter.p0_dbm`` is ``unknown``, γ when ``gamma`` is
     ``unknown`` (prior: ``emitter.gamma`` ± ``gamma_sd``), the noise scale when ``sigma`` is
     ``unknown`` (around ``emitter.sigma0_db``), and a per-drone receiver offset when
-    ``receiver_offset_sd_db`` > 0. Its prior over position is uniform over ``region`` (a polygon,
+    ``receiver_offset_sd_db`` > 0; with ``shadowing_sd_db`` > 0 samples taken within about
+    ``shadowing_decorrelation_m`` of each other share their shadowing and count only as much as
+    their mean tells. Its prior over position is uniform over ``region`` (a polygon,
     m), else the geofence, else a square of ``region_margin_m`` around the drones' starts.
     ``ml-kalman``: the per-tick robust ML fix fused by a constant-velocity Kalman filter (the
     earlier estimator, a baseline).
@@ -200,6 +202,9 @@ class Estimator(_Strict):
     sigma: Literal["known", "unknown"] = "known"
     p0_sd_db: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 20.0
     receiver_offset_sd_db: Annotated[float, Field(ge=0, le=30, allow_inf_nan=False)] = 0.0
+    shadowing_sd_db: Annotated[float, Field(ge=0, le=30, allow_inf_nan=False)] = 0.0
+    shadowing_decorrelation_m: Annotated[float, Field(gt=0, le=MAX_LOCAL_M,
+                                                      allow_inf_nan=False)] = 100.0
     accel_sd_mps2: Annotated[float, Field(ge=0, le=20, allow_inf_nan=False)] = 0.003
     vmax_mps: Annotated[float, Field(gt=0, le=300, allow_inf_nan=False)] = 15.0
     speed_sd_mps: Annotated[float, Field(gt=0, le=300, allow_inf_nan=False)] = 2.0

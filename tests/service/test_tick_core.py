@@ -30,7 +30,7 @@ from gcs_loc.prediction import build_predictor
 from gcs_loc.service.clock import HubVehicleClock
 from gcs_loc.service.outputs import RunOutputs
 from gcs_loc.service.runner import MissionRunner
-from gcs_loc.service.tick import TickInput
+from gcs_loc.service.tick import TickInput, TickSolution
 
 SMALL = Path(__file__).resolve().parents[1] / "experiments" / "small.yaml"
 
@@ -195,10 +195,9 @@ def test_a_bad_weights_file_fails_the_flight_before_any_drone_hears_from_us(tmp_
     listener.close()
 
 
-def _plan_of(next_pos_m: np.ndarray) -> "TickSolution":
+def _plan_of(next_pos_m: np.ndarray) -> TickSolution:
     from gcs_loc.estimation.pipeline import TickEstimate
     from gcs_loc.planning import PlanResult
-    from gcs_loc.service.tick import TickSolution
 
     m = len(next_pos_m)
     res = PlanResult(next_pos_m=next_pos_m, next_vel_mps=np.zeros((m, 2)),
