@@ -522,6 +522,11 @@ class RaoBlackwellParticleEstimator:
             a[self.static] = 0.0
             self.state[:, :2] += self.state[:, 2:] * dt + 0.5 * a * dt * dt
             self.state[:, 2:] = self._cap(self.state[:, 2:] + a * dt)
+            # the region is where the emitter may be: a particle that moved out of it has no
+            # prior mass left (unless the whole cloud did: then the samples must decide)
+            out = ~self.region.contains(self.state[:, :2])
+            if out.any() and not out.all():
+                self.logw[out] = -np.inf
         self.t_s = float(t_s)
 
     def _ensure_columns(self, sysids: NDArray[np.int64]) -> None:

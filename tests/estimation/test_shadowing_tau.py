@@ -102,3 +102,23 @@ def test_without_shadowing_every_group_counts_fully() -> None:
         Region.box(np.array([-10.0, -10.0]), np.array([10.0, 10.0])), ChannelPrior(),
         ParticleSettings(n_particles=200), np.random.default_rng(1))
     assert np.all(f.shadowing_tau(_groups(np.zeros((3, 2)), np.array([5.0, 6.0, 7.0]))) == 1.0)
+
+
+def test_particles_that_leave_the_region_lose_their_weight() -> None:
+    """The region is the prior of where the emitter may be: after a propagation no weight is
+    left outside it (the realistic channel's estimates ran 3 km past the geofence before)."""
+    region = Region.box(np.array([0.0, 0.0]), np.array([1000.0, 1000.0]))
+    f = RaoBlackwellParticleEstimator(region, ChannelPrior(), ParticleSettings(n_particles=400),
+                                      np.random.default_rng(3))
+    f._init_cloud(0.0)
+    f.state[:, 2] = 5.0  # everyone heads east at 5 m/s
+    f._propagate(60.0)   # 300 m: the eastern 30 % leave the box
+    w = f.weights()
+    out = f.state[:, 0] > 1000.0
+    assert 0.2 < out.mean() < 0.4
+    assert np.all(w[out] == 0.0) and w[~out].sum() == pytest.approx(1.0)
+    # all of the cloud outside: the weights stay as they were (the samples must decide)
+    f.state[:, 0] = 5000.0
+    f.logw[:] = 0.0
+    f._propagate(61.0)
+    assert np.all(np.isfinite(f.logw))
