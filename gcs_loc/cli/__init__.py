@@ -67,6 +67,16 @@ def _port(text: str) -> int:
     return v
 
 
+def _ui_address(text: str) -> tuple[str, int]:
+    """``[HOST:]PORT`` of ``--ui`` (host default 127.0.0.1)."""
+    from gcs_loc.service.ui import parse_ui_address
+
+    try:
+        return parse_ui_address(text)
+    except InputError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("--ui: ")) from None
+
+
 def _sysid_connection(text: str) -> tuple[int, str]:
     """``SYSID=CONNECTION`` of ``fly --connection`` (as MAVProxy's ``--master``, per drone)."""
     sysid, sep, conn = text.partition("=")
@@ -131,6 +141,14 @@ def build_parser() -> argparse.ArgumentParser:
                                 "the ports of sitl-sim --base-port P")
         c.add_argument("--cot", default=None, metavar="URL",
                        help="send Cursor-on-Target events every tick to udp://HOST:PORT")
+        c.add_argument("--ui", type=_ui_address, default=None, metavar="[HOST:]PORT",
+                       help="serve the operator's live map and HTTP API there (host default "
+                            "127.0.0.1; POSTs, and any call off loopback, need the token it "
+                            "prints or $GCS_LOC_UI_TOKEN; docs/contracts.md §4.7)")
+        c.add_argument("--ui-tiles", default=None, metavar="URL",
+                       help="map tiles for --ui, a URL template such as "
+                            "https://tiles.example/{z}/{x}/{y}.png (default: an offline "
+                            "metric grid)")
         if name == "sim":
             c.add_argument("--speedup", type=_positive_float, default=None)
             c.add_argument("--seed", type=_non_negative_int, default=None)

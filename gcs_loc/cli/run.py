@@ -87,6 +87,42 @@ def _with_cot(view: Any, sender: Any, mission: Mission) -> Any:
                    mission.planner.tick_s)
 
 
+class LiveMap:
+    """``--ui [HOST:]PORT``: the operator's live map and HTTP API (docs/contracts.md §4.7)
+    beside the flight; without ``--ui`` it passes the view through and does nothing.
+
+    ``view`` is the view to fly with, ``commands`` the queue the runner drains (None without
+    ``--ui``); :meth:`finish` tells the page how the run ended, :meth:`close` stops the server.
+    """
+
+    def __init__(self, args: argparse.Namespace, mission: Mission, view: Any) -> None:
+        self.view, self.commands, self.state, self.server = view, None, None, None
+        address = getattr(args, "ui", None)
+        if address is None:
+            if getattr(args, "ui_tiles", None) is not None:
+                raise InputError("--ui-tiles needs --ui [HOST:]PORT")
+            return
+        from gcs_loc.service.commands import CommandQueue
+        from gcs_loc.service.ui import UiServer, UiState, UiView, static_of_mission
+
+        self.state = UiState(static_of_mission(mission, getattr(args, "ui_tiles", None)))
+        self.commands = CommandQueue()
+        self.server = UiServer(address[0], address[1], self.state, self.commands).start()
+        self.view = UiView(view, self.state, mission)
+        gets = "" if self.server.loopback else "; every /api call needs the token too"
+        # on stderr with --quiet too: the operator needs the address and the token
+        print(f"gcs-loc: operator's map on {self.server.url}?token={self.server.token} "
+              f"(commands need the token{gets})", file=sys.stderr, flush=True)
+
+    def finish(self, result: RunResult) -> None:
+        if self.state is not None:
+            self.state.finish(result.summary)
+
+    def close(self) -> None:
+        if self.server is not None:
+            self.server.stop()
+
+
 def _settings(args: argparse.Namespace) -> RunnerSettings:
     """The runner's settings with ``--connect-timeout`` applied."""
     if getattr(args, "connect_timeout", None) is None:
@@ -115,7 +151,8 @@ def _ask_operator(plan: str) -> bool:
 
 def cmd_fly(args: argparse.Namespace) -> int:
     """``gcs-loc fly MISSION.yaml [--out DIR] [--overwrite] [--connection SYSID=CONN]...
-    [--base-port P] [--connect-timeout S] [--quiet] [--yes] [--cot URL]``."""
+    [--base-port P] [--connect-timeout S] [--quiet] [--yes] [--cot URL]
+    [--ui [HOST:]PORT [--ui-tiles URL]]``."""
     overrides = ConnectionOverrides(getattr(args, "base_port", None),
                                     dict(getattr(args, "connection", None) or []))
     mission = load_mission(args.mission, CheckScope(), overrides)
@@ -125,11 +162,17 @@ def cmd_fly(args: argparse.Namespace) -> int:
     out = claim_out_dir(args.out, mission.name, getattr(args, "overwrite", False))
     sender = _cot_sender(getattr(args, "cot", None))
     _stop_on_signals()
+    live: LiveMap | None = None
     try:
         view = _with_cot(_view(args.quiet, f"gcs-loc fly {mission.name}"), sender, mission)
-        result = fly_mission(mission, out, view, settings=_settings(args),
-                             confirm=None if args.yes else _ask_operator)
+        live = LiveMap(args, mission, view)
+        result = fly_mission(mission, out, live.view, settings=_settings(args),
+                             confirm=None if args.yes else _ask_operator,
+                             commands=live.commands)
+        live.finish(result)
     finally:
+        if live is not None:
+            live.close()
         if sender is not None:
             sender.close()
     _report(result, out, args.quiet)
@@ -138,17 +181,22 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
 def cmd_sim(args: argparse.Namespace) -> int:
     """``gcs-loc sim MISSION.yaml [--out DIR] [--overwrite] [--speedup X] [--seed N]
-    [--quiet] [--cot URL]``."""
+    [--quiet] [--cot URL] [--ui [HOST:]PORT [--ui-tiles URL]]``."""
     # the swarm gets its own loopback ports: the mission's connection strings are not used
     mission = load_mission(args.mission, CheckScope(links=False))
     out = claim_out_dir(args.out, mission.name, getattr(args, "overwrite", False))
     sender = _cot_sender(getattr(args, "cot", None))
     _stop_on_signals()
+    live: LiveMap | None = None
     try:
         view = _with_cot(_view(args.quiet, f"gcs-loc sim {mission.name}"), sender, mission)
-        result = sim_mission(mission, out, args.speedup, args.seed, view,
-                             settings=_settings(args))
+        live = LiveMap(args, mission, view)
+        result = sim_mission(mission, out, args.speedup, args.seed, live.view,
+                             settings=_settings(args), commands=live.commands)
+        live.finish(result)
     finally:
+        if live is not None:
+            live.close()
         if sender is not None:
             sender.close()
     _report(result, out, args.quiet)

@@ -45,6 +45,7 @@ __all__ = [
     "features_kml",
     "write_geojson",
     "write_kml",
+    "json_safe",
 ]
 
 CHI2_95_2DOF = CHI2_2DOF_95  # chi-square quantile 0.95, 2 degrees of freedom
@@ -254,6 +255,8 @@ def _final_estimate(row: Any, frame: LocalFrame) -> list[ExportFeature]:
 
 # ------------------------------------------------------------------------------ GeoJSON
 def _clean(v: Any) -> Any:
+    """``v`` with numpy scalars as Python values and non-finite floats as None (strict JSON),
+    through dicts, lists and tuples."""
     if isinstance(v, dict):
         return {k: _clean(x) for k, x in v.items()}
     if isinstance(v, list | tuple):
@@ -263,6 +266,9 @@ def _clean(v: Any) -> Any:
     if isinstance(v, float) and not math.isfinite(v):
         return None
     return v
+
+
+json_safe = _clean
 
 
 def _geometry(f: ExportFeature) -> dict[str, Any]:

@@ -48,6 +48,7 @@ from gcs_loc.link.protocol import VehicleLink
 from gcs_loc.mission import Mission
 from gcs_loc.planning import SwarmState
 from gcs_loc.service.clock import HubVehicleClock, VehicleClock
+from gcs_loc.service.commands import CommandQueue, OperatorAbort, OperatorCommand
 from gcs_loc.service.live import LiveView, NullView
 from gcs_loc.service.monitor import SafetyMonitor
 from gcs_loc.service.outputs import RunOutputs, TrackRow, rejected_samples
@@ -190,6 +191,10 @@ class MissionRunner:
         must not stop while the planner thinks).
     confirm : callable, optional
         ``confirm(plan_text) -> bool``, the operator's go before arming; None does not ask.
+    commands : CommandQueue, optional
+        The operator's commands from the live map (``--ui``): Abort, Hold/Resume, return one
+        drone; drained where the link is pumped, each logged in ``operator_commands``
+        (docs/contracts.md §4.7, §5.4). None: an empty queue (nothing comes).
     """
 
     def __init__(
@@ -205,8 +210,11 @@ class MissionRunner:
         warm_up: Callable[[], None] | None = None,
         inline: bool = False,
         confirm: Callable[[str], bool] | None = None,
+        commands: CommandQueue | None = None,
     ) -> None:
         self.mission = mission
+        self.commands = commands if commands is not None else CommandQueue()
+        self.operator_hold = False  # the operator's Hold: no plan is flown until Resume
         self.hub = link
         self.core = core
         self.outputs = outputs
@@ -299,9 +307,61 @@ class MissionRunner:
         xy = np.asarray(self.frame.to_local(lat, lon), dtype=np.float64).reshape(-1, 3)[:, :2]
         self.monitor.positions(xy, [st.relative_alt_m for st in states], t_s)
 
+    # ------------------------------------------------------------------ operator's commands
+    def _take_commands(self) -> None:
+        """Carry out the operator's commands queued since the last pump (this thread only)."""
+        for cmd in self.commands.drain():
+            t_s = self.clock.now_s()
+            result = self._carry_out(cmd, t_s)
+            self.commands.record(cmd, t_s, result)
+            who = f" {self._drone_name(cmd.sysid)}" if cmd.sysid is not None else ""
+            self.view.say(f"operator: {cmd.command}{who}: {result}")
+            if cmd.command == "abort":
+                raise OperatorAbort("aborted by the operator on the map")
+
+    def _drone_name(self, sysid: int) -> str:
+        for v in self.mission.vehicles:
+            if v.sysid == sysid:
+                return f"{v.id} (sysid {sysid})"
+        return f"sysid {sysid}"
+
+    def _carry_out(self, cmd: OperatorCommand, t_s: float) -> str:
+        """One command's effect, and the sentence of its result."""
+        if cmd.command == "abort":
+            return "every drone returns to launch and lands"
+        if cmd.command == "hold":
+            self.operator_hold = True
+            if self._flying:
+                self.core.hold_all(self._here_m(t_s), t_s)
+            return "the swarm holds where it is until Resume"
+        if cmd.command == "resume":
+            if not self.operator_hold:
+                return "nothing to resume: the swarm was not held"
+            self.operator_hold = False
+            return "the swarm flies the plan again from the next tick"
+        if cmd.command == "return":
+            if cmd.sysid not in self.sysids:
+                return f"refused: no drone has sysid {cmd.sysid}"
+            i = self.sysids.index(cmd.sysid)
+            if not self._flying:
+                return "refused: the mission is not flying"
+            if i in self.retired or cmd.sysid in self._let_go:
+                return "refused: it has already left the plan"
+            self.retired.add(i)
+            self.core.release(i)
+            self.alive[i] = False
+            try:
+                self.hub.rtl(cmd.sysid)
+            except GcsLocError as exc:
+                return f"out of the plan, RTL not confirmed ({exc})"
+            return "RTL sent: it leaves the plan, the other drones fly on"
+        return f"refused: unknown command {cmd.command!r}"
+
     def _pump(self) -> None:
         """Drain the link's samples into the ingest; follow the drones' links and the safety
-        monitor (a drone someone else flies leaves the plan and gets no more setpoints)."""
+        monitor (a drone someone else flies leaves the plan and gets no more setpoints); carry
+        out the operator's commands."""
+        self._take_commands()
         self.ingest.add_positions(self.hub.drain_positions())
         self.ingest.add_rss(self.hub.drain_rss())
         self._watch()
@@ -401,6 +461,9 @@ class MissionRunner:
     def _apply(self, t_s: float, pending: _Pending) -> None:
         """The worker finished a tick: write its row, vet its plan and fly it (or hold)."""
         sol: TickSolution = pending.future.result()  # the solver keeps GcsLocErrors inside
+        plan_m = sol.result.trajectory_m if sol.result is not None else None
+        if self.operator_hold and sol.result is not None:  # planned before Hold was pressed
+            sol = dataclasses.replace(sol, result=None, why="the operator holds the swarm")
         true = self.truth(pending.t_end_s) if self.truth is not None else None
         row = self.core.record(sol, true, self.ingest.positions_at(pending.t_end_s)[:, 0, :2])
         t_s = max(t_s, self.clock.now_s())
@@ -419,7 +482,7 @@ class MissionRunner:
         if decision.action == "hold" and decision.why is not None:
             self.view.say(f"{decision.why}: the swarm holds")
         self._stream(t_s)  # the new step goes out at once, before the outputs are written
-        self._write_row(row)
+        self._write_row(row, sol, None if self.operator_hold else plan_m)
 
     def _cut(self, t_start: float, t_end: float, record: bool) -> Any:
         """Cut a tick's batch (main thread: the ingest is not shared) and its flight figures."""
@@ -446,7 +509,8 @@ class MissionRunner:
             self.view.say("implausible samples kept from the estimate so far: " + ", ".join(
                 f"{n} {reason.replace('_', ' ')}" for reason, n in rejected.items() if n))
 
-    def _write_row(self, row: TrackRow) -> None:
+    def _write_row(self, row: TrackRow, sol: TickSolution | None = None,
+                   plan_m: NDArray[np.float64] | None = None) -> None:
         self._say_rejected()
         self.outputs.write_row(row)
         self.ticks_done += 1
@@ -458,6 +522,14 @@ class MissionRunner:
             "drones": [(s, self.hub.state(s)) for s in self.sysids],
             "crlb_rmse_m": row.crlb_rmse_m,
             "est_vel_mps": row.est_vel_mps, "est_cov_m2": row.est_cov_m2, "uav_m": row.uav_m,
+            # for the live map (gcs_loc.service.ui): the truth, the plan over the horizon
+            # (M, H, 2), the posterior's modes, the safety events, the operator's state
+            "true_m": row.true_m, "plan_m": plan_m,
+            "modes": (sol.est.posterior.modes if sol is not None and sol.est.posterior
+                      is not None else ()),
+            "safety_events": self.monitor.summary_fields()["safety_events"],
+            "held": self.operator_hold,
+            "left_plan": sorted(self.sysids[i] for i in self.retired) + sorted(self._let_go),
         })
 
     def _lagging(self, t_s: float) -> bool:
@@ -490,7 +562,11 @@ class MissionRunner:
         live = int(self.alive.sum())
         need = min(self.settings.min_live_drones, self.m)
         hold = None
-        if live < need:
+        if self.operator_hold:
+            hold = "the operator holds the swarm"
+            t_now = self.clock.now_s()
+            self.core.hold_all(self._here_m(t_now), t_now)
+        elif live < need:
             hold = f"only {live} of {self.m} drones are live and a fix needs {need}"
             self.view.say(f"{hold}: the swarm holds")
             t_now = self.clock.now_s()
@@ -581,6 +657,7 @@ class MissionRunner:
                                 counters=dict(self.hub.counters), error=error,
                                 rejected=self._rejected())
         out.update(self.monitor.summary_fields())
+        out["operator_commands"] = self.commands.log()
         if self.ends is not None:
             out["vehicles_landed"] = sum(e.state == "landed" for e in self.ends)
             out["vehicle_end_states"] = [e.as_dict() for e in self.ends]
@@ -640,6 +717,9 @@ class MissionRunner:
         finally:
             self._executor.shutdown(wait=False, cancel_futures=True)
         late = self._return_and_land()
+        for cmd in self.commands.drain():  # came while the drones were returning
+            self.commands.record(cmd, self.clock.now_s(),
+                                 "ignored: every drone is already returning to launch")
         if late is not None and status == "completed":
             status, err = "aborted", late
         self._watch()

@@ -48,11 +48,13 @@ def fly_mission(
     settings: RunnerSettings = RunnerSettings(),
     solver: Any = None,
     confirm: Callable[[str], bool] | None = None,
+    commands: Any = None,
 ) -> RunResult:
     """Connect to the mission's drones and fly it; the outputs go to ``out_dir``.
 
     ``confirm(plan_text) -> bool`` is asked after the pre-flight checks, before anything is
-    armed (``fly`` without ``--yes``); None does not ask.
+    armed (``fly`` without ``--yes``); None does not ask. ``commands`` is the live map's
+    :class:`gcs_loc.service.commands.CommandQueue` (``--ui``), None without one.
 
     ``solver`` is an already started (and warm) numeric tick (:func:`build_solver_for`), owned
     by the caller; without one it is built here and closed at the end (a worker process is
@@ -83,7 +85,7 @@ def fly_mission(
                     mission, hub, core, outputs, clock, view=view, truth=truth,
                     settings=settings,
                     warm_up=(lambda: warm(*start_of(mission))) if warm is not None else None,
-                    confirm=confirm)
+                    confirm=confirm, commands=commands)
                 return runner.run()
         finally:
             outputs.close()
@@ -101,6 +103,7 @@ def sim_mission(
     settings: RunnerSettings = RunnerSettings(),
     faults: dict[int, Any] | None = None,
     start_swarm: Callable[[Any], Any] | None = None,
+    commands: Any = None,
 ) -> RunResult:
     """Start the built-in SITL swarm on free loopback ports and fly ``mission`` against it.
 
@@ -113,6 +116,8 @@ def sim_mission(
         ``emitter_truth(t_s)``. Default :func:`sitl_sim.start_swarm_process` (the swarm in its
         own process); a test that needs the swarm's internals passes
         :func:`sitl_sim.start_swarm` (same process).
+    commands : CommandQueue, optional
+        The live map's commands (``--ui``), as :func:`fly_mission`.
     """
     # the numeric tick built and warmed before the swarm's clock starts running
     solver = build_solver_for(mission, settings)
@@ -122,7 +127,7 @@ def sim_mission(
         else:
             solver.wait_ready()
         return _fly_sim(mission, out_dir, speedup, seed, view, settings, faults, start_swarm,
-                        solver)
+                        solver, commands)
     finally:
         if hasattr(solver, "close"):
             solver.close()
@@ -130,7 +135,8 @@ def sim_mission(
 
 def _fly_sim(mission: Mission, out_dir: Path, speedup: float | None, seed: int | None,
              view: Any, settings: RunnerSettings, faults: dict[int, Any] | None,
-             start_swarm: Callable[[Any], Any] | None, solver: Any) -> RunResult:
+             start_swarm: Callable[[Any], Any] | None, solver: Any,
+             commands: Any = None) -> RunResult:
     from sitl_sim import (
         RfConfig,
         Scenario,
@@ -173,4 +179,4 @@ def _fly_sim(mission: Mission, out_dir: Path, speedup: float | None, seed: int |
         ]
         flown = mission.model_copy(update={"vehicles": vehicles})
         return fly_mission(flown, out_dir, view=view, truth=swarm.emitter_truth,
-                           settings=settings, solver=solver)
+                           settings=settings, solver=solver, commands=commands)
