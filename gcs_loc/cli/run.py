@@ -99,8 +99,6 @@ class LiveMap:
         self.view, self.commands, self.state, self.server = view, None, None, None
         address = getattr(args, "ui", None)
         if address is None:
-            if getattr(args, "ui_tiles", None) is not None:
-                raise InputError("--ui-tiles needs --ui [HOST:]PORT")
             return
         from gcs_loc.service.commands import CommandQueue
         from gcs_loc.service.ui import UiServer, UiState, UiView, static_of_mission
@@ -113,6 +111,12 @@ class LiveMap:
         # on stderr with --quiet too: the operator needs the address and the token
         print(f"gcs-loc: operator's map on {self.server.url}?token={self.server.token} "
               f"(commands need the token{gets})", file=sys.stderr, flush=True)
+
+    @staticmethod
+    def check(args: argparse.Namespace) -> None:
+        """The options' combination, before anything is created."""
+        if getattr(args, "ui_tiles", None) is not None and getattr(args, "ui", None) is None:
+            raise InputError("--ui-tiles needs --ui [HOST:]PORT")
 
     def finish(self, result: RunResult) -> None:
         if self.state is not None:
@@ -155,6 +159,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     [--ui [HOST:]PORT [--ui-tiles URL]]``."""
     overrides = ConnectionOverrides(getattr(args, "base_port", None),
                                     dict(getattr(args, "connection", None) or []))
+    LiveMap.check(args)
     mission = load_mission(args.mission, CheckScope(), overrides)
     if not args.yes and not _stdin_is_terminal():
         raise InputError("fly asks the operator to confirm before arming, and stdin is not a "
@@ -183,6 +188,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     """``gcs-loc sim MISSION.yaml [--out DIR] [--overwrite] [--speedup X] [--seed N]
     [--quiet] [--cot URL] [--ui [HOST:]PORT [--ui-tiles URL]]``."""
     # the swarm gets its own loopback ports: the mission's connection strings are not used
+    LiveMap.check(args)
     mission = load_mission(args.mission, CheckScope(links=False))
     out = claim_out_dir(args.out, mission.name, getattr(args, "overwrite", False))
     sender = _cot_sender(getattr(args, "cot", None))

@@ -26,7 +26,6 @@ import os
 import secrets
 import threading
 from collections import deque
-from collections.abc import Sequence
 from datetime import UTC, datetime
 from importlib import resources
 from typing import Any, Literal
@@ -485,12 +484,13 @@ class UiServer:
         self._server.install_signal_handlers = lambda: None  # type: ignore[method-assign]
         self._started = threading.Event()
         self._error: BaseException | None = None
+        self._sock: Any = None
         self._thread = threading.Thread(target=self._serve, name="ui-server", daemon=True)
         self.port = port
 
     def _serve(self) -> None:
         try:
-            self._server.run()
+            self._server.run(sockets=[self._sock])
         except BaseException as exc:  # noqa: BLE001 - reported by start()
             self._error = exc
         finally:
@@ -504,8 +504,20 @@ class UiServer:
         InputError
             The address cannot be bound (in use, not this machine's).
         """
+        import socket
         import time
 
+        family = socket.AF_INET6 if ":" in self.host else socket.AF_INET
+        try:
+            info = socket.getaddrinfo(self.host, self.port, family, socket.SOCK_STREAM)
+            sock = socket.socket(family, socket.SOCK_STREAM)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            sock.bind(info[0][4])
+        except OSError as exc:
+            raise InputError(f"--ui {self.host}:{self.port}: cannot listen there "
+                             f"({exc.strerror or exc})") from None
+        self._sock = sock
+        self.port = int(sock.getsockname()[1])
         self._thread.start()
         deadline = time.monotonic() + timeout_s
         while not self._server.started and self._thread.is_alive():
@@ -513,11 +525,8 @@ class UiServer:
                 raise GcsLocError(f"--ui: the map's server did not start in {timeout_s:g} s")
             self._started.wait(0.02)
         if not self._server.started:
-            why = self._error or "it stopped at once"
-            raise InputError(f"--ui {self.host}:{self.port}: cannot listen there ({why})")
-        sockets: Sequence[Any] = [s for srv in self._server.servers for s in srv.sockets]
-        if sockets:
-            self.port = int(sockets[0].getsockname()[1])
+            raise GcsLocError(f"--ui {self.host}:{self.port}: the map's server stopped at "
+                              f"once ({self._error!r})")
         return self
 
     @property
@@ -528,4 +537,7 @@ class UiServer:
     def stop(self) -> None:
         """Stop serving (ends the clients' streams first)."""
         self._server.should_exit = True
-        self._thread.join(timeout=5.0)
+        if self._thread.is_alive():
+            self._thread.join(timeout=5.0)
+        if self._sock is not None:
+            self._sock.close()

@@ -47,24 +47,29 @@ function initMap() {
     layers.grid = L.layerGroup().addTo(map);
     map.on("zoomend moveend", drawGrid);
   }
+  map.on("dragstart", () => { follow = false; });
+  map.getContainer().addEventListener("wheel", () => { follow = false; }, {passive: true});
+  map.getContainer().querySelectorAll(".leaflet-control-zoom a").forEach((a) =>
+    a.addEventListener("click", () => { follow = false; }));
   L.control.scale({metric: true, imperial: false, maxWidth: 200}).addTo(map);
   map.on("mousemove", (e) => {
     const [x, y] = toLocal(e.latlng.lat, e.latlng.lng);
     $("cursor").textContent = `lat ${e.latlng.lat.toFixed(6)}  lon ${e.latlng.lng.toFixed(6)}` +
       `  (local ${x.toFixed(0)} m E, ${y.toFixed(0)} m N)`;
   });
+  // the view first (layers with permanent labels need one): the geofence, or 1 km around
   const bounds = L.latLngBounds([toLatLon(-500, -500), toLatLon(500, 500)]);
+  if (S.geofence) S.geofence.forEach((p) => bounds.extend(p));
+  map.fitBounds(bounds, {padding: [10, 10]});
   if (S.geofence) {
     L.polygon(S.geofence, {color: "#000", weight: 2, fill: false, dashArray: "6 4"})
       .bindTooltip("geofence").addTo(map);
-    S.geofence.forEach((p) => bounds.extend(p));
   }
   S.obstacles.forEach((o) => {
     L.polygon(o.ring, {color: "#6d4c41", weight: 1, fillOpacity: 0.35})
       .bindTooltip(`${o.label} (r ${o.radius_m.toFixed(0)} m)`, {permanent: true, direction: "center",
         className: "grid-label"}).addTo(map);
   });
-  map.fitBounds(bounds, {padding: [10, 10]});
   layers.links = L.layerGroup().addTo(map);
   layers.plan = L.layerGroup().addTo(map);
   layers.modes = L.layerGroup().addTo(map);
@@ -266,7 +271,24 @@ function onSafety(snap) {
   });
 }
 
+let follow = true;  // the view follows the swarm until the operator drags or zooms the map
+function frameSwarm(snap) {
+  // the drones, the estimate and the truth in view
+  const pts = snap.drones.filter((d) => d.lat_deg !== null).map((d) => [d.lat_deg, d.lon_deg]);
+  [snap.est, snap.true].forEach((p) => { if (valid(p)) pts.push(p); });
+  if (snap.ellipse95 && snap.ellipse95.semi_major_m < 3000) {
+    snap.ellipse_ring.forEach((p) => { if (valid(p)) pts.push(p); });
+  }
+  if (pts.length === 0) return;
+  const b = L.latLngBounds(pts);
+  const c = b.getCenter();
+  b.extend(L.latLng(c.lat + 600 / S.m_per_deg_lat, c.lng + 600 / S.m_per_deg_lon));
+  b.extend(L.latLng(c.lat - 600 / S.m_per_deg_lat, c.lng - 600 / S.m_per_deg_lon));
+  map.fitBounds(b, {padding: [30, 30], animate: false});
+}
+
 function onTick(snap) {
+  if (follow) frameSwarm(snap);
   drawDrones(snap);
   drawEstimate(snap);
   drawHeader(snap);
