@@ -279,11 +279,29 @@ class UiView:
         """The tick as the page draws it (WGS-84 ``[lat, lon]``, strict JSON values)."""
         f = self.frame
         nan2 = np.full(2, np.nan)
-        est = np.asarray(info.get("est_m", nan2), dtype=np.float64)
+        est = np.asarray(info.get("est_m", nan2), dtype=np.float64).reshape(2)
         cov = np.asarray(info.get("est_cov_m2", np.full((2, 2), np.nan)), dtype=np.float64)
         ell = error_ellipse(cov) if np.all(np.isfinite(est)) else None
         uav = np.asarray(info.get("uav_m", np.zeros((0, 2))), dtype=np.float64).reshape(-1, 2)
         plan = info.get("plan_m")
+        plan_m = (np.asarray(plan, dtype=np.float64).reshape(uav.shape[0], -1, 2)
+                  if plan is not None else np.zeros((uav.shape[0], 0, 2)))
+        modes = list(info.get("modes", ()))
+        ring = (ellipse_ring_m(est, ell, RING_VERTICES) if ell is not None
+                else np.zeros((0, 2)))
+        # every local point of the tick in one conversion: est, truth, ring, uav, plan, modes
+        parts = [est[None], np.asarray(info.get("true_m", nan2), np.float64).reshape(1, 2),
+                 ring, uav, plan_m.reshape(-1, 2),
+                 np.array([np.asarray(m.mean_m, np.float64).reshape(2) for m in modes])
+                 .reshape(-1, 2)]
+        ll = _latlon(f, np.concatenate(parts))
+        cut = np.cumsum([len(p) for p in parts])
+        est_ll, true_ll = ll[0], ll[1]
+        ring_ll, uav_ll = ll[2:cut[2]], ll[cut[2]:cut[3]]
+        h = plan_m.shape[1]
+        plan_ll = ([ll[cut[3] + i * h: cut[3] + (i + 1) * h] for i in range(uav.shape[0])]
+                   if plan is not None else None)
+        modes_ll = ll[cut[4]:]
         left = set(info.get("left_plan", ()))
         drones = [_vehicle(st, self.names.get(s, str(s)), s in left)
                   for s, st in info.get("drones", [])]
@@ -292,23 +310,19 @@ class UiView:
                                     for d in drones],
                                    [d["lon_deg"] if d["lon_deg"] is not None else np.nan
                                     for d in drones]), dtype=np.float64).reshape(-1, 3)[:, :2]
-        ok = np.all(np.isfinite(xy), axis=1)
-        links = [[int(np.flatnonzero(ok)[a]), int(np.flatnonzero(ok)[b])]
-                 for a, b in _comm_links(xy[ok], self.comm_range_m)]
+        ok = np.flatnonzero(np.all(np.isfinite(xy), axis=1))
+        links = [[int(ok[a]), int(ok[b])] for a, b in _comm_links(xy[ok], self.comm_range_m)]
         return json_safe({
             "tick": int(info["tick"]), "ticks": info.get("ticks"), "t_s": float(info["t_s"]),
-            "est": _latlon(f, est), "est_m": est.tolist(),
+            "est": est_ll, "est_m": est.tolist(),
             "est_vel_mps": np.asarray(info.get("est_vel_mps", nan2), float).tolist(),
             "ellipse95": ell.properties() if ell is not None else None,
-            "ellipse_ring": _latlon(f, ellipse_ring_m(est, ell, RING_VERTICES))
-            if ell is not None else None,
+            "ellipse_ring": ring_ll if ell is not None else None,
             "err_m": float(info.get("err_m", math.nan)),
             "crlb_rmse_m": float(info.get("crlb_rmse_m", math.nan)),
-            "true": _latlon(f, np.asarray(info.get("true_m", nan2), dtype=np.float64)),
-            "uav": _latlon(f, uav),
-            "plan": _latlon(f, np.asarray(plan, dtype=np.float64)) if plan is not None else None,
-            "modes": [{"weight": float(m.weight), "at": _latlon(f, m.mean_m)}
-                      for m in info.get("modes", ())],
+            "true": true_ll, "uav": uav_ll, "plan": plan_ll,
+            "modes": [{"weight": float(m.weight), "at": at}
+                      for m, at in zip(modes, modes_ll, strict=True)],
             "drones": drones, "links": links,
             "mode": info.get("mode", ""), "plan_ms": float(info.get("plan_ms", math.nan)),
             "held": bool(info.get("held", False)),
