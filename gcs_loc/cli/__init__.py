@@ -172,6 +172,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true")
     r.add_argument("--cot", default=None, metavar="URL",
                    help="send Cursor-on-Target events every tick to udp://HOST:PORT")
+    r.add_argument("--ui", type=_ui_address, default=None, metavar="[HOST:]PORT",
+                   help="serve the live map with a time slider over the replay's ticks (and "
+                        "its HTTP API) there, until Ctrl-C (docs/contracts.md §4.7)")
+    r.add_argument("--ui-tiles", default=None, metavar="URL",
+                   help="map tiles for --ui, a URL template (default: an offline metric grid)")
 
     t = sub.add_parser("train", help="train the motion-mode CNN and per-mode RNNs")
     t.add_argument("--out", type=Path, default=None, help="weights file to write")

@@ -95,7 +95,8 @@ class LiveMap:
     ``--ui``); :meth:`finish` tells the page how the run ended, :meth:`close` stops the server.
     """
 
-    def __init__(self, args: argparse.Namespace, mission: Mission, view: Any) -> None:
+    def __init__(self, args: argparse.Namespace, mission: Mission, view: Any,
+                 replay: bool = False) -> None:
         self.view, self.commands, self.state, self.server = view, None, None, None
         address = getattr(args, "ui", None)
         if address is None:
@@ -103,11 +104,15 @@ class LiveMap:
         from gcs_loc.service.commands import CommandQueue
         from gcs_loc.service.ui import UiServer, UiState, UiView, static_of_mission
 
-        self.state = UiState(static_of_mission(mission, getattr(args, "ui_tiles", None)))
+        self.state = UiState(static_of_mission(mission, getattr(args, "ui_tiles", None),
+                                               replay))
         self.commands = CommandQueue()
         self.server = UiServer(address[0], address[1], self.state, self.commands).start()
         self.view = UiView(view, self.state, mission)
         gets = "" if self.server.loopback else "; every /api call needs the token too"
+        if replay:
+            gets = ("; the replay's ticks stay on it until Ctrl-C" if self.server.loopback
+                    else "; every /api call needs the token; on it until Ctrl-C")
         # on stderr with --quiet too: the operator needs the address and the token
         print(f"gcs-loc: operator's map on {self.server.url}?token={self.server.token} "
               f"(commands need the token{gets})", file=sys.stderr, flush=True)
@@ -234,10 +239,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
             mission = default_mission(content, Path(args.log), args.tick_s)
         planning = (build_predictor(mission.predictor), build_planner(mission))
     view: Any = NullView() if args.quiet else PrintView()
+    LiveMap.check(args)
     out = claim_out_dir(args.out, name, getattr(args, "overwrite", False))
     sender = _cot_sender(getattr(args, "cot", None))
+    live: LiveMap | None = None
     try:
-        if sender is not None:
+        if sender is not None or getattr(args, "ui", None) is not None:
             if mission is None:
                 from gcs_loc.service.replay import default_mission, read_log
 
@@ -248,9 +255,16 @@ def cmd_replay(args: argparse.Namespace) -> int:
                     mission = default_mission(content, Path(args.log), args.tick_s)
             if mission is not None:
                 view = _with_cot(view, sender, mission)
+                live = LiveMap(args, mission, view, replay=True)
+                view = live.view
         summary = replay_log(Path(args.log), mission, out, args.tick_s, args.plan, view,
                              planning, truth_deg=truth)
+        if live is not None and live.state is not None:
+            live.state.finish(summary)
+            _serve_until_interrupted(summary, out)
     finally:
+        if live is not None:
+            live.close()
         if sender is not None:
             sender.close()
     fin = summary["final_estimate"]  # printed with --quiet too: the answer and the folder
@@ -260,6 +274,17 @@ def cmd_replay(args: argparse.Namespace) -> int:
     print(f"replayed {summary['ticks']} ticks of {args.log}: final estimate {where}"
           f"{versus}; outputs in {out}")
     return 0
+
+
+def _serve_until_interrupted(summary: dict[str, Any], out: Path) -> None:
+    """``replay --ui``: the map stays up, with its time slider, until Ctrl-C or SIGTERM."""
+    print(f"gcs-loc: replayed {summary['ticks']} ticks (outputs in {out}); the map stays up "
+          "until Ctrl-C", file=sys.stderr, flush=True)
+    _stop_on_signals()
+    try:
+        threading.Event().wait()
+    except KeyboardInterrupt:
+        pass
 
 
 def _last_tick_error_m(out: Path) -> float | None:

@@ -94,7 +94,8 @@ def _latlon(frame: LocalFrame, xy_m: Any) -> list[Any]:
     return json_safe(ll.tolist())
 
 
-def static_of_mission(mission: Any, tiles: str | None = None) -> dict[str, Any]:
+def static_of_mission(mission: Any, tiles: str | None = None,
+                      replay: bool = False) -> dict[str, Any]:
     """What the page draws once: the mission, its drones, obstacles, geofence and frame.
 
     Parameters
@@ -103,6 +104,8 @@ def static_of_mission(mission: Any, tiles: str | None = None) -> dict[str, Any]:
     tiles : str, optional
         A tile URL template (``https://tile.example/{z}/{x}/{y}.png``) for operators who have
         tiles; None: the offline metric grid only.
+    replay : bool
+        ``replay --ui``: the page gets a time slider over the ticks, and no controls.
     """
     o = mission.origin
     frame = LocalFrame(o.lat_deg, o.lon_deg, o.alt_m)
@@ -110,7 +113,7 @@ def static_of_mission(mission: Any, tiles: str | None = None) -> dict[str, Any]:
     lat1, lon1, _ = frame.to_geodetic(1000.0, 1000.0, 0.0)
     return {
         "mission": mission.name,
-        "ticks": int(mission.ticks),
+        "ticks": None if replay else int(mission.ticks),
         "tick_s": float(mission.planner.tick_s),
         "origin": {"lat_deg": o.lat_deg, "lon_deg": o.lon_deg, "alt_m": o.alt_m},
         # local metres per degree at the origin: the page's grid and x/y read-out
@@ -125,6 +128,7 @@ def static_of_mission(mission: Any, tiles: str | None = None) -> dict[str, Any]:
         if c.geofence else None,
         "comm_range_m": float(c.comm_range_m),
         "tiles": tiles,
+        "replay": bool(replay),
     }
 
 
@@ -142,6 +146,14 @@ def _vehicle(st: Any, name: str, retired: bool) -> dict[str, Any]:
         "link_age_s": st.last_heartbeat_age_s, "lost": bool(st.lost),
         "in_plan": not retired,
     })
+
+
+def _replayed(sysid: int, name: str, at: list[Any]) -> dict[str, Any]:
+    """A drone of a replay: where the log had it at the tick's end."""
+    return {"sysid": sysid, "id": name, "lat_deg": at[0], "lon_deg": at[1],
+            "relative_alt_m": None, "speed_mps": None, "heading_deg": None,
+            "mode": "replay", "armed": None, "battery_pct": None, "battery_v": None,
+            "link_age_s": None, "lost": False, "in_plan": True}
 
 
 def _comm_links(xy_m: NDArray[np.float64], range_m: float) -> list[list[int]]:
@@ -168,6 +180,8 @@ class UiState:
         self.status = "pre-flight"
         self.final: dict[str, Any] | None = None
         self._seq = 0
+        # replay --ui: every tick's full snapshot, for the page's time slider
+        self.ticks: list[dict[str, Any]] | None = [] if static.get("replay") else None
         self._subs: list[tuple[asyncio.AbstractEventLoop, asyncio.Queue[str | None]]] = []
 
     # ------------------------------------------------------------------ writers (any thread)
@@ -177,6 +191,8 @@ class UiState:
             self.status = "running"
             self.history.append({k: snap[k] for k in ("tick", "t_s", "est", "err_m",
                                                        "crlb_rmse_m", "true", "uav")})
+            if self.ticks is not None:
+                self.ticks.append(snap)
         self._publish("tick", snap)
 
     def add_message(self, text: str) -> None:
@@ -226,6 +242,13 @@ class UiState:
             return {"static": self.static, "status": self.status, "latest": self.latest,
                     "history": list(self.history), "messages": list(self.messages),
                     "final": self.final}
+
+    def tick_at(self, n: int) -> dict[str, Any] | None:
+        """``replay --ui``: the full snapshot of tick ``n`` (from 1), None when there is none."""
+        with self._lock:
+            if self.ticks is None or not 1 <= n <= len(self.ticks):
+                return None
+            return self.ticks[n - 1]
 
     def status_doc(self, commands: CommandQueue) -> dict[str, Any]:
         with self._lock:
@@ -305,6 +328,9 @@ class UiView:
         left = set(info.get("left_plan", ()))
         drones = [_vehicle(st, self.names.get(s, str(s)), s in left)
                   for s, st in info.get("drones", [])]
+        if not drones:  # a replay: the drones' positions at the tick's end, nothing more
+            drones = [_replayed(sysid, name, at)
+                      for (sysid, name), at in zip(self.names.items(), uav_ll, strict=False)]
         # the comm links between the drones' reported positions
         xy = np.asarray(f.to_local([d["lat_deg"] if d["lat_deg"] is not None else np.nan
                                     for d in drones],
@@ -425,6 +451,15 @@ def build_app(state: UiState, commands: CommandQueue, token: str, token_for_get:
         return {"messages": snap["messages"],
                 "safety_events": latest.get("safety_events", [])}
 
+    @app.get("/api/ticks/{n}", dependencies=[Depends(read_access)])
+    def get_tick(n: int) -> dict[str, Any]:
+        """``replay --ui``: tick ``n`` (from 1) as its ``tick`` event had it (the time slider)."""
+        snap = state.tick_at(n)
+        if snap is None:
+            raise HTTPException(404, f"no tick {n} (replay --ui keeps every tick; a flight "
+                                     "only streams them)")
+        return snap
+
     @app.get("/api/stream", dependencies=[Depends(read_access)])
     async def stream(request: Request) -> Any:
         """Server-Sent Events: ``tick`` (the /api/state ``latest`` object), ``say`` (a
@@ -453,6 +488,8 @@ def build_app(state: UiState, commands: CommandQueue, token: str, token_for_get:
     def post_command(body: CommandIn, request: Request) -> dict[str, Any]:
         """Queue an operator's command; the flight carries it out at its next link pump (well
         under a second) and logs it in ``summary.json`` ``operator_commands``."""
+        if state.static.get("replay"):
+            raise HTTPException(409, "a replay flies nothing: no commands")
         if state.final is not None:
             raise HTTPException(409, f"the run has ended ({state.status})")
         if body.command == "return" and body.sysid is None:

@@ -228,3 +228,52 @@ def test_bad_ui_option_is_one_line_exit_2(tmp_path: Path, capsys) -> None:
     assert main(["sim", str(path), "--ui-tiles", "https://t/{z}/{x}/{y}.png",
                  "--out", str(tmp_path / "o2")]) == 2
     assert capsys.readouterr().err.strip() == "gcs-loc: error: --ui-tiles needs --ui [HOST:]PORT"
+
+
+@pytest.mark.integration
+def test_replay_ui_keeps_every_tick_for_the_slider_until_ctrl_c(tmp_path: Path) -> None:
+    import signal
+
+    import numpy as np
+
+    from service.test_replay import _one_drone_log
+
+    log = tmp_path / "one.tlog"
+    _one_drone_log(log, np.random.default_rng(11))
+    argv = [sys.executable, "-c", "import sys; from gcs_loc.cli import main; sys.exit(main())",
+            "replay", str(log), "--out", str(tmp_path / "out"), "--tick-s", "300", "--quiet",
+            "--ui", "127.0.0.1:0"]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd=tmp_path)
+    try:
+        assert proc.stderr is not None
+        m = re.match(r"gcs-loc: operator's map on http://127\.0\.0\.1:(\d+)/\?token=(\S+) ",
+                     proc.stderr.readline())
+        assert m
+        port, token = int(m.group(1)), m.group(2)
+        done = proc.stderr.readline()
+        n = int(re.match(r"gcs-loc: replayed (\d+) ticks .*the map stays up until Ctrl-C",
+                         done).group(1))
+        assert n >= 3
+        code, st = _request(port, "GET", "/api/status")
+        assert code == 200 and st["status"] == "completed" and st["tick"] == n
+        code, track = _request(port, "GET", "/api/track")
+        assert code == 200 and [t["tick"] for t in track] == list(range(1, n + 1))
+        for k in (1, n):
+            code, snap = _request(port, "GET", f"/api/ticks/{k}")
+            assert code == 200 and snap["tick"] == k and snap["t_s"] == track[k - 1]["t_s"]
+            assert len(snap["drones"]) == 1 and snap["drones"][0]["mode"] == "replay"
+        assert _request(port, "GET", f"/api/ticks/{n + 1}")[0] == 404
+        state = _request(port, "GET", "/api/state")[1]
+        assert state["static"]["replay"] is True
+        code, body = _request(port, "POST", "/api/commands", {"command": "abort"}, token)
+        assert code == 409 and "replay" in body["detail"]
+        assert b'id="slider"' in _request(port, "GET", "/")[1]
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, err
+    assert out.startswith(f"replayed {n} ticks of {log}")

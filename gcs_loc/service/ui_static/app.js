@@ -196,7 +196,7 @@ function drawTable(snap) {
     const tr = document.createElement("tr");
     tr.dataset.sysid = d.sysid;
     const cells = [
-      `${d.id} (${d.sysid})`, d.mode.replace(/ \(\d+\)$/, ""), d.armed ? "armed" : "disarmed",
+      `${d.id} (${d.sysid})`, d.mode.replace(/ \(\d+\)$/, ""), d.armed === null ? "—" : (d.armed ? "armed" : "disarmed"),
       d.battery_pct === null ? "—" : d.battery_pct + " %",
       d.lost ? "LOST" : fmt(d.link_age_s, "s", 1), fmt(d.relative_alt_m, "m"), fmt(d.speed_mps, "m/s", 1),
     ];
@@ -210,7 +210,7 @@ function drawTable(snap) {
     const b = document.createElement("button");
     b.textContent = "Return";
     b.className = "btn-return";
-    b.disabled = ended || !d.in_plan;
+    b.disabled = ended || !d.in_plan || S.replay;
     b.title = d.in_plan ? "RTL this drone; it leaves the plan" : "not in the plan";
     b.onclick = () => ask(`Send ${d.id} (sysid ${d.sysid}) home (RTL)? It leaves the plan; the ` +
       `other drones fly on.`, {command: "return", sysid: d.sysid});
@@ -291,12 +291,52 @@ function onTick(snap) {
   if (follow) frameSwarm(snap);
   drawDrones(snap);
   drawEstimate(snap);
+  if (S.replay) { // the slider follows the replay's ticks as they come
+    const sl = $("slider");
+    sl.max = snap.tick;
+    sl.value = snap.tick;
+    $("slider-at").textContent = `${snap.tick} (t = ${fmt(snap.t_s, "s")})`;
+  }
   drawHeader(snap);
   drawTable(snap);
   onSafety(snap);
   series.push({t_s: snap.t_s, err_m: snap.err_m, crlb_rmse_m: snap.crlb_rmse_m});
   drawTimeline();
   document.body.dataset.tick = snap.tick;
+}
+
+// ------------------------------------------------------------------ replay: the time slider
+let history = [];
+function resetTracks(upto) {
+  // trails and tracks as they were at tick `upto` (from the history of every tick)
+  const h = history.slice(0, upto);
+  layers.estTrack.setLatLngs(h.map((e) => e.est).filter(valid));
+  layers.trueTrack.setLatLngs(h.map((e) => e.true).filter(valid));
+  Object.entries(drones).forEach(([sysid, e]) => {
+    const k = S.vehicles.findIndex((v) => String(v.sysid) === sysid);
+    e.trail.setLatLngs(h.map((t) => t.uav[k]).filter(valid));
+  });
+  series.length = 0;
+  h.forEach((e) => series.push({t_s: e.t_s, err_m: e.err_m, crlb_rmse_m: e.crlb_rmse_m}));
+}
+async function showTick(n) {
+  const r = await api(`api/ticks/${n}`);
+  if (r.status !== 200) return;
+  const snap = await r.json();
+  const hist = await (await api("api/track")).json();
+  history = hist;
+  resetTracks(n - 1);   // onTick below adds tick n itself
+  onTick(snap);
+  $("slider").max = history.length;
+  $("slider").value = n;
+}
+function initSlider(n) {
+  $("replay").hidden = false;
+  document.querySelectorAll("button.ctl").forEach((b) => { b.hidden = true; });
+  const sl = $("slider");
+  sl.max = Math.max(1, n);
+  sl.value = Math.max(1, n);
+  sl.addEventListener("input", () => showTick(Number(sl.value)));
 }
 
 function onEnd(fin) {
@@ -345,9 +385,10 @@ async function start() {
   }
   const st = await r.json();
   S = st.static;
-  $("title").textContent = `gcs-loc ${S.mission}`;
+  $("title").textContent = `gcs-loc ${S.mission}${S.replay ? " (replay)" : ""}`;
   $("status").textContent = st.status;
   initMap();
+  if (S.replay) initSlider(st.history.length);
   // the last history entry is the latest tick, drawn by onTick below
   (st.latest ? st.history.slice(0, -1) : st.history).forEach((h) => {
     if (valid(h.est)) layers.estTrack.addLatLng(h.est);
