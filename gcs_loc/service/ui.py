@@ -39,6 +39,7 @@ from pydantic import BaseModel, Field
 from gcs_loc.errors import GcsLocError, InputError
 from gcs_loc.geo import LocalFrame
 from gcs_loc.link.base import copter_mode_name
+from gcs_loc.link.listen import tcp_listen_socket
 from gcs_loc.service.commands import COMMANDS, CommandQueue
 from gcs_loc.service.exports import circle_ring_m, ellipse_ring_m, error_ellipse, json_safe
 
@@ -555,18 +556,9 @@ class UiServer:
         InputError
             The address cannot be bound (in use, not this machine's).
         """
-        import socket
         import time
 
-        family = socket.AF_INET6 if ":" in self.host else socket.AF_INET
-        try:
-            info = socket.getaddrinfo(self.host, self.port, family, socket.SOCK_STREAM)
-            sock = socket.socket(family, socket.SOCK_STREAM)
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            sock.bind(info[0][4])
-        except OSError as exc:
-            raise InputError(f"--ui {self.host}:{self.port}: cannot listen there "
-                             f"({exc.strerror or exc})") from None
+        sock = tcp_listen_socket(self.host, self.port)
         self._sock = sock
         self.port = int(sock.getsockname()[1])
         self._thread.start()

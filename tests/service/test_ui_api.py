@@ -277,3 +277,18 @@ def test_replay_ui_keeps_every_tick_for_the_slider_until_ctrl_c(tmp_path: Path) 
             proc.communicate()
     assert proc.returncode == 0, err
     assert out.startswith(f"replayed {n} ticks of {log}")
+
+
+@pytest.mark.integration
+def test_a_port_in_use_is_bad_input_naming_it(tmp_path: Path) -> None:
+    import socket
+
+    mission = load_mission(_mission(tmp_path, 60.0))
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        server = UiServer("127.0.0.1", port, UiState(static_of_mission(mission)), CommandQueue())
+        with pytest.raises(InputError, match=rf"^--ui 127\.0\.0\.1:{port}: cannot listen there "
+                                             r"\(Address already in use\)$"):
+            server.start()
