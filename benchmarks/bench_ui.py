@@ -136,14 +136,20 @@ def main(argv: list[str] | None = None) -> int:
                   "runs": rs}
            for name, rs in runs.items()}
     base = res["without --ui"]["plan_ms_median"]
+    # each pair flew one after the other: its ratio sees the same machine load
+    pair_ratio = float(np.median([u["plan_ms_median"] / n["plan_ms_median"] for u, n in
+                                  zip(runs["with --ui + client"], runs["without --ui"],
+                                      strict=True)]))
     print("\n| quick mission, numeric tick in-process | plan ms (median of runs) | ratio | "
           "view.tick ms |")
     print("|---|---|---|---|")
     for name, r in res.items():
         print(f"| {name} | {r['plan_ms_median']:.1f} | {r['plan_ms_median'] / base:.3f} | "
               f"{r['view_tick_ms_median']:.2f} |")
+    print(f"\nmedian of the pairs' ratios (with / without): {pair_ratio:.3f}")
     out = {"results": res, "pairs": args.pairs, "speedup": args.speedup,
-           "ratio": res["with --ui + client"]["plan_ms_median"] / base}
+           "ratio": res["with --ui + client"]["plan_ms_median"] / base,
+           "pair_ratio_median": pair_ratio}
     path = write_result("ui", out)
     print(f"\nresults: {path}")
     return 0

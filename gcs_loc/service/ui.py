@@ -92,7 +92,9 @@ def _latlon(frame: LocalFrame, xy_m: Any) -> list[Any]:
     xy = np.asarray(xy_m, dtype=np.float64)
     lat, lon, _ = frame.to_geodetic(xy[..., 0], xy[..., 1], 0.0)
     ll = np.round(np.stack(np.broadcast_arrays(lat, lon), axis=-1), 7)
-    return json_safe(ll.tolist())
+    out = ll.astype(object)  # Python floats, and None where not finite (strict JSON)
+    out[~np.isfinite(ll)] = None
+    return out.tolist()
 
 
 def static_of_mission(mission: Any, tiles: str | None = None,
@@ -339,22 +341,31 @@ class UiView:
                                     for d in drones]), dtype=np.float64).reshape(-1, 3)[:, :2]
         ok = np.flatnonzero(np.all(np.isfinite(xy), axis=1))
         links = [[int(ok[a]), int(ok[b])] for a, b in _comm_links(xy[ok], self.comm_range_m)]
-        return json_safe({
-            "tick": int(info["tick"]), "ticks": info.get("ticks"), "t_s": float(info["t_s"]),
-            "est": est_ll, "est_m": est.tolist(),
-            "est_vel_mps": np.asarray(info.get("est_vel_mps", nan2), float).tolist(),
-            "ellipse95": ell.properties() if ell is not None else None,
-            "ellipse_ring": ring_ll if ell is not None else None,
-            "err_m": float(info.get("err_m", math.nan)),
-            "crlb_rmse_m": float(info.get("crlb_rmse_m", math.nan)),
-            "true": true_ll, "uav": uav_ll, "plan": plan_ll,
+        # the [lat, lon] lists and the drones are strict JSON already; the rest is made so
+        return {
+            "est": est_ll, "ellipse_ring": ring_ll if ell is not None else None,
+            "true": true_ll, "uav": uav_ll, "plan": plan_ll, "drones": drones,
             "modes": [{"weight": float(m.weight), "at": at}
                       for m, at in zip(modes, modes_ll, strict=True)],
-            "drones": drones, "links": links,
+            "links": links,
+            **json_safe(self._figures(info, est, ell)),
+        }
+
+    @staticmethod
+    def _figures(info: dict[str, Any], est: NDArray[np.float64], ell: Any) -> dict[str, Any]:
+        """The tick's scalar figures and small records (not yet strict JSON)."""
+        nan2 = np.full(2, np.nan)
+        return {
+            "tick": int(info["tick"]), "ticks": info.get("ticks"), "t_s": float(info["t_s"]),
+            "est_m": est.tolist(),
+            "est_vel_mps": np.asarray(info.get("est_vel_mps", nan2), float).tolist(),
+            "ellipse95": ell.properties() if ell is not None else None,
+            "err_m": float(info.get("err_m", math.nan)),
+            "crlb_rmse_m": float(info.get("crlb_rmse_m", math.nan)),
             "mode": info.get("mode", ""), "plan_ms": float(info.get("plan_ms", math.nan)),
             "held": bool(info.get("held", False)),
             "safety_events": list(info.get("safety_events", [])),
-        })
+        }
 
     def close(self) -> None:
         self.inner.close()
