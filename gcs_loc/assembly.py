@@ -9,7 +9,8 @@ live service, the replay and the lockstep experiments are wired the same way::
             │                  └► build_estimation ─► EstimationPipeline (ml-kalman: ML localiser
             │                                         + CV Kalman tracker)
             ├► build_predictor (mission.predictor)
-            ├► cost_spec_of ─► build_planner ─► MpcSwarmPlanner
+            ├► cost_spec_of ─► build_planner ─► MpcSwarmPlanner (planner.kind: mpc)
+            │                               └► StaticGeometryPlanner (ring: baseline)
             ├► build_solver ─► TickSolver (estimation + predictor + planner + window + rng)
             └► build_core ─► TickCore (solver + SetpointGuard + PursuitCommander + summary)
 """
@@ -38,7 +39,7 @@ from gcs_loc.mission import Mission
 from gcs_loc.rss import LogDistanceRssModel
 
 if TYPE_CHECKING:  # the stages are imported where they are built (torch, numba load late)
-    from gcs_loc.planning import MpcSwarmPlanner
+    from gcs_loc.planning import SwarmPlanner
     from gcs_loc.planning.cost import CostSpec
     from gcs_loc.service.runner import RunnerSettings
     from gcs_loc.service.tick import Solver, TickCore, TickSettings, TickSolver
@@ -107,8 +108,10 @@ def cost_spec_of(mission: Mission) -> CostSpec:
 
 
 def build_planner(mission: Mission, *, fast: bool = True, warm_start: bool = True,
-                  parallel: bool | None = None) -> MpcSwarmPlanner:
-    """The planner a mission asks for (:class:`gcs_loc.planning.MpcSwarmPlanner`).
+                  parallel: bool | None = None) -> SwarmPlanner:
+    """The planner a mission asks for: ``planner.kind`` ``mpc``
+    (:class:`gcs_loc.planning.MpcSwarmPlanner`) or ``ring``
+    (:class:`gcs_loc.planning.ring.StaticGeometryPlanner`, the static-geometry baseline).
 
     Parameters
     ----------
@@ -127,6 +130,13 @@ def build_planner(mission: Mission, *, fast: bool = True, warm_start: bool = Tru
     from gcs_loc.planning.optimizers import build_optimizer
 
     p = mission.planner
+    if p.kind == "ring":
+        from gcs_loc.planning.ring import StaticGeometryPlanner, ideal_radius_m
+
+        alt = float(np.mean([v.altitude_m for v in mission.vehicles]))
+        radius = (float(p.ring_radius_m) if p.ring_radius_m is not None
+                  else ideal_radius_m(alt, mission.emitter.alpha))
+        return StaticGeometryPlanner(mission.constraints, p.tick_s, p.horizon, radius)
     opt = build_optimizer(p.optimizer, p.particles, p.iterations, p.groups, p.t_m, p.t_h, p.t_g)
     return MpcSwarmPlanner(cost_spec_of(mission), opt, p.horizon, fast=fast,
                            warm_start=warm_start, parallel=parallel)

@@ -132,6 +132,10 @@ FIELD_DESCRIPTIONS: dict[str, dict[str, str]] = {
         "rss_max_dbm": "Highest plausible RSS, dBm; above it a sample is rejected.",
     },
     "Planner": {
+        "kind": "mpc (the paper's trajectory optimisation) or ring (baseline: step towards the "
+                "ideal static configuration around the prediction, no optimisation).",
+        "ring_radius_m": "ring: radius of the configuration, m; default h*sqrt(2/(2+alpha)) at "
+                         "the drones' mean altitude.",
         "tick_s": "Planning tick, seconds of vehicle time.",
         "horizon": "Planning horizon, ticks.",
         "decay": "Weight of each further step of the horizon (0 < decay <= 1).",
@@ -146,7 +150,8 @@ FIELD_DESCRIPTIONS: dict[str, dict[str, str]] = {
         "seed": "Seed of the ground station's random stream.",
     },
     "Predictor": {
-        "method": "nn (the CNN+RNN), imm or cv.",
+        "method": "nn (the CNN+RNN), imm, cv, or last-fix (no prediction: the last fix held "
+                  "over the horizon, a baseline).",
         "weights": "Weights file of nn (from gcs-loc train); default the shipped weights.",
         "window": "Fixes kept and given to the predictor.",
     },

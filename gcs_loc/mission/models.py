@@ -137,8 +137,16 @@ class Emitter(_Strict):
 
 
 class Planner(_Strict):
-    """MPC horizon, objective and optimiser settings."""
+    """MPC horizon, objective and optimiser settings.
 
+    ``kind``: ``mpc`` (the paper's: the optimiser searches the horizon's trajectories) or
+    ``ring`` (a baseline without optimisation: every tick each drone steps towards its slot of
+    the ideal static configuration around the predictor's first step, radius ``ring_radius_m``,
+    default ``h·sqrt(2/(2+alpha))`` at the drones' mean altitude; :mod:`gcs_loc.planning.ring`).
+    """
+
+    kind: Literal["mpc", "ring"] = "mpc"
+    ring_radius_m: Annotated[float, Field(gt=0, le=MAX_RANGE_M, allow_inf_nan=False)] | None = None
     tick_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 60.0
     horizon: Annotated[int, Field(ge=1, le=50)] = 5
     decay: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.8
@@ -160,14 +168,15 @@ class Planner(_Strict):
 
 
 class Predictor(_Strict):
-    """Target-motion predictor: the paper's CNN+RNN (``nn``) or a baseline.
+    """Target-motion predictor: the paper's CNN+RNN (``nn``) or a baseline (``imm``, ``cv``,
+    ``last-fix``: no prediction, the last fix held over the horizon).
 
     ``window``: the fixes kept and given to the predictor (default 6, the paper's "current and
     previous five"). The shipped ``nn`` weights hold a 6-fix and a 12-fix network and use the
     longest that fits: ``window: 12`` gives the 12-fix one once 12 fixes exist.
     """
 
-    method: Literal["nn", "imm", "cv"] = "nn"
+    method: Literal["nn", "imm", "cv", "last-fix"] = "nn"
     weights: Annotated[str, Field(min_length=1, max_length=4096)] | None = None
     window: Annotated[int, Field(ge=3, le=120)] = 6
 

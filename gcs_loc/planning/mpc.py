@@ -35,6 +35,27 @@ from gcs_loc.planning.optimizers.base import SwarmOptimizer
 __all__ = ["MpcSwarmPlanner", "shift_warm_start"]
 
 
+def check_plan_input(state: SwarmState, samples_m: ArrayLike, rng: np.random.Generator,
+                     horizon: int) -> NDArray[np.float64]:
+    """The checks every planner makes of ``plan``'s arguments; returns the samples (H, K, 2).
+
+    Raises
+    ------
+    PlanningError
+        ``state`` not a :class:`SwarmState`, ``rng`` not a Generator, samples not finite or not
+        of shape (``horizon``, K >= 1, 2).
+    """
+    if not isinstance(state, SwarmState):
+        raise PlanningError(f"state must be a SwarmState, got {type(state).__name__}")
+    if not isinstance(rng, np.random.Generator):
+        raise PlanningError("rng must be a numpy.random.Generator")
+    s = check_samples(samples_m)
+    if s.shape[0] != horizon:
+        raise PlanningError(
+            f"samples_m has {s.shape[0]} horizon steps, the planner's horizon is {horizon}")
+    return s
+
+
 def shift_warm_start(
     u: NDArray,
     pos0_m: NDArray | None = None,
@@ -191,15 +212,7 @@ class MpcSwarmPlanner(SwarmPlanner):
 
     # -- the tick --------------------------------------------------------------------------------
     def plan(self, state: SwarmState, samples_m: ArrayLike, rng: np.random.Generator) -> PlanResult:
-        if not isinstance(state, SwarmState):
-            raise PlanningError(f"state must be a SwarmState, got {type(state).__name__}")
-        if not isinstance(rng, np.random.Generator):
-            raise PlanningError("rng must be a numpy.random.Generator")
-        s = check_samples(samples_m)
-        if s.shape[0] != self.horizon:
-            raise PlanningError(
-                f"samples_m has {s.shape[0]} horizon steps, the planner's horizon is {self.horizon}"
-            )
+        s = check_plan_input(state, samples_m, rng, self.horizon)
         m, h = state.m, self.horizon
         alive = state.alive
         hold_traj = np.repeat(state.pos_m[:, None, :], h, axis=1)

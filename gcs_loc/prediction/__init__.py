@@ -3,7 +3,7 @@
 Public API (contract)::
 
     from gcs_loc.prediction import build_predictor, classify_modes
-    predictor = build_predictor(mission.predictor)        # method "nn" | "imm" | "cv"
+    predictor = build_predictor(mission.predictor)        # "nn" | "imm" | "cv" | "last-fix"
     samples = predictor.predict_samples(fixes_m, dt_s, horizon, k, rng, cov_m2=None)  # (H, K, 2)
     mode = predictor.mode_of(fixes_m, dt_s, cov_m2=None)   # "cv" | "ca" | "ct"
     modes = classify_modes(fixes_m, dt_s)                  # (B, W, 2) -> (B,) with shipped weights
@@ -13,7 +13,8 @@ Methods: ``nn`` — a 1-D CNN picks the motion mode, a per-mode GRU predicts the
 Gaussian uncertainty (:mod:`gcs_loc.prediction.nn`; the shipped weights hold networks for 6 and for
 12 fixes, and the longest that fits the fixes given is used); ``imm`` — a compact CV/CA/CT IMM-EKF
 (:mod:`gcs_loc.prediction.imm`); ``cv`` — a constant-velocity Kalman filter
-(:mod:`gcs_loc.prediction.cv`).
+(:mod:`gcs_loc.prediction.cv`); ``last-fix`` — no prediction: the last fix held over the horizon
+(:mod:`gcs_loc.prediction.last_fix`).
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ def build_predictor(cfg: Predictor | None = None) -> MotionPredictor:
     Parameters
     ----------
     cfg : gcs_loc.mission.Predictor, optional
-        ``method`` (``nn`` | ``imm`` | ``cv``), ``weights`` (path, or ``None`` for the shipped
+        ``method`` (``nn`` | ``imm`` | ``cv`` | ``last-fix``), ``weights`` (path, or ``None`` for the shipped
         weights; ``nn`` only) and ``window`` (fixes kept, default 6; the shipped weights use their
         12-fix networks once 12 fixes are there). ``None``: the defaults.
 
@@ -73,6 +74,10 @@ def build_predictor(cfg: Predictor | None = None) -> MotionPredictor:
     window = int(cfg.window)
     if method == "cv":
         return CvKalmanPredictor()
+    if method == "last-fix":
+        from gcs_loc.prediction.last_fix import LastFixPredictor
+
+        return LastFixPredictor()
     if method == "imm":
         from gcs_loc.prediction.imm import ImmPredictor
 

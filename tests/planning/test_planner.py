@@ -17,6 +17,13 @@ from gcs_loc.planning.constraints import ConstraintArrays, comm_violation, motio
 from gcs_loc.planning.mpc import shift_warm_start
 
 OPTS = ("pso", "hpso", "ipso", "hpso8020")
+#: planner.kind: the MPC and the static-ring baseline behind the same seam
+KINDS = ("mpc", "ring")
+
+
+def _kind(mission, kind: str):
+    return mission.model_copy(update={"planner": mission.planner.model_copy(
+        update={"kind": kind})})
 
 
 def _state(pos, vel=None, alive=None, alt=100.0):
@@ -117,8 +124,9 @@ def test_fast_and_reference_planners_agree():
     assert fast.cost == pytest.approx(ref.cost, rel=1e-5)
 
 
-def test_lost_drones_hold_and_stay_obstacles():
-    mission = make_mission(min_separation_m=40.0)
+@pytest.mark.parametrize("kind", KINDS)
+def test_lost_drones_hold_and_stay_obstacles(kind):
+    mission = _kind(make_mission(min_separation_m=40.0), kind)
     planner = build_planner(mission)
     rng = np.random.default_rng(3)
     alive = np.array([True, False, True, True, False])
@@ -132,8 +140,9 @@ def test_lost_drones_hold_and_stay_obstacles():
     assert res.feasible
 
 
-def test_every_drone_lost_is_a_documented_hold():
-    mission = make_mission()
+@pytest.mark.parametrize("kind", KINDS)
+def test_every_drone_lost_is_a_documented_hold(kind):
+    mission = _kind(make_mission(), kind)
     res = build_planner(mission).plan(
         _state(np.zeros((5, 2)) + np.arange(5)[:, None] * 50, alive=np.zeros(5, bool)),
         target_samples(np.random.default_rng(0), 3, 4), np.random.default_rng(0))
@@ -141,8 +150,9 @@ def test_every_drone_lost_is_a_documented_hold():
     assert res.feasible and np.all(res.next_vel_mps == 0)
 
 
-def test_single_drone_plans():
-    mission = make_mission(m=1)
+@pytest.mark.parametrize("kind", KINDS)
+def test_single_drone_plans(kind):
+    mission = _kind(make_mission(m=1), kind)
     rng = np.random.default_rng(4)
     state = _state([[0.0, 0.0]])
     samples = target_samples(rng, 3, 8)
@@ -155,20 +165,23 @@ def test_single_drone_plans():
     np.full((3, 4, 2), np.nan), np.full((3, 4, 2), -np.inf), np.zeros((3, 0, 2)),
     np.zeros((2, 4, 2)), np.zeros((3, 4, 3)),
 ], ids=["nan", "inf", "k0", "wrong-horizon", "wrong-dim"])
-def test_bad_samples_raise_planning_error(samples):
-    mission = make_mission()
+@pytest.mark.parametrize("kind", KINDS)
+def test_bad_samples_raise_planning_error(samples, kind):
+    mission = _kind(make_mission(), kind)
     state = _state([[v.start_x_m, v.start_y_m] for v in mission.vehicles])
     with pytest.raises(PlanningError):
         build_planner(mission).plan(state, samples, np.random.default_rng(0))
 
 
-def test_bad_state_raises_planning_error():
+@pytest.mark.parametrize("kind", KINDS)
+def test_bad_state_raises_planning_error(kind):
     with pytest.raises(PlanningError):
         _state([[0.0, np.nan], [1.0, 2.0]])
     with pytest.raises(PlanningError):
         SwarmState(np.zeros((2, 2)), np.zeros((3, 2)), np.ones(2, bool), np.ones(2))
     with pytest.raises(PlanningError):
-        build_planner(make_mission()).plan(_state(np.zeros((5, 2))), np.zeros((3, 4, 2)), None)
+        build_planner(_kind(make_mission(), kind)).plan(_state(np.zeros((5, 2))),
+                                                        np.zeros((3, 4, 2)), None)
 
 
 def test_infeasible_start_is_reported_not_hidden():
@@ -181,10 +194,11 @@ def test_infeasible_start_is_reported_not_hidden():
     _assert_safe(mission, state, res, samples)
 
 
-def test_paper_mission_tick_is_feasible():
+@pytest.mark.parametrize("kind", KINDS)
+def test_paper_mission_tick_is_feasible(kind):
     mission = load_mission("missions/paper.yaml")
     mission = mission.model_copy(update={"planner": mission.planner.model_copy(
-        update={"particles": 20, "iterations": 10})})
+        update={"particles": 20, "iterations": 10, "kind": kind})})
     planner = build_planner(mission)
     rng = np.random.default_rng(0)
     state = _state([[v.start_x_m, v.start_y_m] for v in mission.vehicles])
@@ -266,3 +280,15 @@ def test_kernel_threads_are_an_explicit_choice_with_the_same_plan():
     b = threaded.plan(state, samples, np.random.default_rng(4))
     np.testing.assert_array_equal(a.next_pos_m, b.next_pos_m)
     assert a.cost == b.cost
+
+
+def test_ring_kind_builds_the_static_geometry_planner_at_the_ideal_radius():
+    from gcs_loc.planning.ring import StaticGeometryPlanner, ideal_radius_m
+
+    mission = _kind(make_mission(), "ring")
+    planner = build_planner(mission)
+    assert isinstance(planner, StaticGeometryPlanner)
+    assert planner.radius_m == pytest.approx(ideal_radius_m(100.0, mission.emitter.alpha))
+    given_r = mission.model_copy(update={"planner": mission.planner.model_copy(
+        update={"ring_radius_m": 150.0})})
+    assert build_planner(given_r).radius_m == 150.0

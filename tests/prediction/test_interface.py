@@ -14,8 +14,14 @@ def _track(n: int = 6, dt: float = 60.0) -> np.ndarray:
     return np.stack([100.0 + 1.5 * t, -40.0 + 0.5 * t], axis=1)
 
 
-@pytest.fixture(scope="module", params=["cv", "imm", "nn"])
+@pytest.fixture(scope="module", params=["cv", "imm", "nn", "last-fix"])
 def predictor(request):
+    return build_predictor(Predictor(method=request.param))
+
+
+@pytest.fixture(scope="module", params=["cv", "imm", "nn"])
+def motion_predictor(request):
+    """The predictors with a motion model (``last-fix`` has none by definition)."""
     return build_predictor(Predictor(method=request.param))
 
 
@@ -39,12 +45,24 @@ def test_samples_deterministic_under_seed(predictor):
     assert not np.array_equal(a, c)
 
 
-def test_samples_move_ahead_of_a_straight_track(predictor):
+def test_samples_move_ahead_of_a_straight_track(motion_predictor):
     fixes = _track(6, 60.0)  # 1.58 m/s towards east-north-east
-    s = predictor.predict_samples(fixes, 60.0, 3, 256, np.random.default_rng(0))
+    s = motion_predictor.predict_samples(fixes, 60.0, 3, 256, np.random.default_rng(0))
     expect = fixes[-1] + np.array([1.5, 0.5]) * 60.0 * np.arange(1, 4)[:, None]
     err = np.linalg.norm(s.mean(axis=1) - expect, axis=1)
     assert np.all(err < 0.25 * 95.0 * np.arange(1, 4)), err
+
+
+def test_last_fix_stays_at_the_last_fix_with_a_growing_spread():
+    pred = build_predictor(Predictor(method="last-fix"))
+    fixes = _track(6, 60.0)
+    cov = np.broadcast_to(25.0 * np.eye(2), (6, 2, 2))
+    s = pred.predict_samples(fixes, 60.0, 4, 4000, np.random.default_rng(0), cov_m2=cov)
+    np.testing.assert_allclose(s.mean(axis=1), np.repeat(fixes[-1:], 4, 0), atol=6.0)
+    sd = s.std(axis=1).mean(axis=1)
+    expect = np.sqrt(25.0 + (1.0 * 60.0 * np.arange(1, 5)) ** 2)  # R + (drift h dt)^2
+    np.testing.assert_allclose(sd, expect, rtol=0.05)
+    assert pred.mode_of(fixes, 60.0) == "cv"
 
 
 def test_single_fix_is_a_spread_around_it(predictor):
