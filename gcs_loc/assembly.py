@@ -7,7 +7,7 @@ live service, the replay and the lockstep experiments are wired the same way::
     Mission ─► rss_model_of ─► LogDistanceRssModel
             ├► build_estimator ─► RaoBlackwellParticleEstimator (estimator.method: particle)
             │                  └► build_estimation ─► EstimationPipeline (ml-kalman: ML localiser
-            │                                         + CV Kalman tracker)
+            │                                         + CV Kalman tracker; ml-imm: + IMM-EKF)
             ├► build_predictor (mission.predictor)
             ├► cost_spec_of ─► build_planner ─► MpcSwarmPlanner (planner.kind: mpc)
             │                               └► StaticGeometryPlanner (ring: baseline)
@@ -144,11 +144,16 @@ def build_planner(mission: Mission, *, fast: bool = True, warm_start: bool = Tru
 
 def build_estimation(mission: Mission, ingest: InterpolatingRssIngest | None = None
                      ) -> EstimationPipeline:
-    """Localiser (robust ML) → tracker (CV Kalman) with the mission's RSS model."""
+    """Localiser (robust ML) → tracker with the mission's RSS model: the CV Kalman tracker, or
+    with ``estimator.method: ml-imm`` the IMM-EKF (CV/CA/CT) tracker."""
+    from gcs_loc.estimation.imm_tracker import ImmEkfTracker
+
     model = rss_model_of(mission)
     unknown = bool(mission.emitter.unknown_p0)
+    tracker = (ImmEkfTracker() if mission.estimator.method == "ml-imm"
+               else ConstantVelocityKalmanTracker())
     return EstimationPipeline(ingest, MaximumLikelihoodLocaliser(model, unknown),
-                              ConstantVelocityKalmanTracker(), model, unknown)
+                              tracker, model, unknown)
 
 
 def region_of(mission: Mission) -> Region:
@@ -188,7 +193,7 @@ def build_estimator(mission: Mission, rng: np.random.Generator | None = None) ->
         The particle filter's own stream (default seeded by ``estimator.seed``).
     """
     est = mission.estimator
-    if est.method == "ml-kalman":
+    if est.method in ("ml-kalman", "ml-imm"):
         return build_estimation(mission)
     settings = ParticleSettings(n_particles=int(est.particles),
                                 accel_sd_mps2=float(est.accel_sd_mps2),

@@ -162,16 +162,22 @@ class ConstantVelocityKalmanTracker:
                 self._start(t_s, z, r)
                 return True
             return False
+        self._correct(t_s, z, r, x, p)
+        if np.trace(r) <= self.informative_ratio * np.trace(p[:2, :2]):
+            self._rejects = 0
+        return True
+
+    def _correct(self, t_s: float, z: NDArray, r: NDArray, x: NDArray, p: NDArray) -> None:
+        """Fuse an accepted fix ``z`` (2,) of covariance ``r`` into the prediction ``x``, ``p``
+        to ``t_s`` (subclasses with another state override it)."""
+        s = p[:2, :2] + r
         k = np.linalg.solve(s, p[:2, :]).T  # (4, 2) = P Hᵀ S⁻¹
-        self._x = x + k @ innov
+        self._x = x + k @ (z - x[:2])
         ikh = np.eye(4)
         ikh[:, :2] -= k
         self._p = ikh @ p @ ikh.T + k @ r @ k.T  # Joseph form
         self._p = 0.5 * (self._p + self._p.T)
         self._t_s = float(t_s)
-        if np.trace(r) <= self.informative_ratio * np.trace(p[:2, :2]):
-            self._rejects = 0
-        return True
 
     def estimate(self, t_s: float) -> TrackEstimate:
         """The track predicted to vehicle time ``t_s`` (the state is not changed)."""

@@ -20,7 +20,7 @@ FIELD_DESCRIPTIONS: dict[str, dict[str, str]] = {
         "emitter": "Path-loss model of the emitter's signal.",
         "planner": "MPC planner: tick, horizon, objective and optimiser settings.",
         "predictor": "Target-motion predictor used by the planner.",
-        "estimator": "The emitter estimator: particle filter (default) or ml-kalman, and what "
+        "estimator": "The emitter estimator: particle filter (default), ml-kalman or ml-imm, and what "
                      "of the channel it learns.",
         "constraints": "Motion, separation, communication, obstacle and geofence limits.",
         "duration_s": "Mission length in seconds of vehicle time; round(duration_s / tick_s) "
@@ -33,7 +33,9 @@ FIELD_DESCRIPTIONS: dict[str, dict[str, str]] = {
     },
     "Estimator": {
         "method": "particle: Rao-Blackwellised particle filter that learns the channel "
-                  "(default); ml-kalman: per-tick ML fix + constant-velocity Kalman (baseline).",
+                  "(default); ml-kalman: per-tick ML fix + constant-velocity Kalman (baseline); "
+                  "ml-imm: per-tick ML fix + IMM-EKF over CV/CA/CT (the paper's IMM-EKF, "
+                  "baseline).",
         "particles": "Particles of the filter, N.",
         "gamma": "known: emitter.gamma is the path-loss exponent; unknown: it is estimated "
                  "around it.",

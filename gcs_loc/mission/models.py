@@ -191,7 +191,8 @@ class Estimator(_Strict):
     ``receiver_offset_sd_db`` > 0. Its prior over position is uniform over ``region`` (a polygon,
     m), else the geofence, else a square of ``region_margin_m`` around the drones' starts.
     ``ml-kalman``: the per-tick robust ML fix fused by a constant-velocity Kalman filter (the
-    earlier estimator, a baseline).
+    earlier estimator, a baseline). ``ml-imm``: the same ML fix fused by an IMM-EKF over CV, CA and
+    CT motion (the paper's IMM-EKF localiser, a baseline; :mod:`gcs_loc.estimation.imm_tracker`).
 
     Motion: constant velocity with white acceleration ``accel_sd_mps2``, velocity prior
     ``speed_sd_mps`` per axis, speeds capped at ``vmax_mps``; ``static_fraction`` of the
@@ -202,7 +203,7 @@ class Estimator(_Strict):
     ``track`` — the predictor's samples alone (as with ``ml-kalman``).
     """
 
-    method: Literal["particle", "ml-kalman"] = "particle"
+    method: Literal["particle", "ml-kalman", "ml-imm"] = "particle"
     particles: Annotated[int, Field(ge=100, le=1_000_000)] = 20000
     gamma: Literal["known", "unknown"] = "known"
     gamma_sd: Annotated[float, Field(gt=0, le=3, allow_inf_nan=False)] = 0.5

@@ -152,6 +152,58 @@ class ImmPredictor(MotionPredictor):
         jac = _jacobian(f, z, t)
         return f(z, t), jac @ p @ np.swapaxes(jac, 1, 2) + self._qmat(t, j)
 
+    def cycle(
+        self, z: NDArray[np.float64], p: NDArray[np.float64], mu: NDArray[np.float64],
+        t: NDArray[np.float64], fix_m: NDArray[np.float64], r_m2: NDArray[np.float64],
+    ) -> tuple[NDArray, NDArray, NDArray]:
+        """One IMM cycle (mixing, per-model EKF predict over ``t`` and update, mode update).
+
+        Parameters
+        ----------
+        z : ndarray, shape (B, 3, 6)
+            Per-model states.
+        p : ndarray, shape (B, 3, 6, 6)
+        mu : ndarray, shape (B, 3)
+            Mode probabilities over :data:`MODES`.
+        t : ndarray, shape (B,)
+            Time since the last fix, s (> 0).
+        fix_m : ndarray, shape (B, 2)
+            The new fix, m.
+        r_m2 : ndarray, shape (B, 2, 2)
+            Its covariance, m².
+
+        Returns
+        -------
+        z, p, mu
+            As given, after the fix.
+        """
+        b = z.shape[0]
+        c = mu @ self.trans  # (B, 3): predicted mode probabilities
+        mix = mu[:, :, None] * self.trans[None] / np.maximum(c[:, None, :], 1e-300)  # (B,i,j)
+        z_mix = np.einsum("bij,bik->bjk", mix, z)
+        dz = z[:, :, None, :] - z_mix[:, None, :, :]  # (B, i, j, 6)
+        p_mix = np.einsum("bij,bikl->bjkl", mix, p) + np.einsum(
+            "bij,bijk,bijl->bjkl", mix, dz, dz
+        )
+        lik = np.empty((b, 3))
+        zn = np.empty_like(z)
+        pn = np.empty_like(p)
+        for j in range(3):
+            zp, pp = self._predict(j, z_mix[:, j], p_mix[:, j], t)
+            s = pp[:, :2, :2] + r_m2
+            s_inv = np.linalg.inv(s)
+            nu = fix_m - zp[:, :2]
+            gain = pp[:, :, :2] @ s_inv
+            zn[:, j] = zp + np.einsum("bij,bj->bi", gain, nu)
+            pj = pp - gain @ pp[:, :2, :]
+            pn[:, j] = 0.5 * (pj + np.swapaxes(pj, 1, 2))
+            maha = np.einsum("bi,bij,bj->b", nu, s_inv, nu)
+            lik[:, j] = -0.5 * maha - 0.5 * np.log(np.linalg.det(s)) - np.log(2.0 * np.pi)
+        lik -= lik.max(1, keepdims=True)
+        mu = c * np.exp(lik)
+        mu /= mu.sum(1, keepdims=True)
+        return zn, pn, mu
+
     def run(
         self, fixes_m: NDArray[np.float64], dt_s: NDArray[np.float64], r_m2: NDArray[np.float64]
     ) -> tuple[NDArray, NDArray, NDArray]:
@@ -181,32 +233,7 @@ class ImmPredictor(MotionPredictor):
         p = np.repeat(p0[:, None], 3, 1)
         mu = np.full((b, 3), 1.0 / 3.0)
         for i in range(2, w):
-            # mixing
-            c = mu @ self.trans  # (B, 3): predicted mode probabilities
-            mix = mu[:, :, None] * self.trans[None] / np.maximum(c[:, None, :], 1e-300)  # (B,i,j)
-            z_mix = np.einsum("bij,bik->bjk", mix, z)
-            dz = z[:, :, None, :] - z_mix[:, None, :, :]  # (B, i, j, 6)
-            p_mix = np.einsum("bij,bikl->bjkl", mix, p) + np.einsum(
-                "bij,bijk,bijl->bjkl", mix, dz, dz
-            )
-            lik = np.empty((b, 3))
-            zn = np.empty_like(z)
-            pn = np.empty_like(p)
-            for j in range(3):
-                zp, pp = self._predict(j, z_mix[:, j], p_mix[:, j], t)
-                s = pp[:, :2, :2] + r_m2[:, i]
-                s_inv = np.linalg.inv(s)
-                nu = fixes_m[:, i] - zp[:, :2]
-                gain = pp[:, :, :2] @ s_inv
-                zn[:, j] = zp + np.einsum("bij,bj->bi", gain, nu)
-                pj = pp - gain @ pp[:, :2, :]
-                pn[:, j] = 0.5 * (pj + np.swapaxes(pj, 1, 2))
-                maha = np.einsum("bi,bij,bj->b", nu, s_inv, nu)
-                lik[:, j] = -0.5 * maha - 0.5 * np.log(np.linalg.det(s)) - np.log(2.0 * np.pi)
-            lik -= lik.max(1, keepdims=True)
-            mu = c * np.exp(lik)
-            mu /= mu.sum(1, keepdims=True)
-            z, p = zn, pn
+            z, p, mu = self.cycle(z, p, mu, t, fixes_m[:, i], r_m2[:, i])
         return z, p, mu
 
     def _r(self, b: int, w: int, cov_m2: NDArray | None) -> NDArray[np.float64]:

@@ -1,4 +1,5 @@
-"""Constant-velocity Kalman tracker over noisy fixes."""
+"""The trackers over noisy fixes: the constant-velocity Kalman tracker (``ml-kalman``) and the
+IMM-EKF tracker (``ml-imm``) pass the same contract (the ``make`` fixture builds either)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,21 @@ import pytest
 
 from gcs_loc.errors import EstimationError
 from gcs_loc.estimation import ConstantVelocityKalmanTracker
+from gcs_loc.estimation.imm_tracker import ImmEkfTracker
+from gcs_loc.prediction.imm import ImmPredictor
+
+
+def _imm(accel_std_mps2: float | None = None, **kw) -> ImmEkfTracker:
+    """The IMM-EKF tracker; ``accel_std_mps2`` sets its models' white-acceleration density."""
+    imm = ImmPredictor() if accel_std_mps2 is None else ImmPredictor(
+        q_vel_m2ps3=accel_std_mps2**2)
+    return ImmEkfTracker(imm, **kw)
+
+
+@pytest.fixture(params=["cv-kalman", "imm-ekf"])
+def make(request):
+    """A tracker factory taking the CV tracker's keyword arguments."""
+    return ConstantVelocityKalmanTracker if request.param == "cv-kalman" else _imm
 
 
 def _run(rng: np.random.Generator, sigma_m: float, n: int, dt: float, v: np.ndarray,
@@ -22,11 +38,11 @@ def _run(rng: np.random.Generator, sigma_m: float, n: int, dt: float, v: np.ndar
     return np.array(errs)
 
 
-def test_tracker_beats_the_raw_fixes_and_learns_the_velocity() -> None:
+def test_tracker_beats_the_raw_fixes_and_learns_the_velocity(make) -> None:
     rng = np.random.default_rng(3)
     v = np.array([1.0, -0.5])
     sigma = 40.0
-    tr = ConstantVelocityKalmanTracker(accel_std_mps2=0.01)
+    tr = make(accel_std_mps2=0.01)
     errs = _run(rng, sigma, 40, 30.0, v, tr)
     # raw fix RMS error is sigma*sqrt(2) = 57 m; the filtered track must be much better late on
     assert np.sqrt(np.mean(errs[20:] ** 2)) < 0.6 * sigma * np.sqrt(2)
@@ -36,8 +52,8 @@ def test_tracker_beats_the_raw_fixes_and_learns_the_velocity() -> None:
     assert np.all(np.linalg.eigvalsh(est.cov) > 0)
 
 
-def test_prediction_moves_with_the_velocity_and_leaves_state_alone() -> None:
-    tr = ConstantVelocityKalmanTracker()
+def test_prediction_moves_with_the_velocity_and_leaves_state_alone(make) -> None:
+    tr = make()
     for k in range(10):
         tr.update(10.0 * k, [10.0 * k, 0.0], np.eye(2))
     e1 = tr.estimate(100.0)
@@ -47,8 +63,8 @@ def test_prediction_moves_with_the_velocity_and_leaves_state_alone() -> None:
     assert e1.pos_cov_m2[0, 0] < tr.estimate(200.0).pos_cov_m2[0, 0]
 
 
-def test_degenerate_fixes_are_skipped_and_no_track_raises() -> None:
-    tr = ConstantVelocityKalmanTracker()
+def test_degenerate_fixes_are_skipped_and_no_track_raises(make) -> None:
+    tr = make()
     assert not tr.initialised
     with pytest.raises(EstimationError):
         tr.estimate(0.0)
@@ -59,8 +75,8 @@ def test_degenerate_fixes_are_skipped_and_no_track_raises() -> None:
     assert tr.initialised
 
 
-def test_outlier_is_gated_then_a_persistent_jump_restarts_the_track() -> None:
-    tr = ConstantVelocityKalmanTracker(gate_chi2=25.0, max_rejects=2)
+def test_outlier_is_gated_then_a_persistent_jump_restarts_the_track(make) -> None:
+    tr = make(gate_chi2=25.0, max_rejects=2)
     for k in range(5):
         assert tr.update(float(k), [0.0, 0.0], np.eye(2) * 4.0)
     assert tr.update(5.0, [500.0, 0.0], np.eye(2) * 4.0) is False  # mirror fix: gated
@@ -71,7 +87,7 @@ def test_outlier_is_gated_then_a_persistent_jump_restarts_the_track() -> None:
     assert tr.estimate(7.0).pos_m[0] == pytest.approx(500.0)
 
 
-def test_a_wrong_first_fix_is_abandoned_despite_vague_fixes_in_between() -> None:
+def test_a_wrong_first_fix_is_abandoned_despite_vague_fixes_in_between(make) -> None:
     """A track started 3.4 km off must not be kept alive by vague far-away local modes that pass
     the gate only by their own huge covariance (found in the fig13 experiment's lost runs)."""
     from gcs_loc.estimation.base import TickBatch
@@ -83,7 +99,7 @@ def test_a_wrong_first_fix_is_abandoned_despite_vague_fixes_in_between() -> None
 
     model = LogDistanceRssModel(30.0, 2.5, 1.0, 0.13)
     target = np.array([1300.0, 840.0])
-    tracker = ConstantVelocityKalmanTracker()
+    tracker = make()
     tracker.update(0.0, target + [3000.0, 1500.0], np.eye(2) * 100.0**2)
     pipe = EstimationPipeline(InterpolatingRssIngest(LocalFrame(47.0, 8.0, 400.0), [1, 2, 3, 4, 5]),
                               MaximumLikelihoodLocaliser(model), tracker, model)
@@ -100,8 +116,8 @@ def test_a_wrong_first_fix_is_abandoned_despite_vague_fixes_in_between() -> None
     assert max(errs[4:]) < 100.0, errs  # then restarts on the data and stays there
 
 
-def test_vague_accepted_fixes_do_not_reset_the_rejection_count() -> None:
-    tr = ConstantVelocityKalmanTracker(max_rejects=2)
+def test_vague_accepted_fixes_do_not_reset_the_rejection_count(make) -> None:
+    tr = make(max_rejects=2)
     tr.update(0.0, [0.0, 0.0], np.eye(2) * 25.0)
     far = [5000.0, 0.0]
     assert not tr.update(10.0, far, np.eye(2) * 25.0)
@@ -110,3 +126,33 @@ def test_vague_accepted_fixes_do_not_reset_the_rejection_count() -> None:
     assert tr.update(40.0, far, np.eye(2) * 25.0)  # third informative rejection → restart
     assert tr.restarts == 1
     np.testing.assert_allclose(tr.estimate(40.0).pos_m, far)
+
+
+def _turn(rng: np.random.Generator, n: int, dt: float, sigma_m: float):
+    """A 10 m/s target: straight for 10 ticks, then a coordinated turn at 3 deg/s."""
+    pos, v = np.array([0.0, 0.0]), np.array([10.0, 0.0])
+    w = np.deg2rad(3.0)
+    out = []
+    for k in range(n):
+        out.append((k * dt, pos.copy(), pos + rng.normal(0.0, sigma_m, 2)))
+        if k >= 10:
+            c, s = np.cos(w * dt), np.sin(w * dt)
+            v = np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
+        pos = pos + v * dt
+    return out
+
+
+def test_imm_tracker_follows_a_turn_better_than_the_cv_tracker_and_calls_it_ct() -> None:
+    rng = np.random.default_rng(5)
+    track = _turn(rng, 30, 5.0, 5.0)
+    # turn-rate prior wide enough for 3 deg/s (the imm defaults are tuned to the paper's 0.15)
+    cv, imm = ConstantVelocityKalmanTracker(), ImmEkfTracker(ImmPredictor(
+        q_turn_rad2ps3=1e-6, w0_sd_radps=0.05))
+    err = {"cv": [], "imm": []}
+    for t, truth, z in track:
+        for name, tr in (("cv", cv), ("imm", imm)):
+            tr.update(t, z, np.eye(2) * 25.0)
+            err[name].append(np.linalg.norm(tr.estimate(t).pos_m - truth))
+    rms = {k: float(np.sqrt(np.mean(np.square(v[15:])))) for k, v in err.items()}
+    assert rms["imm"] < 0.7 * rms["cv"], rms
+    assert int(np.argmax(imm.mode_probabilities)) == 2  # CT
