@@ -183,6 +183,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--engine", choices=("local", "ray"), default="local")
     e.add_argument("--workers", type=_positive_int, default=None)
     e.add_argument("--address", default=None)
+    e.add_argument("--seeds", choices=("dev", "heldout"), default="dev",
+                   help="seed split: dev (development and tuning, default) or heldout (the "
+                        "published tables only; docs/RESULTS.md 'Seeds')")
     return p
 
 

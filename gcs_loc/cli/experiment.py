@@ -1,5 +1,5 @@
 """``gcs-loc experiment NAME [--runs N] [--out DIR] [--engine local|ray] [--workers N]
-[--address A]``."""
+[--address A] [--seeds dev|heldout]``."""
 
 from __future__ import annotations
 
@@ -17,7 +17,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     report = run_experiment(
         args.name, runs=args.runs, out_dir=args.out, engine=args.engine,
         workers=getattr(args, "workers", None), address=getattr(args, "address", None),
-        options=ExperimentOptions(), progress=sys.stderr.isatty(),
+        options=ExperimentOptions(seeds=getattr(args, "seeds", "dev")),
+        progress=sys.stderr.isatty(),
     )
     table = report.out_dir / "table.md"
     if table.is_file():

@@ -18,7 +18,12 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ExperimentOptions", "RunTask", "Experiment", "seed_sequence", "repo_root"]
+__all__ = ["ExperimentOptions", "RunTask", "Experiment", "seed_sequence", "repo_root",
+           "SEED_SPLITS"]
+
+#: the seed splits (docs/RESULTS.md "Seeds"): ``dev`` for development and tuning (every
+#: experiment run before the split existed used it), ``heldout`` for the published tables only
+SEED_SPLITS = ("dev", "heldout")
 
 
 def repo_root() -> Path:
@@ -31,7 +36,8 @@ def _stable_u32(text: str) -> int:
     return int.from_bytes(hashlib.sha256(text.encode("utf-8")).digest()[:4], "little")
 
 
-def seed_sequence(experiment: str, method: str, index: int) -> np.random.SeedSequence:
+def seed_sequence(experiment: str, method: str, index: int, split: str = "dev"
+                  ) -> np.random.SeedSequence:
     """The one source of randomness of run ``index`` of ``method`` in ``experiment``.
 
     Parameters
@@ -39,13 +45,22 @@ def seed_sequence(experiment: str, method: str, index: int) -> np.random.SeedSeq
     experiment, method : str
     index : int
         Run index, >= 0.
+    split : str
+        ``dev`` (development and tuning: ``SeedSequence([h(experiment), h(method), index])``)
+        or ``heldout`` (the published tables: the entropy starts with ``h("heldout")`` and has
+        four words, so no held-back run shares its seeds with a development run).
 
     Returns
     -------
     numpy.random.SeedSequence
         Spawn children from it for independent streams (RSS noise, predictor, planner, ...).
     """
-    return np.random.SeedSequence([_stable_u32(experiment), _stable_u32(method), int(index)])
+    if split not in SEED_SPLITS:
+        raise ValueError(f"seed split must be one of {SEED_SPLITS}, got {split!r}")
+    words = [_stable_u32(experiment), _stable_u32(method), int(index)]
+    if split == "heldout":
+        words.insert(0, _stable_u32("heldout"))
+    return np.random.SeedSequence(words)
 
 
 @dataclass(frozen=True)
@@ -64,6 +79,9 @@ class ExperimentOptions:
         Weights file of the ``nn`` predictor; ``None``: the shipped weights.
     windows : int or None
         Held-out windows per run of fig10/fig11; ``None``: the definition's default.
+    seeds : str
+        Seed split, ``dev`` (default: development and tuning) or ``heldout`` (the published
+        tables, ``make results``); see :func:`seed_sequence`.
     """
 
     mission: str | None = None
@@ -72,9 +90,15 @@ class ExperimentOptions:
     iterations: int | None = None
     weights: str | None = None
     windows: int | None = None
+    seeds: str = "dev"
 
     def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """The options as a dict; the default ``seeds: dev`` is left out, so runs stored before
+        the split existed keep their fingerprints."""
+        d = asdict(self)
+        if d["seeds"] == "dev":
+            del d["seeds"]
+        return d
 
 
 @dataclass(frozen=True)
@@ -98,7 +122,8 @@ class RunTask:
     @property
     def seeds(self) -> np.random.SeedSequence:
         key = "common" if self.common_seeds else self.method
-        return seed_sequence(self.seed_experiment or self.experiment, key, self.index)
+        return seed_sequence(self.seed_experiment or self.experiment, key, self.index,
+                             self.options.seeds)
 
     def fingerprint(self) -> str:
         """What makes two runs the same run (a finished one is reused only on a match).

@@ -15,6 +15,7 @@ EXPERIMENTS: dict[str, str] = {
     "fig14": "gcs_loc.experiments.definitions.missions:Fig14Optimisers",
     "tables": "gcs_loc.experiments.definitions.missions:TablesTiming",
     "estimators": "gcs_loc.experiments.definitions.estimators:EstimatorComparison",
+    "baselines": "gcs_loc.experiments.definitions.comparison:BaselineComparison",
 }
 
 
