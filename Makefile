@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 export NUMBA_NUM_THREADS ?= 2
 
-.PHONY: demo test lint unit unit-fast bench soak clean
+.PHONY: demo test lint unit unit-fast bench soak clean results
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -35,6 +35,16 @@ test: lint unit
 
 bench: $(VENV)/.stamp-dev
 	$(BIN)/python -m benchmarks
+
+# `make results`: the published comparison (not part of `make test`; ~25 min on 2 cores): the
+# method against every baseline, 30 paired runs on the held-back seeds, written into
+# docs/RESULTS.md's generated block (docs/RESULTS.md "Seeds").
+RESULTS_RUNS ?= 30
+RESULTS_WORKERS ?= 2
+results: $(VENV)/.stamp-run
+	$(BIN)/gcs-loc experiment baselines --runs $(RESULTS_RUNS) --seeds heldout \
+		--workers $(RESULTS_WORKERS) --out runs/results/baselines
+	$(BIN)/python -m gcs_loc.experiments.publish runs/results/baselines docs/RESULTS.md
 
 soak: $(VENV)/.stamp-dev
 	$(BIN)/python -m benchmarks.bench_soak --hours 6

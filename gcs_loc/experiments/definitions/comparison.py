@@ -191,9 +191,12 @@ class BaselineComparison(Experiment):
                     "median_diff_m": paired_median_diff_ci(x, y, rng),
                     "wilcoxon_p": wilcoxon_p(x, y),
                     "ours_better_runs": int(np.count_nonzero(x < y))}
+        from gcs_loc.experiments.publish import provenance
+
         self._write(ok, methods, paired, out_dir)
         return {"methods": methods, "paired": paired, "lost_m": LOST_M,
-                "converged_m": CONVERGED_M, "seeds": options.seeds}
+                "converged_m": CONVERGED_M, "seeds": options.seeds,
+                "provenance": provenance()}
 
     def _write(self, ok, methods, paired, out_dir: Path) -> None:
         rows = []
@@ -233,8 +236,9 @@ class BaselineComparison(Experiment):
         write_csv(out_dir / "runs.csv", ["method", "run", "rmse_m", "final_error_m",
                                          "time_below_100m_s", "min_separation_m",
                                          "time_per_point_s"],
-                  [[m, r["index"], r["rmse_m"], r["final_error_m"], r["time_below_100m_s"],
-                    r["min_separation_m"], r["time_per_point_s"]]
+                  [[m, r["index"], *(math.nan if r[k] is None else r[k] for k in (
+                      "rmse_m", "final_error_m", "time_below_100m_s", "min_separation_m",
+                      "time_per_point_s"))]
                    for m in ok for r in ok[m]])
         series = {}
         t_min = None
