@@ -36,15 +36,18 @@ test: lint unit
 bench: $(VENV)/.stamp-dev
 	$(BIN)/python -m benchmarks
 
-# `make results`: the published comparison (not part of `make test`; ~25 min on 2 cores): the
-# method against every baseline, 30 paired runs on the held-back seeds, written into
-# docs/RESULTS.md's generated block (docs/RESULTS.md "Seeds").
+# `make results`: the published comparisons (not part of `make test`; ~50 min on 2 cores): the
+# method against every baseline (30 paired runs) and the four optimisers (fig14, 30 runs), on
+# the held-back seeds, written into docs/RESULTS.md's generated blocks (docs/RESULTS.md "Seeds").
 RESULTS_RUNS ?= 30
 RESULTS_WORKERS ?= 2
 results: $(VENV)/.stamp-run
 	$(BIN)/gcs-loc experiment baselines --runs $(RESULTS_RUNS) --seeds heldout \
 		--workers $(RESULTS_WORKERS) --out runs/results/baselines
 	$(BIN)/python -m gcs_loc.experiments.publish runs/results/baselines docs/RESULTS.md
+	$(BIN)/gcs-loc experiment fig14 --runs $(RESULTS_RUNS) --seeds heldout \
+		--workers $(RESULTS_WORKERS) --out runs/results/fig14
+	$(BIN)/python -m gcs_loc.experiments.publish runs/results/fig14 docs/RESULTS.md
 
 soak: $(VENV)/.stamp-dev
 	$(BIN)/python -m benchmarks.bench_soak --hours 6

@@ -127,7 +127,10 @@ def run_experiment(
     by_method = {m: [records[t] for t in tasks if t.method == m] for m in exp.methods}
     out.mkdir(parents=True, exist_ok=True)
     summary = exp.aggregate(by_method, out, options)
-    summary = {"experiment": exp.name, "version": exp.version, "runs": n_runs, **summary}
+    from gcs_loc.experiments.publish import provenance
+
+    summary = {"experiment": exp.name, "version": exp.version, "runs": n_runs,
+               "seeds": options.seeds, **summary, "provenance": provenance()}
     write_json(out / "summary.json", summary)
     files = sorted(p for p in out.iterdir() if p.is_file())
     return ExperimentReport(finite_or_none(summary), out, len(todo), reused, files)

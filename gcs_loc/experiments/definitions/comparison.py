@@ -191,12 +191,9 @@ class BaselineComparison(Experiment):
                     "median_diff_m": paired_median_diff_ci(x, y, rng),
                     "wilcoxon_p": wilcoxon_p(x, y),
                     "ours_better_runs": int(np.count_nonzero(x < y))}
-        from gcs_loc.experiments.publish import provenance
-
         self._write(ok, methods, paired, out_dir)
         return {"methods": methods, "paired": paired, "lost_m": LOST_M,
-                "converged_m": CONVERGED_M, "seeds": options.seeds,
-                "provenance": provenance()}
+                "converged_m": CONVERGED_M}
 
     def _write(self, ok, methods, paired, out_dir: Path) -> None:
         rows = []
