@@ -127,3 +127,11 @@ def test_a_small_comparison_writes_files_whose_statistics_are_those_of_its_runs(
     bare.write_text("no markers\n")
     with pytest.raises(InputError, match="block"):
         publish(out, bare)
+
+
+def test_the_command_line_refuses_an_unknown_seed_split(capsys) -> None:
+    from gcs_loc.cli import main
+
+    assert main(["experiment", "baselines", "--seeds", "test"]) == 2
+    err = capsys.readouterr().err
+    assert "--seeds" in err and "heldout" in err and len(err.strip().splitlines()) == 1
