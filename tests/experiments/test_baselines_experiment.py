@@ -108,7 +108,7 @@ def test_a_small_comparison_writes_files_whose_statistics_are_those_of_its_runs(
         assert p["n"] == 5
         assert p["median_ratio"][0] == pytest.approx(np.median(ours) / np.median(other))
         assert p["median_diff_m"][0] == pytest.approx(np.median(ours - other))
-        assert p["ours_better_runs"] == int(np.count_nonzero(ours < other))
+        assert p["first_better_runs"] == int(np.count_nonzero(ours < other))
         if np.any(ours != other):
             assert p["wilcoxon_p"] == pytest.approx(stats.wilcoxon(ours, other).pvalue)
     table = (out / "table.md").read_text()
@@ -121,7 +121,8 @@ def test_a_small_comparison_writes_files_whose_statistics_are_those_of_its_runs(
     publish(out, results)
     text = results.read_text()
     assert text.startswith("# R\n\nbefore\n") and text.endswith("after\n") and "old" not in text
-    assert "seeds `heldout`" in text and "Paired against ours" in text
+    assert "seeds `heldout`" in text and "Paired comparisons" in text
+    assert "mpc-last-fix/ring rmse_m" in summary["paired"]
     assert (tmp_path / "figures" / "baselines_error_over_time_median.png").is_file()
     bare = tmp_path / "nothing.md"
     bare.write_text("no markers\n")

@@ -45,7 +45,7 @@ from gcs_loc.experiments.stats import (
     wilson_ci,
 )
 
-__all__ = ["BaselineComparison", "METHODS", "LABELS", "CONVERGED_M", "time_below_s",
+__all__ = ["BaselineComparison", "METHODS", "PAIRS", "LABELS", "CONVERGED_M", "time_below_s",
            "mission_for"]
 
 #: method -> (predictor.method, planner.kind, estimator.method or None: the mission's)
@@ -68,6 +68,12 @@ LABELS = {
     "ml-kalman": "CNN+RNN + MPC, ML fix + CV Kalman",
     "imm-ekf": "IMM-EKF localiser + IMM + MPC (paper's comparator)",
 }
+
+#: paired comparisons (a, b): ratio a / b; ours against every baseline, then what prediction
+#: adds without ours' networks (CV vs none) and what optimisation adds without prediction
+PAIRS: tuple[tuple[str, str], ...] = (
+    *(("ours", m) for m in METHODS if m != "ours"),
+    ("mpc-cv", "mpc-last-fix"), ("mpc-last-fix", "ring"))
 
 #: "converged": the error stays below this from some tick on (m)
 CONVERGED_M = 100.0
@@ -177,20 +183,20 @@ class BaselineComparison(Experiment):
                 if np.any(np.isfinite(col(m, "time_per_point_s"))) else math.nan,
             }
         paired: dict[str, Any] = {}
-        base = {r["index"]: r for r in ok.get("ours", [])}
-        for m in self.methods:
-            if m == "ours" or m not in ok:
+        for a, b in PAIRS:
+            if a not in ok or b not in ok:
                 continue
-            other = {r["index"]: r for r in ok[m]}
-            common = sorted(set(base) & set(other))
+            ia = {r["index"]: r for r in ok[a]}
+            ib = {r["index"]: r for r in ok[b]}
+            common = sorted(set(ia) & set(ib))
             for key in ("rmse_m", "final_error_m"):
-                x = np.array([base[i][key] for i in common], dtype=np.float64)
-                y = np.array([other[i][key] for i in common], dtype=np.float64)
-                paired[f"ours/{m} {key}"] = {
+                x = np.array([ia[i][key] for i in common], dtype=np.float64)
+                y = np.array([ib[i][key] for i in common], dtype=np.float64)
+                paired[f"{a}/{b} {key}"] = {
                     "n": len(common), "median_ratio": paired_median_ratio_ci(x, y, rng),
                     "median_diff_m": paired_median_diff_ci(x, y, rng),
                     "wilcoxon_p": wilcoxon_p(x, y),
-                    "ours_better_runs": int(np.count_nonzero(x < y))}
+                    "first_better_runs": int(np.count_nonzero(x < y))}
         self._write(ok, methods, paired, out_dir)
         return {"methods": methods, "paired": paired, "lost_m": LOST_M,
                 "converged_m": CONVERGED_M}
@@ -216,18 +222,19 @@ class BaselineComparison(Experiment):
         for k, v in paired.items():
             ratio, diff = v["median_ratio"], v["median_diff_m"]
             p = v["wilcoxon_p"]
-            prow.append([k.replace("ours/", "ours vs "), str(v["n"]),
+            pair, key = k.split(" ")
+            prow.append([f"{pair.replace('/', ' vs ')}: {key}", str(v["n"]),
                          f"{ratio[0]:.3f} {_ci(ratio[1], ratio[2], 3)}",
                          f"{diff[0]:.1f} {_ci(diff[1], diff[2], 1)}",
                          f"{p:.3g}" if math.isfinite(p) else "—",
-                         f"{v['ours_better_runs']}/{v['n']}"])
+                         f"{v['first_better_runs']}/{v['n']}"])
         write_markdown(out_dir / "table.md", self.title, [
             "method", "runs", "RMSE median (m)", "final error median (m)", "CEP50 / CEP95 (m)",
             "lost", "below 100 m after (min)", "min separation (m)", "ms / tick"], rows, notes)
-        write_markdown(out_dir / "paired.md", "Paired against ours (same runs)", [
-            "comparison", "pairs", "median ratio ours / baseline", "median paired difference (m)",
-            "Wilcoxon p", "ours better"], prow,
-            ["Ratio < 1 and difference < 0: ours is better. Intervals: bootstrap over run "
+        write_markdown(out_dir / "paired.md", "Paired comparisons (same runs): a vs b", [
+            "a vs b: figure", "pairs", "median ratio a / b", "median paired difference a − b (m)",
+            "Wilcoxon p", "a better"], prow,
+            ["Ratio < 1 and difference < 0: a is better. Intervals: bootstrap over run "
              "indices (pairs kept together); p: two-sided Wilcoxon signed-rank test of the "
              "per-run differences."])
         write_csv(out_dir / "runs.csv", ["method", "run", "rmse_m", "final_error_m",
