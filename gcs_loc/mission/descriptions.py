@@ -20,7 +20,7 @@ FIELD_DESCRIPTIONS: dict[str, dict[str, str]] = {
         "emitter": "Path-loss model of the emitter's signal.",
         "planner": "MPC planner: tick, horizon, objective and optimiser settings.",
         "predictor": "Target-motion predictor used by the planner.",
-        "estimator": "The emitter estimator: particle filter (default) or ml-kalman, and what "
+        "estimator": "The emitter estimator: particle filter (default), ml-kalman or ml-imm, and what "
                      "of the channel it learns.",
         "constraints": "Motion, separation, communication, obstacle and geofence limits.",
         "duration_s": "Mission length in seconds of vehicle time; round(duration_s / tick_s) "
@@ -33,7 +33,9 @@ FIELD_DESCRIPTIONS: dict[str, dict[str, str]] = {
     },
     "Estimator": {
         "method": "particle: Rao-Blackwellised particle filter that learns the channel "
-                  "(default); ml-kalman: per-tick ML fix + constant-velocity Kalman (baseline).",
+                  "(default); ml-kalman: per-tick ML fix + constant-velocity Kalman (baseline); "
+                  "ml-imm: per-tick ML fix + IMM-EKF over CV/CA/CT (the paper's IMM-EKF, "
+                  "baseline).",
         "particles": "Particles of the filter, N.",
         "gamma": "known: emitter.gamma is the path-loss exponent; unknown: it is estimated "
                  "around it.",
@@ -136,6 +138,10 @@ FIELD_DESCRIPTIONS: dict[str, dict[str, str]] = {
         "rss_max_dbm": "Highest plausible RSS, dBm; above it a sample is rejected.",
     },
     "Planner": {
+        "kind": "mpc (the paper's trajectory optimisation) or ring (baseline: step towards the "
+                "ideal static configuration around the prediction, no optimisation).",
+        "ring_radius_m": "ring: radius of the configuration, m; default h*sqrt(2/(2+alpha)) at "
+                         "the drones' mean altitude.",
         "tick_s": "Planning tick, seconds of vehicle time.",
         "horizon": "Planning horizon, ticks.",
         "decay": "Weight of each further step of the horizon (0 < decay <= 1).",
@@ -150,7 +156,8 @@ FIELD_DESCRIPTIONS: dict[str, dict[str, str]] = {
         "seed": "Seed of the ground station's random stream.",
     },
     "Predictor": {
-        "method": "nn (the CNN+RNN), imm or cv.",
+        "method": "nn (the CNN+RNN), imm, cv, or last-fix (no prediction: the last fix held "
+                  "over the horizon, a baseline).",
         "weights": "Weights file of nn (from gcs-loc train); default the shipped weights.",
         "window": "Fixes kept and given to the predictor.",
     },

@@ -137,8 +137,16 @@ class Emitter(_Strict):
 
 
 class Planner(_Strict):
-    """MPC horizon, objective and optimiser settings."""
+    """MPC horizon, objective and optimiser settings.
 
+    ``kind``: ``mpc`` (the paper's: the optimiser searches the horizon's trajectories) or
+    ``ring`` (a baseline without optimisation: every tick each drone steps towards its slot of
+    the ideal static configuration around the predictor's first step, radius ``ring_radius_m``,
+    default ``h·sqrt(2/(2+alpha))`` at the drones' mean altitude; :mod:`gcs_loc.planning.ring`).
+    """
+
+    kind: Literal["mpc", "ring"] = "mpc"
+    ring_radius_m: Annotated[float, Field(gt=0, le=MAX_RANGE_M, allow_inf_nan=False)] | None = None
     tick_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 60.0
     horizon: Annotated[int, Field(ge=1, le=50)] = 5
     decay: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.8
@@ -160,14 +168,15 @@ class Planner(_Strict):
 
 
 class Predictor(_Strict):
-    """Target-motion predictor: the paper's CNN+RNN (``nn``) or a baseline.
+    """Target-motion predictor: the paper's CNN+RNN (``nn``) or a baseline (``imm``, ``cv``,
+    ``last-fix``: no prediction, the last fix held over the horizon).
 
     ``window``: the fixes kept and given to the predictor (default 6, the paper's "current and
     previous five"). The shipped ``nn`` weights hold a 6-fix and a 12-fix network and use the
     longest that fits: ``window: 12`` gives the 12-fix one once 12 fixes exist.
     """
 
-    method: Literal["nn", "imm", "cv"] = "nn"
+    method: Literal["nn", "imm", "cv", "last-fix"] = "nn"
     weights: Annotated[str, Field(min_length=1, max_length=4096)] | None = None
     window: Annotated[int, Field(ge=3, le=120)] = 6
 
@@ -184,7 +193,8 @@ class Estimator(_Strict):
     their mean tells. Its prior over position is uniform over ``region`` (a polygon,
     m), else the geofence, else a square of ``region_margin_m`` around the drones' starts.
     ``ml-kalman``: the per-tick robust ML fix fused by a constant-velocity Kalman filter (the
-    earlier estimator, a baseline).
+    earlier estimator, a baseline). ``ml-imm``: the same ML fix fused by an IMM-EKF over CV, CA and
+    CT motion (the paper's IMM-EKF localiser, a baseline; :mod:`gcs_loc.estimation.imm_tracker`).
 
     Motion: constant velocity with white acceleration ``accel_sd_mps2``, velocity prior
     ``speed_sd_mps`` per axis, speeds capped at ``vmax_mps``; ``static_fraction`` of the
@@ -195,7 +205,7 @@ class Estimator(_Strict):
     ``track`` — the predictor's samples alone (as with ``ml-kalman``).
     """
 
-    method: Literal["particle", "ml-kalman"] = "particle"
+    method: Literal["particle", "ml-kalman", "ml-imm"] = "particle"
     particles: Annotated[int, Field(ge=100, le=1_000_000)] = 20000
     gamma: Literal["known", "unknown"] = "known"
     gamma_sd: Annotated[float, Field(gt=0, le=3, allow_inf_nan=False)] = 0.5
