@@ -184,14 +184,28 @@ def test_bad_state_raises_planning_error(kind):
                                                         np.zeros((3, 4, 2)), None)
 
 
-def test_infeasible_start_is_reported_not_hidden():
-    """Two drones starting 5 m apart with a 30 m separation: no step can fix it at once."""
+def test_a_pair_starting_too_close_is_planned_apart():
+    """Two drones starting 5 m apart with a 100 m separation: no step can restore it at once,
+    but a step that opens the gap is feasible (the rule of
+    :func:`gcs_loc.planning.constraints.path_separation_violation`): planned, not held."""
     mission = make_mission(m=2, min_separation_m=100.0, dvmax_mps=0.5)
     state = _state([[0.0, 0.0], [5.0, 0.0]])
     samples = target_samples(np.random.default_rng(0), 3, 4)
     res = build_planner(mission).plan(state, samples, np.random.default_rng(0))
-    assert not res.feasible and res.fallback and any("apart" in v for v in res.violations)
+    assert res.feasible and not res.violations, res.violations
+    assert np.hypot(*(res.next_pos_m[0] - res.next_pos_m[1])) > 5.0
     _assert_safe(mission, state, res, samples)
+
+
+def test_infeasible_start_is_reported_not_hidden():
+    """A drone starting inside an obstacle's margin that it cannot leave in one step: every
+    candidate violates; the least-violating action is returned and the violation named."""
+    mission = make_mission(m=2, dvmax_mps=0.5, vmax_mps=1.0, obstacle_margin_m=0.0,
+                           obstacles=[{"x_m": 0.0, "y_m": 0.0, "radius_m": 200.0}])
+    state = _state([[0.0, 0.0], [500.0, 0.0]])
+    samples = target_samples(np.random.default_rng(0), 3, 4)
+    res = build_planner(mission).plan(state, samples, np.random.default_rng(0))
+    assert not res.feasible and res.fallback and any("obstacle" in v for v in res.violations)
 
 
 @pytest.mark.parametrize("kind", KINDS)
