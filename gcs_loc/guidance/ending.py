@@ -4,10 +4,18 @@ The runner calls :func:`return_and_land` at every ending — the mission's end, 
 SIGHUP, any error, a full disk. It
 
 1. optionally staggers the drones' altitudes (each climbs or descends to its own return altitude
-   in GUIDED, so that straight-line returns home at different heights cannot collide);
-2. sends RTL to every drone that needs it (ACK-confirmed, and re-sent to a drone found flying in
-   another mode), and disarms one armed on the ground;
-3. waits, on vehicle time, until each drone reports landed (``EXTENDED_SYS_STATE`` on ground, or
+   in GUIDED, in place, so that no two drones share an altitude band while flying home);
+2. with a :class:`ReturnArea` (the mission's obstacles and geofence), flies each airborne GUIDED
+   drone home along the shortest path that keeps out of every obstacle inflated by the margin
+   and inside the geofence (:func:`gcs_loc.planning.homing.shortest_path_home_m`), by guided
+   waypoints at its own altitude; once every drone is over its home (or gave up), sends LAND to
+   all of them at once when their homes are at least the separation limit apart, else one at a
+   time from the lowest;
+3. sends RTL to every drone still needing it (no path home, not following its waypoints within
+   its time-out, a refused mode change, a lost link, any drone when there is no area: the
+   vehicles' RTL is the last resort; ACK-confirmed, and re-sent to a drone found flying in a
+   mode other than RTL or LAND), and disarms one armed on the ground;
+4. waits, on vehicle time, until each drone reports landed (``EXTENDED_SYS_STATE`` on ground, or
    below 1 m without one) and disarmed (heartbeat), each drone with its own time-out from its
    distance home and its altitude;
 
@@ -26,8 +34,15 @@ import numpy as np
 
 from gcs_loc.errors import GcsLocError
 from gcs_loc.geo import LocalFrame
+from gcs_loc.planning.homing import (
+    HOMING_EXTRA_MARGIN_M,
+    HomingError,
+    inflated_circles_m,
+    path_length_m,
+    shortest_path_home_m,
+)
 
-__all__ = ["EndingSettings", "DroneEnd", "return_and_land", "stagger_altitudes_m",
+__all__ = ["EndingSettings", "DroneEnd", "ReturnArea", "return_and_land", "stagger_altitudes_m",
            "COPTER_RTL", "COPTER_LAND", "END_STATES"]
 
 COPTER_GUIDED, COPTER_RTL, COPTER_LAND = 4, 6, 9
@@ -59,6 +74,18 @@ class EndingSettings:
         Spacing of the drones' return altitudes (0: everyone returns at its own altitude).
     stagger_timeout_s : float
         Longest wait for the staggered altitudes before the RTL goes out anyway.
+    waypoint_tol_m : float
+        A guided waypoint on the way home counts as reached within this (horizontally); the
+        next is then sent (the obstacles are inflated by
+        :data:`~gcs_loc.planning.homing.HOMING_EXTRA_MARGIN_M` more than this cuts corners).
+    home_tol_m : float
+        A drone is over its home within this, horizontally, and slower than 1 m/s.
+    guided_margin_s : float
+        A drone that has not reached its home within 1.5 x its path / its speed + this falls
+        back to its RTL.
+    guided_paths : bool
+        Fly the paths home around the obstacles (the runner passes its :class:`ReturnArea`);
+        False: every drone gets its RTL (the straight line home, the benchmark's control).
     """
 
     step_s: float = 1.0
@@ -69,6 +96,37 @@ class EndingSettings:
     resend_s: float = 5.0
     stagger_m: float = 0.0
     stagger_timeout_s: float = 120.0
+    waypoint_tol_m: float = 4.0
+    home_tol_m: float = 2.0
+    guided_margin_s: float = 60.0
+    guided_paths: bool = True
+
+
+@dataclass(frozen=True)
+class ReturnArea:
+    """What the paths home must keep: the mission's obstacles, margin, geofence and separation.
+
+    Attributes
+    ----------
+    obstacles_m : (K, 3) ndarray
+        ``x_m, y_m, radius_m`` in the mission's local frame.
+    margin_m : float
+        ``constraints.obstacle_margin_m``; the paths keep this plus
+        :data:`~gcs_loc.planning.homing.HOMING_EXTRA_MARGIN_M` from every obstacle.
+    geofence_m : (V, 2) ndarray or None
+    min_separation_m : float
+        Homes closer than this horizontally land one at a time.
+    """
+
+    obstacles_m: np.ndarray
+    margin_m: float
+    geofence_m: np.ndarray | None
+    min_separation_m: float
+
+    @property
+    def circles_m(self) -> np.ndarray:
+        """(K, 3) the keep-out circles of the return."""
+        return inflated_circles_m(self.obstacles_m, self.margin_m + HOMING_EXTRA_MARGIN_M)
 
 
 @dataclass
@@ -81,20 +139,27 @@ class DroneEnd:
     state : str
         One of :data:`END_STATES`.
     rtl : str
+        The command that brings it down (LAND over its home after the guided path, else RTL):
         ``confirmed``, ``not_needed`` (on the ground, disarmed) or the refusal / time-out.
     t_landed_s : float or None
         Vehicle time at which it was seen landed and disarmed.
+    route : str
+        How it went home: ``guided`` (the path around the obstacles, then LAND over home),
+        ``rtl`` (the vehicle's RTL: no return area), ``rtl (WHY)`` (the fallback, and why), or
+        ``none`` (it was not flying).
     """
 
     sysid: int
     state: str
     rtl: str
     t_landed_s: float | None = None
+    route: str = "none"
 
     def as_dict(self) -> dict[str, Any]:
         t = self.t_landed_s
         return {"sysid": self.sysid, "state": self.state, "rtl": self.rtl,
-                "t_landed_s": round(t, 3) if t is not None and math.isfinite(t) else None}
+                "t_landed_s": round(t, 3) if t is not None and math.isfinite(t) else None,
+                "route": self.route}
 
 
 def _landed(st: Any) -> bool:
@@ -156,26 +221,40 @@ class _Return:
         self.t0 = 0.0
         self.deadline: dict[int, float] = {}
         self.pending: set[int] = set()
+        self.landing: set[int] = set()       # sent LAND over home after the guided path
+        self.return_alt_m: dict[int, float] = {}
+        self.min_sep_m = 0.0
 
     def now(self) -> float:
         t = self.clock.now_s()
         return t if math.isfinite(t) else 0.0
 
-    def send_rtl(self, sysid: int, t_s: float) -> None:
-        self.last_try[sysid] = t_s
-        for _ in range(2):  # once more if a stop signal cut the first try
+    def _command(self, send: Callable[[int], None], sysid: int) -> BaseException | None:
+        """``send(sysid)``, once more if a stop signal cut the first try: None when confirmed,
+        else the refusal (or the stop signal that cut both tries)."""
+        err: BaseException | None = None
+        for _ in range(2):
             try:
-                self.hub.rtl(sysid)
+                send(sysid)
             except KeyboardInterrupt as exc:
-                self.interrupted = exc
+                self.interrupted = err = exc
                 continue
             except (GcsLocError, OSError) as exc:
-                self.ends[sysid].rtl = f"not confirmed ({exc})"
-                self.say(f"vehicle sysid {sysid}: RTL not confirmed ({exc})")
-                return
-            self.ends[sysid].rtl = "confirmed"
-            self.say(f"vehicle sysid {sysid}: RTL confirmed")
+                return exc
+            return None
+        return err
+
+    def send_rtl(self, sysid: int, t_s: float) -> None:
+        self.last_try[sysid] = t_s
+        exc = self._command(self.hub.rtl, sysid)
+        if isinstance(exc, KeyboardInterrupt):
             return
+        if exc is not None:
+            self.ends[sysid].rtl = f"not confirmed ({exc})"
+            self.say(f"vehicle sysid {sysid}: RTL not confirmed ({exc})")
+            return
+        self.ends[sysid].rtl = "confirmed"
+        self.say(f"vehicle sysid {sysid}: RTL confirmed")
 
     def start(self, frame: LocalFrame, speed_mps: float) -> None:
         """RTL to every drone that needs it (armed, lost, or engaged by this station); each
@@ -190,7 +269,11 @@ class _Return:
                 continue
             if _armed_on_ground(st):
                 self.send_disarm(s, self.t0)
+            elif s in self.landing or self.ends[s].rtl == "confirmed":
+                pass
             elif _needs_rtl(st) or s in engaged:
+                if self.ends[s].route == "none":
+                    self.ends[s].route = "rtl"
                 self.send_rtl(s, self.t0)
             self.deadline[s] = self.t0 + _time_limit_s(self.hub.state(s), frame, speed_mps,
                                                        self.s)
@@ -251,6 +334,7 @@ class _Return:
             if st.lost or not st.armed or st.custom_mode != COPTER_GUIDED:
                 continue
             moving[s] = (st.lat_deg, st.lon_deg, float(alts[i]))
+            self.return_alt_m[s] = float(alts[i])
         if not moving:
             return
         self.say("return altitudes: " + ", ".join(f"{s} at {a:.0f} m"
@@ -274,6 +358,133 @@ class _Return:
                 return
             t = nxt
 
+    def _fallback(self, sysid: int, why: str) -> None:
+        """This drone goes home by its RTL, sent now (and again by :meth:`start` if not
+        confirmed)."""
+        self.ends[sysid].route = f"rtl ({why})"
+        self.say(f"vehicle sysid {sysid}: {why}: RTL instead")
+        self.send_rtl(sysid, self.now())
+
+    def _guided_paths(self, area: ReturnArea, frame: LocalFrame) -> dict[int, dict[str, Any]]:
+        """Each airborne GUIDED drone's path home (local m) and altitude; the others, and a
+        drone without a path, are left to the RTL."""
+        circles = area.circles_m
+        routes: dict[int, dict[str, Any]] = {}
+        for s in self.sysids:
+            st = self.hub.state(s)
+            if st.lost or not st.armed or st.custom_mode != COPTER_GUIDED or _armed_on_ground(st):
+                continue
+            here = np.asarray(frame.to_local(st.lat_deg, st.lon_deg)[:2], dtype=np.float64)
+            home = np.asarray(frame.to_local(st.home_lat_deg, st.home_lon_deg)[:2],
+                              dtype=np.float64)
+            if not (np.all(np.isfinite(here)) and np.all(np.isfinite(home))):
+                self._fallback(s, "no position or home known for a guided path")
+                continue
+            try:
+                path = shortest_path_home_m(here, home, circles, area.geofence_m,
+                                            obstacles_m=area.obstacles_m)
+            except HomingError as exc:
+                self._fallback(s, f"no guided path home ({exc})")
+                continue
+            alt = self.return_alt_m.get(s, float(st.relative_alt_m))
+            routes[s] = {"path": path, "i": 1, "alt": alt, "home": home,
+                         "length": path_length_m(path)}
+        return routes
+
+    def guided_home(self, area: ReturnArea, frame: LocalFrame, speed_mps: float) -> None:
+        """Fly every airborne GUIDED drone home by guided waypoints at its own altitude, then
+        LAND them over their homes (all at once, or one at a time from the lowest when two
+        homes are closer than the separation limit)."""
+        routes = self._guided_paths(area, frame)
+        if not routes:
+            return
+        self.say("guided paths home: " + ", ".join(
+            f"{s} ({len(r['path']) - 2} turns, {r['length']:.0f} m at {r['alt']:.0f} m)"
+            for s, r in routes.items()))
+        t = self.now()
+        speed = max(speed_mps, self.s.speed_floor_mps)
+        for r in routes.values():
+            r["limit"] = 1.5 * r["length"] / speed + self.s.guided_margin_s
+            r["deadline"] = t + r["limit"]
+        flying = dict(routes)
+        arrived: list[int] = []
+        while flying:
+            for s, r in list(flying.items()):
+                st = self.hub.state(s)
+                if st.lost or not st.armed or st.custom_mode != COPTER_GUIDED:
+                    why = ("link lost" if st.lost else "disarmed" if not st.armed
+                           else "left GUIDED")
+                    del flying[s]
+                    self._fallback(s, f"{why} on its guided path")
+                    continue
+                here = np.asarray(frame.to_local(st.lat_deg, st.lon_deg)[:2])
+                path = r["path"]
+                while r["i"] < len(path) - 1 and \
+                        np.hypot(*(here - path[r["i"]])) < self.s.waypoint_tol_m:
+                    r["i"] += 1
+                if r["i"] == len(path) - 1 and np.hypot(*(here - r["home"])) < \
+                        self.s.home_tol_m and math.hypot(st.vn_mps, st.ve_mps) < 1.0:
+                    del flying[s]
+                    arrived.append(s)
+                    continue
+                if t >= r["deadline"]:
+                    del flying[s]
+                    self._fallback(s, f"not home by its guided path within {r['limit']:.0f} s")
+                    continue
+                lat, lon, _ = frame.to_geodetic(*path[r["i"]], 0.0)
+                try:
+                    self.hub.send_position_target(s, float(lat), float(lon), r["alt"])
+                except (GcsLocError, OSError) as exc:
+                    del flying[s]
+                    self._fallback(s, f"guided setpoint not sent ({exc})")
+            if not flying:
+                break
+            nxt = self.wait(t)
+            if nxt is None:
+                for s in flying:
+                    self._fallback(s, "the vehicle clock stopped on its guided path")
+                break
+            t = nxt
+        self.descend(arrived, routes, t)
+
+    def send_land(self, sysid: int) -> bool:
+        """LAND over home; False (RTL fallback) when not confirmed."""
+        exc = self._command(self.hub.land, sysid)
+        if exc is not None:
+            self._fallback(sysid, f"LAND over home not confirmed ({exc or 'interrupted'})")
+            return False
+        self.landing.add(sysid)
+        self.ends[sysid].rtl = "confirmed"
+        self.ends[sysid].route = "guided"
+        self.say(f"vehicle sysid {sysid}: over home, LAND confirmed")
+        return True
+
+    def descend(self, arrived: list[int], routes: dict[int, dict[str, Any]], t: float) -> None:
+        """LAND the drones over their homes: at once when every two homes are at least the
+        separation limit apart, else one at a time from the lowest, each waited for until
+        landed (or its descent time-out; the next then goes anyway)."""
+        if not arrived:
+            return
+        homes = np.array([routes[s]["home"] for s in arrived])            # (A, 2)
+        gap = np.hypot(*(homes[:, None] - homes[None]).transpose(2, 0, 1))
+        np.fill_diagonal(gap, np.inf)
+        if float(gap.min()) >= self.min_sep_m:
+            for s in arrived:
+                self.send_land(s)
+            return
+        order = sorted(arrived, key=lambda s: routes[s]["alt"])
+        self.say("homes closer than the separation limit: landing one at a time ("
+                 + ", ".join(str(s) for s in order) + ")")
+        for k, s in enumerate(order):
+            if not self.send_land(s):
+                continue
+            deadline = t + max(routes[s]["alt"], 0.0) / self.s.descent_mps + self.s.margin_s
+            while t < deadline and not _landed(self.hub.state(s)) and k < len(order) - 1:
+                nxt = self.wait(t)
+                if nxt is None:
+                    return
+                t = nxt
+
 
 def return_and_land(
     hub: Any,
@@ -284,6 +495,7 @@ def return_and_land(
     say: Callable[[str], None],
     settings: EndingSettings = EndingSettings(),
     altitude_m: Sequence[float] | None = None,
+    area: ReturnArea | None = None,
 ) -> tuple[list[DroneEnd], BaseException | None]:
     """Send every drone home and wait until each has landed and disarmed (or timed out).
 
@@ -304,6 +516,9 @@ def return_and_land(
     settings : EndingSettings
     altitude_m : sequence of float, optional
         The drones' mission altitudes, needed with ``settings.stagger_m`` > 0.
+    area : ReturnArea, optional
+        The obstacles, geofence and separation limit the paths home keep (guided waypoints,
+        then LAND over home); None: every drone is sent its RTL.
 
     Returns
     -------
@@ -317,6 +532,14 @@ def return_and_land(
             r.stagger(altitude_m, frame)
         except KeyboardInterrupt as exc:
             r.interrupted = exc
+    if area is not None and settings.guided_paths:
+        r.min_sep_m = float(area.min_separation_m)
+        while True:
+            try:
+                r.guided_home(area, frame, speed_mps)
+                break
+            except KeyboardInterrupt as exc:  # a stop signal must not cut the return short
+                r.interrupted = exc
     r.start(frame, speed_mps)
     t = r.t0
     while r.pending:

@@ -102,8 +102,9 @@ FIELD_DESCRIPTIONS: dict[str, dict[str, str]] = {
         "min_battery_pct": "A drone with less battery (%) is refused before arming.",
         "max_start_distance_m": "A drone further than this from its mission start is refused "
                                 "before arming, m.",
-        "return_stagger_m": "Return altitudes are staggered by this per drone, m (0: all at "
-                            "the vehicles' RTL altitude).",
+        "return_stagger_m": "Return altitudes are staggered by this per drone, m, so no two "
+                            "drones fly home at one height (default: min_separation_m for "
+                            "two or more drones; 0: each returns at its own altitude).",
         "return_battery_pct": "A drone below this battery (%) leaves the plan and returns "
                               "alone (0: only the vehicle's own failsafe).",
     },

@@ -297,8 +297,18 @@ class Safety(_Strict):
     min_battery_pct: Annotated[float, Field(ge=0, le=100, allow_inf_nan=False)] = 50.0
     max_start_distance_m: Annotated[float, Field(gt=0, le=MAX_LOCAL_M, allow_inf_nan=False)] = \
         1000.0
-    return_stagger_m: Annotated[float, Field(ge=0, le=100, allow_inf_nan=False)] = 0.0
+    # None: the separation limit for a mission of two or more drones, 0 for one (§3.4)
+    return_stagger_m: Annotated[float, Field(ge=0, le=100, allow_inf_nan=False)] | None = None
     return_battery_pct: Annotated[float, Field(ge=0, le=100, allow_inf_nan=False)] = 0.0
+
+
+def return_stagger_of(mission: Mission) -> float:
+    """The spacing of the return altitudes, m: ``safety.return_stagger_m``, or when it is not
+    given, ``constraints.min_separation_m`` for two or more drones (0 for one)."""
+    given = mission.safety.return_stagger_m
+    if given is not None:
+        return float(given)
+    return float(mission.constraints.min_separation_m) if len(mission.vehicles) > 1 else 0.0
 
 
 class Mission(_Strict):

@@ -41,11 +41,13 @@ from gcs_loc.guidance.ending import (
     COPTER_RTL,
     DroneEnd,
     EndingSettings,
+    ReturnArea,
     return_and_land,
 )
 from gcs_loc.link.base import copter_mode_name
 from gcs_loc.link.protocol import VehicleLink
 from gcs_loc.mission import Mission
+from gcs_loc.mission.models import return_stagger_of
 from gcs_loc.planning import SwarmState
 from gcs_loc.service.clock import HubVehicleClock, VehicleClock
 from gcs_loc.service.live import LiveView, NullView
@@ -586,16 +588,26 @@ class MissionRunner:
             out["vehicle_end_states"] = [e.as_dict() for e in self.ends]
         return out
 
+    def _return_area(self) -> ReturnArea:
+        """The obstacles, margin, geofence and separation the paths home keep."""
+        c = self.mission.constraints
+        obstacles = np.array([[o.x_m, o.y_m, o.radius_m] for o in c.obstacles],
+                             dtype=np.float64).reshape(-1, 3)
+        fence = None if c.geofence is None else np.asarray(c.geofence, dtype=np.float64)
+        return ReturnArea(obstacles, float(c.obstacle_margin_m), fence,
+                          float(c.min_separation_m))
+
     def _return_and_land(self) -> BaseException | None:
         """Every drone home, landed and disarmed (or timed out): the same at every ending.
         Writes nothing; returns a stop signal that came while waiting (the wait went on)."""
         ending = self.settings.ending
-        if self.mission.safety.return_stagger_m > 0:
-            ending = dataclasses.replace(ending, stagger_m=self.mission.safety.return_stagger_m)
+        stagger_m = return_stagger_of(self.mission)
+        if stagger_m > 0:
+            ending = dataclasses.replace(ending, stagger_m=stagger_m)
         self._flying = False
         ends, late = return_and_land(
             self.hub, self.clock, self.sysids, self.frame, float(self.mission.constraints.vmax_mps),
-            self.view.say, ending, altitude_m=self.altitude_m)
+            self.view.say, ending, altitude_m=self.altitude_m, area=self._return_area())
         self.ends = ends
         landed = sum(e.state == "landed" for e in ends)
         self.view.say(f"{landed} of {self.m} drones landed and disarmed")

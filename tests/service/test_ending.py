@@ -7,12 +7,14 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numpy as np
 import pytest
 
 from gcs_loc.errors import VehicleTimeout
 from gcs_loc.geo import LocalFrame
 from gcs_loc.guidance.ending import (
     EndingSettings,
+    ReturnArea,
     return_and_land,
     stagger_altitudes_m,
 )
@@ -180,3 +182,162 @@ def test_staggered_altitudes_are_spaced_at_least_the_stagger() -> None:
     assert {c[1] for c in hub.commands[:first_rtl] if c[0] == "setpoint"} == {2}
     assert hub.states[2].relative_alt_m == 0.0 and ends[2].state == "landed"
     assert any(t.startswith("return altitudes: 1 at 100 m, 2 at 131 m") for t in said), said
+
+
+# -- guided paths home (a ReturnArea) ------------------------------------------------------------
+
+
+class _FlyingHub(_Hub):
+    """Drones that fly toward their last guided setpoint at ``speed_mps`` (horizontally; the
+    altitude is taken at once) every vehicle second, and after LAND descend and disarm
+    ``land_after_s`` later; ``stuck`` drones ignore setpoints."""
+
+    def __init__(self, states, homes_m, land_after_s=20.0, speed_mps=10.0):
+        super().__init__(states, {})
+        self.xy = {s: np.array(FRAME.to_local(st.lat_deg, st.lon_deg)[:2]) for s, st in
+                   states.items()}
+        self.target: dict[int, np.ndarray] = {}
+        self.speed_mps, self.land_after = speed_mps, land_after_s
+        self.land_at: dict[int, float] = {}
+        self.stuck: set[int] = set()
+        self.trail: dict[int, list[np.ndarray]] = {s: [self.xy[s].copy()] for s in states}
+        for s, h in homes_m.items():
+            lat, lon, _ = FRAME.to_geodetic(h[0], h[1], 0.0)
+            self.states[s] = dataclasses.replace(self.states[s], home_lat_deg=float(lat),
+                                                 home_lon_deg=float(lon))
+
+    def state(self, sysid):
+        st = super().state(sysid)                    # landed after an RTL
+        t0 = self.land_at.get(sysid)
+        if t0 is not None and self.t_s >= t0 + self.land_after:
+            st = dataclasses.replace(st, armed=False, landed_state=1, relative_alt_m=0.0)
+            self.states[sysid] = st
+        return st
+
+    def send_position_target(self, sysid, lat, lon, alt, vn=0.0, ve=0.0, vd=0.0):
+        super().send_position_target(sysid, lat, lon, alt)
+        if sysid not in self.stuck:
+            self.target[sysid] = np.array(FRAME.to_local(lat, lon)[:2])
+
+    def land(self, sysid):
+        self.commands.append(("land", sysid, self.t_s))
+        self.states[sysid] = dataclasses.replace(self.states[sysid], custom_mode=9)
+        self.land_at.setdefault(sysid, self.t_s)
+
+    def advance(self, t_s: float) -> None:
+        dt = t_s - self.t_s
+        for s, tgt in self.target.items():
+            st = self.states[s]
+            if not st.armed or st.custom_mode != 4:
+                continue
+            step = tgt - self.xy[s]
+            n = float(np.hypot(*step))
+            self.xy[s] = tgt.copy() if n <= self.speed_mps * dt else \
+                self.xy[s] + step / n * self.speed_mps * dt
+            self.trail[s].append(self.xy[s].copy())
+            lat, lon, _ = FRAME.to_geodetic(*self.xy[s], 0.0)
+            self.states[s] = dataclasses.replace(st, lat_deg=float(lat), lon_deg=float(lon))
+        self.t_s = t_s
+
+
+class _FlyingClock(_Clock):
+    def wait_until(self, t_s: float) -> float:
+        self.hub.advance(t_s)
+        return t_s
+
+
+def _at(sysid: int, x_m: float, y_m: float, alt_m: float = 100.0) -> VehicleState:
+    st = _state(sysid, alt_m=alt_m)
+    lat, lon, _ = FRAME.to_geodetic(x_m, y_m, 0.0)
+    return dataclasses.replace(st, lat_deg=float(lat), lon_deg=float(lon))
+
+
+OBSTACLE = np.array([[300.0, 0.0, 80.0]])
+AREA = ReturnArea(OBSTACLE, 20.0, np.array([[-3000, -3000], [3000, -3000], [3000, 3000],
+                                             [-3000, 3000]], dtype=float), 30.0)
+
+
+def _fly(hub: _FlyingHub, area: ReturnArea = AREA, **kw):
+    said: list[str] = []
+    ends, late = return_and_land(hub, _FlyingClock(hub), sorted(hub.states), FRAME, 10.0,
+                                 said.append, area=area, **kw)
+    return {e.sysid: e for e in ends}, late, said
+
+
+def test_a_drone_flies_its_guided_path_around_the_obstacle_then_lands_over_home() -> None:
+    hub = _FlyingHub({1: _at(1, 600.0, 0.0), 2: _at(2, 600.0, 300.0)},
+                     {1: (0.0, 0.0), 2: (0.0, 300.0)})
+    ends, late, said = _fly(hub)
+    assert late is None
+    assert [c[0] for c in hub.commands if c[0] in ("rtl", "land")] == ["land", "land"]
+    assert all(ends[s].state == "landed" and ends[s].route == "guided" and
+               ends[s].rtl == "confirmed" for s in (1, 2)), ends
+    # every position drone 1 was at stays out of the obstacle with its margin (+ the extra)
+    trail = np.array(hub.trail[1])
+    assert np.hypot(*(trail - OBSTACLE[0, :2]).T).min() >= 80.0 + 20.0
+    assert np.hypot(*trail[-1]) < 2.0                 # over home (home_tol_m)
+    # drone 2's straight line was clear: one setpoint target, its home
+    assert np.allclose(np.array(hub.trail[2])[:, 1], 300.0)
+    assert any(t.startswith("guided paths home: 1 (") for t in said), said
+    # LAND only once both were over their homes (no descent while another flies home)
+    lands = [c[2] for c in hub.commands if c[0] == "land"]
+    assert lands[0] == lands[1]
+
+
+def test_a_home_inside_an_obstacle_falls_back_to_rtl_with_the_reason() -> None:
+    hub = _FlyingHub({1: _at(1, 600.0, 0.0)}, {1: (300.0, 50.0)})
+    hub.land_after_s[1] = 30.0                       # the RTL lands it
+    ends, _, said = _fly(hub)
+    assert [c[0] for c in hub.commands if c[0] in ("rtl", "land")][0] == "rtl"
+    assert ends[1].route.startswith("rtl (no guided path home (home (300, 50) m is inside "
+                                    "obstacle 0"), ends[1].route
+    assert ends[1].state == "landed" and ends[1].rtl == "confirmed"
+    assert any("RTL instead" in t for t in said)
+
+
+def test_a_drone_that_does_not_follow_its_waypoints_gets_its_rtl_after_its_time_out() -> None:
+    hub = _FlyingHub({1: _at(1, 600.0, 0.0)}, {1: (0.0, 0.0)})
+    hub.stuck.add(1)
+    hub.land_after_s[1] = 10.0
+    ends, _, _ = _fly(hub)
+    rtl = [c[2] for c in hub.commands if c[0] == "rtl"]
+    assert len(rtl) == 1 and not [c for c in hub.commands if c[0] == "land"]
+    # 1.5 x the path / 10 m/s + 60 s
+    assert rtl[0] >= 1.5 * 600.0 / 10.0 + 60.0
+    assert ends[1].route.startswith("rtl (not home by its guided path within")
+    assert ends[1].state == "landed"
+
+
+def test_a_drone_taken_out_of_guided_on_its_path_falls_back_to_rtl() -> None:
+    hub = _FlyingHub({1: _at(1, 600.0, 0.0)}, {1: (0.0, 0.0)})
+    hub.land_after_s[1] = 10.0
+    real = hub.advance
+
+    def advance(t_s: float) -> None:
+        real(t_s)
+        if t_s == 5.0:
+            hub.states[1] = dataclasses.replace(hub.states[1], custom_mode=5)  # LOITER
+    hub.advance = advance  # type: ignore[method-assign]
+    ends, _, _ = _fly(hub)
+    assert ends[1].route == "rtl (left GUIDED on its guided path)"
+    assert [c[2] for c in hub.commands if c[0] == "rtl"][0] == 5.0
+
+
+def test_homes_closer_than_the_separation_limit_land_one_at_a_time_from_the_lowest() -> None:
+    hub = _FlyingHub({1: _at(1, -200.0, 0.0, alt_m=131.0), 2: _at(2, -200.0, 40.0)},
+                     {1: (0.0, 0.0), 2: (0.0, 20.0)})
+    ends, _, said = _fly(hub)
+    lands = {c[1]: c[2] for c in hub.commands if c[0] == "land"}
+    assert set(lands) == {1, 2}
+    # drone 2 (100 m) first; drone 1 (131 m) only once drone 2 is down (20 s later)
+    assert lands[1] - lands[2] >= 20.0
+    assert any(t.startswith("homes closer than the separation limit") for t in said)
+    assert ends[1].state == ends[2].state == "landed"
+
+
+def test_without_guided_paths_every_drone_gets_its_rtl_as_before() -> None:
+    hub = _FlyingHub({1: _at(1, 600.0, 0.0)}, {1: (0.0, 0.0)})
+    hub.land_after_s[1] = 10.0
+    ends, _, _ = _fly(hub, settings=EndingSettings(guided_paths=False))
+    assert [c[0] for c in hub.commands] == ["rtl"]
+    assert ends[1].route == "rtl"
