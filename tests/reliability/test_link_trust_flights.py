@@ -32,7 +32,8 @@ from .flights import small_mission
 pytestmark = pytest.mark.integration
 
 KEY = bytes(range(32))
-RTL = 6
+RTL, LAND = 6, 9
+HOMEWARD = (RTL, LAND)  # the return: RTL, or LAND over home after the guided path
 SPEEDUP = 30.0
 
 
@@ -148,11 +149,12 @@ def _fly(tmp_path: Path, attack_for: Callable[[Any, Tap], Callable[[socket.socke
     return result, seen["truth"], seen["attacker"], out
 
 
-def _rtl_sent(out: Path) -> set[int]:
-    """The sysids gcs-loc sent MAV_CMD_NAV_RETURN_TO_LAUNCH to (from its own tlog)."""
+def _sent_home(out: Path) -> set[int]:
+    """The sysids gcs-loc sent home (from its own tlog): MAV_CMD_NAV_RETURN_TO_LAUNCH, or
+    MAV_CMD_NAV_LAND over home after the guided path (docs/contracts.md §3.6)."""
     return {r.msg.target_system for r in read_tlog(out / "telemetry.tlog")
             if r.msg is not None and r.msg.get_srcSystem() == 255
-            and r.msg.get_type() == "COMMAND_LONG" and r.msg.command == 20}
+            and r.msg.get_type() == "COMMAND_LONG" and r.msg.command in (20, 21)}
 
 
 def _kinds(summary: dict[str, Any]) -> set[tuple[int | None, str]]:
@@ -195,9 +197,9 @@ def test_signed_heartbeats_replayed_onto_every_link_are_refused_and_every_drone_
                                    after_s=END_FLOOD_AFTER_S)
     s = result.summary
     assert atk.rounds >= 100, "the attack never ran"
-    # every drone commanded RTL and in RTL, per the SITL
-    assert _rtl_sent(out) == {1, 2, 3, 4, 5}
-    assert [v.custom_mode for v in truth] == [RTL] * 5, truth
+    # every drone sent home and in RTL or LAND (over its home), per the SITL
+    assert _sent_home(out) == {1, 2, 3, 4, 5}
+    assert all(v.custom_mode in HOMEWARD for v in truth), truth
     # and the return-and-land sequence saw each of them down: on the ground, disarmed
     assert all(not v.armed and v.pos_m[2] < 1.0 for v in truth), truth
     # every replay refused by signing (counted bad, never decoded: the tlog holds every frame
@@ -209,7 +211,7 @@ def test_signed_heartbeats_replayed_onto_every_link_are_refused_and_every_drone_
             continue
         if r.msg.base_mode & 0x80:
             armed.add(r.msg.get_srcSystem())
-        elif r.msg.custom_mode != RTL:  # the vehicles' own disarm after their RTL landing
+        elif r.msg.custom_mode not in HOMEWARD:  # the vehicles' own disarm after landing
             assert r.msg.get_srcSystem() not in armed, "a replayed disarmed heartbeat decoded"
     assert armed == {1, 2, 3, 4, 5}
     assert s["status"] == "completed", s["safety_events"]
@@ -232,9 +234,9 @@ def test_unsigned_replays_and_a_spoofed_fixed_wing_heartbeat_do_not_stop_any_rtl
                                    after_s=END_FLOOD_AFTER_S)
     s = result.summary
     assert atk.rounds >= 100, "the attack never ran"
-    assert _rtl_sent(out) == {1, 2, 3, 4, 5}
-    # in RTL, in the air or already landed by it (the duplicates sent them home early)
-    assert [v.custom_mode for v in truth] == [RTL] * 5, truth
+    assert _sent_home(out) == {1, 2, 3, 4, 5}
+    # in RTL or LAND, in the air or already landed (the duplicates sent them home early)
+    assert all(v.custom_mode in HOMEWARD for v in truth), truth
     # each vehicle's sysid heard from a second source: reported, its drone sent home (policy)
     assert {(k, "duplicate_sysid") for k in range(1, 6)} <= _kinds(s)
     assert s["status"] == "completed_with_events"
@@ -279,8 +281,8 @@ def test_a_second_vehicle_with_sysid_1_is_reported_as_a_duplicate(tmp_path: Path
     s = result.summary
     assert (1, "duplicate_sysid") in _kinds(s), s["safety_events"]
     assert s["status"] == "completed_with_events", (s.get("error"), s["safety_events"])
-    assert _rtl_sent(out) == {1, 2, 3, 4, 5}
-    assert [v.custom_mode for v in truth] == [RTL] * 5, truth
+    assert _sent_home(out) == {1, 2, 3, 4, 5}
+    assert all(v.custom_mode in HOMEWARD for v in truth), truth
 
 
 def test_an_unsigned_land_from_a_third_party_is_reported_and_that_drone_left_alone(
@@ -311,7 +313,7 @@ def test_an_unsigned_land_from_a_third_party_is_reported_and_that_drone_left_alo
     # the others flew on and were sent home; vehicle 2 landed (or, still up, was sent home)
     v2 = truth[1]
     assert (not v2.armed and v2.pos_m[2] < 1.0) or v2.custom_mode == RTL, v2
-    assert [v.custom_mode for i, v in enumerate(truth) if i != 1] == [RTL] * 4, truth
+    assert all(v.custom_mode in HOMEWARD for i, v in enumerate(truth) if i != 1), truth
 
 
 class _TimedView(NullView):

@@ -174,7 +174,10 @@ def test_ctrl_c_at_a_terminal_returns_every_drone_and_exits_130(tmp_path: Path) 
         assert proc.wait(60) == 130, "".join(said)
     text = "".join(said)
     n = len(yaml.safe_load(mpath.read_text())["vehicles"])
-    assert all(f"vehicle sysid {i}: RTL confirmed" in text for i in range(1, n + 1)), text
+    # sent home: the guided path then LAND over home, or the RTL (docs/contracts.md §3.6)
+    assert all(f"vehicle sysid {i}: RTL confirmed" in text
+               or f"vehicle sysid {i}: over home, LAND confirmed" in text
+               for i in range(1, n + 1)), text
     assert json.loads((out / "summary.json").read_text())["status"] == "aborted"
 
 

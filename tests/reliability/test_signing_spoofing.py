@@ -111,15 +111,18 @@ def test_signed_mission_is_flown_while_a_keyless_attacker_floods_the_vehicles(
     assert seen["attacker"].sent > 1000
     for c in seen["counters"]:
         assert c["rx_unsigned"] > 50 and c["rx_bad_signature"] > 50
-    # gcs-loc signed everything it sent; no vehicle ever reported LAND (9) during the flight
-    sent = 0
+    # gcs-loc signed everything it sent; no vehicle ever reported LAND (9) before gcs-loc's
+    # own LAND over its home at the end (docs/contracts.md §3.6)
+    sent, landing = 0, set()
     for rec in read_tlog(out / "telemetry.tlog"):
         if rec.msg is None:
             continue
         if rec.msg.get_srcSystem() == 255:
             sent += 1
             assert rec.raw[2] & 0x01, f"unsigned {rec.msg.get_type()} sent"  # incompat: signed
-        elif rec.msg.get_type() == "HEARTBEAT":
+            if rec.msg.get_type() == "COMMAND_LONG" and rec.msg.command == 21:
+                landing.add(rec.msg.target_system)
+        elif rec.msg.get_type() == "HEARTBEAT" and rec.msg.get_srcSystem() not in landing:
             assert rec.msg.custom_mode != 9
     assert sent > 500
 
