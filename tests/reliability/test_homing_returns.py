@@ -14,7 +14,7 @@ import pytest
 
 from benchmarks.bench_returns import fly_return
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]  # ~65 s for the four
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
