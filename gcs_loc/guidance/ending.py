@@ -449,6 +449,7 @@ class _Return:
 
     def send_land(self, sysid: int) -> bool:
         """LAND over home; False (RTL fallback) when not confirmed."""
+        self.last_try[sysid] = self.now()  # its heartbeat may say GUIDED a little longer
         exc = self._command(self.hub.land, sysid)
         if exc is not None:
             self._fallback(sysid, f"LAND over home not confirmed ({exc or 'interrupted'})")

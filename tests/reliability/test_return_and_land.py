@@ -102,7 +102,8 @@ def test_a_completed_mission_ends_with_every_drone_landed_and_disarmed(tmp_path:
     assert s["status"] == "completed" and s["vehicles_landed"] == n
     ends = s["vehicle_end_states"]
     assert [e["sysid"] for e in ends] == list(range(1, n + 1))
-    assert all(e["state"] == "landed" and e["rtl"] == "confirmed" for e in ends), ends
+    assert all(e["state"] == "landed" and e["rtl"] == "confirmed" and e["route"] == "guided"
+               for e in ends), ends
     assert all(e["t_landed_s"] is not None for e in ends)
     assert list(s)[-2:] == ["vehicles_landed", "vehicle_end_states"]
 
@@ -123,8 +124,9 @@ def test_an_exception_mid_mission_still_lands_every_drone(tmp_path: Path) -> Non
 
 def test_a_full_disk_during_the_final_rtl_is_recorded_after_every_drone_landed(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """The tlog starts failing with ENOSPC the moment the first RTL is confirmed: every later
-    frame sent or received (the other drones' RTLs, their telemetry) hits a full disk."""
+    """The tlog starts failing with ENOSPC the moment the return begins (its altitudes are
+    said): every later frame sent or received (the climbs, the guided paths home, the LANDs,
+    their telemetry) hits a full disk."""
     full = {"on": False, "writes_refused": 0}
     real_write = TlogWriter.write
 
@@ -137,7 +139,7 @@ def test_a_full_disk_during_the_final_rtl_is_recorded_after_every_drone_landed(
     monkeypatch.setattr(TlogWriter, "write", write)
 
     def hook(text: str) -> None:
-        if text.endswith("RTL confirmed"):
+        if text.startswith("return altitudes:"):
             full["on"] = True
 
     view = _View(hook=hook)
@@ -148,7 +150,8 @@ def test_a_full_disk_during_the_final_rtl_is_recorded_after_every_drone_landed(
     s = _summary(out)
     assert s["status"] == "failed" and "telemetry log" in s["error"], s.get("error")
     assert s["vehicles_landed"] == n
-    assert all(e["rtl"] == "confirmed" for e in s["vehicle_end_states"])
+    assert all(e["rtl"] == "confirmed" and e["route"] == "guided"
+               for e in s["vehicle_end_states"]), s["vehicle_end_states"]
 
 
 def _return_min_separation_m(truth_csv: Path, sysids: list[int], t_from_s: float) -> float:

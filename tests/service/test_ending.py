@@ -200,6 +200,7 @@ class _FlyingHub(_Hub):
         self.speed_mps, self.land_after = speed_mps, land_after_s
         self.land_at: dict[int, float] = {}
         self.stuck: set[int] = set()
+        self.mode_lag_s = 0.0                         # heartbeats report LAND this much later
         self.trail: dict[int, list[np.ndarray]] = {s: [self.xy[s].copy()] for s in states}
         for s, h in homes_m.items():
             lat, lon, _ = FRAME.to_geodetic(h[0], h[1], 0.0)
@@ -209,6 +210,9 @@ class _FlyingHub(_Hub):
     def state(self, sysid):
         st = super().state(sysid)                    # landed after an RTL
         t0 = self.land_at.get(sysid)
+        if t0 is not None and self.t_s >= t0 + self.mode_lag_s and st.custom_mode == 4:
+            st = dataclasses.replace(st, custom_mode=9)  # the heartbeat catches up
+            self.states[sysid] = st
         if t0 is not None and self.t_s >= t0 + self.land_after:
             st = dataclasses.replace(st, armed=False, landed_state=1, relative_alt_m=0.0)
             self.states[sysid] = st
@@ -221,7 +225,8 @@ class _FlyingHub(_Hub):
 
     def land(self, sysid):
         self.commands.append(("land", sysid, self.t_s))
-        self.states[sysid] = dataclasses.replace(self.states[sysid], custom_mode=9)
+        if not self.mode_lag_s:
+            self.states[sysid] = dataclasses.replace(self.states[sysid], custom_mode=9)
         self.land_at.setdefault(sysid, self.t_s)
 
     def advance(self, t_s: float) -> None:
@@ -341,3 +346,13 @@ def test_without_guided_paths_every_drone_gets_its_rtl_as_before() -> None:
     ends, _, _ = _fly(hub, settings=EndingSettings(guided_paths=False))
     assert [c[0] for c in hub.commands] == ["rtl"]
     assert ends[1].route == "rtl"
+
+
+def test_a_landing_drone_whose_heartbeat_still_says_guided_is_not_sent_rtl() -> None:
+    """LAND is confirmed by its ACK; the heartbeat in LAND comes a little later (as on the real
+    link): no RTL meanwhile (before the fix, one went out at once)."""
+    hub = _FlyingHub({1: _at(1, 30.0, 0.0)}, {1: (0.0, 0.0)})
+    hub.mode_lag_s = 2.0
+    ends, _, _ = _fly(hub)
+    assert [c[0] for c in hub.commands if c[0] in ("rtl", "land")] == ["land"]
+    assert ends[1].route == "guided" and ends[1].state == "landed"
