@@ -77,6 +77,16 @@ def _ui_address(text: str) -> tuple[str, int]:
         raise argparse.ArgumentTypeError(str(exc).removeprefix("--ui: ")) from None
 
 
+def _forward_connection(text: str) -> str:
+    """``--forward CONN``: a UDP endpoint in pymavlink syntax."""
+    from gcs_loc.link.forward import check_forward_connection
+
+    try:
+        return check_forward_connection(text)
+    except InputError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("--forward ")) from None
+
+
 def _sysid_connection(text: str) -> tuple[int, str]:
     """``SYSID=CONNECTION`` of ``fly --connection`` (as MAVProxy's ``--master``, per drone)."""
     sysid, sep, conn = text.partition("=")
@@ -149,6 +159,16 @@ def build_parser() -> argparse.ArgumentParser:
                        help="map tiles for --ui, a URL template such as "
                             "https://tiles.example/{z}/{x}/{y}.png (default: an offline "
                             "metric grid)")
+        c.add_argument("--forward", type=_forward_connection, action="append", default=[],
+                       metavar="CONN",
+                       help="pass every drone's MAVLink traffic on to another ground station "
+                            "(QGroundControl, MAVProxy), byte for byte, plus the emitter "
+                            "estimate each tick as ADSB_VEHICLE callsign EMITTER; CONN is "
+                            "udpout:HOST:PORT or udpin:HOST:PORT (repeatable; docs/contracts.md "
+                            "§4.8)")
+        c.add_argument("--forward-commands", action="store_true",
+                       help="also relay what the --forward stations send to the drones "
+                            "(default: dropped and counted, one commander)")
         if name == "sim":
             c.add_argument("--speedup", type=_positive_float, default=None)
             c.add_argument("--seed", type=_non_negative_int, default=None)

@@ -87,6 +87,33 @@ def _with_cot(view: Any, sender: Any, mission: Mission) -> Any:
                    mission.planner.tick_s)
 
 
+def _forwarder(args: argparse.Namespace, mission: Mission) -> Any:
+    """The ``--forward`` endpoints, opened (None without the option); bad input (exit 2) when
+    one cannot be opened, or ``--forward-commands`` comes without ``--forward``."""
+    conns = list(getattr(args, "forward", None) or [])
+    if not conns:
+        if getattr(args, "forward_commands", False):
+            raise InputError("--forward-commands needs --forward CONN")
+        return None
+    from gcs_loc.link.forward import Forwarder
+    from gcs_loc.mission import signing_key_bytes
+
+    return Forwarder(conns, commands=bool(getattr(args, "forward_commands", False)),
+                     estimate_sysid=mission.vehicles[0].sysid,
+                     signing_key=signing_key_bytes(mission.signing_key))
+
+
+def _with_forward(view: Any, forwarder: Any, mission: Mission) -> Any:
+    """``view``, wrapped to also send the estimate every tick when ``--forward`` is given."""
+    if forwarder is None:
+        return view
+    from gcs_loc.geo import LocalFrame
+    from gcs_loc.service.forward import ForwardView
+
+    o = mission.origin
+    return ForwardView(view, forwarder, LocalFrame(o.lat_deg, o.lon_deg, o.alt_m))
+
+
 class LiveMap:
     """``--ui [HOST:]PORT``: the operator's live map and HTTP API (docs/contracts.md §4.7)
     beside the flight; without ``--ui`` it passes the view through and does nothing.
@@ -161,7 +188,7 @@ def _ask_operator(plan: str) -> bool:
 def cmd_fly(args: argparse.Namespace) -> int:
     """``gcs-loc fly MISSION.yaml [--out DIR] [--overwrite] [--connection SYSID=CONN]...
     [--base-port P] [--connect-timeout S] [--quiet] [--yes] [--cot URL]
-    [--ui [HOST:]PORT [--ui-tiles URL]]``."""
+    [--ui [HOST:]PORT [--ui-tiles URL]] [--forward CONN]... [--forward-commands]``."""
     overrides = ConnectionOverrides(getattr(args, "base_port", None),
                                     dict(getattr(args, "connection", None) or []))
     LiveMap.check(args)
@@ -171,45 +198,55 @@ def cmd_fly(args: argparse.Namespace) -> int:
                          "terminal: pass --yes to fly without asking")
     out = claim_out_dir(args.out, mission.name, getattr(args, "overwrite", False))
     sender = _cot_sender(getattr(args, "cot", None))
+    forwarder = None
     _stop_on_signals()
     live: LiveMap | None = None
     try:
+        forwarder = _forwarder(args, mission)
         view = _with_cot(_view(args.quiet, f"gcs-loc fly {mission.name}"), sender, mission)
-        live = LiveMap(args, mission, view)
+        live = LiveMap(args, mission, _with_forward(view, forwarder, mission))
         result = fly_mission(mission, out, live.view, settings=_settings(args),
                              confirm=None if args.yes else _ask_operator,
-                             commands=live.commands)
+                             commands=live.commands, forwarder=forwarder)
         live.finish(result)
     finally:
         if live is not None:
             live.close()
         if sender is not None:
             sender.close()
+        if forwarder is not None:
+            forwarder.close()
     _report(result, out, args.quiet)
     return _exit_code(result)
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
     """``gcs-loc sim MISSION.yaml [--out DIR] [--overwrite] [--speedup X] [--seed N]
-    [--quiet] [--cot URL] [--ui [HOST:]PORT [--ui-tiles URL]]``."""
+    [--quiet] [--cot URL] [--ui [HOST:]PORT [--ui-tiles URL]] [--forward CONN]...
+    [--forward-commands]``."""
     # the swarm gets its own loopback ports: the mission's connection strings are not used
     LiveMap.check(args)
     mission = load_mission(args.mission, CheckScope(links=False))
     out = claim_out_dir(args.out, mission.name, getattr(args, "overwrite", False))
     sender = _cot_sender(getattr(args, "cot", None))
+    forwarder = None
     _stop_on_signals()
     live: LiveMap | None = None
     try:
+        forwarder = _forwarder(args, mission)
         view = _with_cot(_view(args.quiet, f"gcs-loc sim {mission.name}"), sender, mission)
-        live = LiveMap(args, mission, view)
+        live = LiveMap(args, mission, _with_forward(view, forwarder, mission))
         result = sim_mission(mission, out, args.speedup, args.seed, live.view,
-                             settings=_settings(args), commands=live.commands)
+                             settings=_settings(args), commands=live.commands,
+                             forwarder=forwarder)
         live.finish(result)
     finally:
         if live is not None:
             live.close()
         if sender is not None:
             sender.close()
+        if forwarder is not None:
+            forwarder.close()
     _report(result, out, args.quiet)
     return _exit_code(result)
 

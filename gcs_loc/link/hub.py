@@ -78,7 +78,7 @@ _EARTH_RADIUS_M = 6378137.0
 _READ_BURST = 64
 _TCP_RECONNECT_S = 1.0
 # Messages by which a station commands a vehicle (reported when another station sends them).
-_COMMANDING = frozenset({
+COMMANDING = frozenset({
     "COMMAND_LONG", "COMMAND_INT", "SET_MODE", "SET_POSITION_TARGET_GLOBAL_INT",
     "SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET", "MANUAL_CONTROL",
     "RC_CHANNELS_OVERRIDE", "MISSION_COUNT", "MISSION_SET_CURRENT",
@@ -134,6 +134,10 @@ class LinkHub:
     rss_range_dbm : (float, float)
         RSS outside this range is rejected on arrival (the plausibility gate,
         docs/contracts.md §3.3; counted as ``rejected_rss_out_of_range``).
+    forwarder : gcs_loc.link.forward.Forwarder, optional
+        ``--forward``: every good frame received (not refused as a second source) is passed to
+        its ``forward(bytes)``; while the hub runs, what its forwarded side sends may be
+        relayed to the vehicles through :meth:`relay_frame` (owned by the caller).
 
     Examples
     --------
@@ -156,6 +160,7 @@ class LinkHub:
         mode_confirm_s: float = 3.0,
         tlog_fsync: bool = False,
         rss_range_dbm: tuple[float, float] = (-math.inf, math.inf),
+        forwarder: Any = None,
     ):
         specs = list(vehicles)
         if not specs:
@@ -173,6 +178,7 @@ class LinkHub:
         self._hb_period_s = 1.0 / heartbeat_hz
         self.mode_confirm_s = float(mode_confirm_s)
         self._tlog_fsync = tlog_fsync
+        self.forwarder = forwarder
         self.registry = VehicleRegistry(sysids, rss_name=rss_name, lost_after_s=lost_after_s,
                                         rss_range_dbm=rss_range_dbm)
         self.registry.on_alive = self._kick_timer
@@ -231,6 +237,8 @@ class LinkHub:
             raise
         self._started = True
         self._t0_mono_s = time.monotonic()
+        if self.forwarder is not None:
+            self.forwarder.relay_to = self.relay_frame
         # A udpout peer (ArduPilot SITL's udpin) learns our address from our first packet.
         self._send_heartbeats()
         for c in self._conns:
@@ -248,6 +256,8 @@ class LinkHub:
             self._close_resources()
             return
         self._started = False
+        if self.forwarder is not None:
+            self.forwarder.relay_to = None
         self._stop.set()
         self.registry.close()
         self._timer_wake.set()
@@ -358,6 +368,8 @@ class LinkHub:
                 self.registry.refuse(sysid, f"vehicle {sysid} heard {why}: refused", t_unix,
                                      key=why)
                 return
+        if self.forwarder is not None:
+            self.forwarder.forward(m.get_msgbuf())
         self.registry.ingest(m, t_unix)
 
     def _second_source(self, conn: _Connection, sysid: int, addr: Address | None) -> str | None:
@@ -400,7 +412,7 @@ class LinkHub:
         """Report another station commanding a mission vehicle (we never hear our own)."""
         mtype = m.get_type()
         src = f"{m.get_srcSystem()}/{m.get_srcComponent()}"
-        if mtype in _COMMANDING:
+        if mtype in COMMANDING:
             target = int(getattr(m, "target_system", 0))
             what = mtype
             if mtype.startswith("COMMAND_"):
@@ -464,6 +476,31 @@ class LinkHub:
             self.tlog_error = exc if isinstance(exc, OutputError) else OutputError(
                 f"cannot write telemetry log {self.tlog_path}: "
                 f"{getattr(exc, 'strerror', None) or exc}")
+
+    def relay_frame(self, buf: bytes, target_system: int) -> bool:
+        """Send a frame from a forwarded station (``--forward-commands``) to the vehicles, byte
+        for byte: to ``target_system``'s connection and address, or with target 0 (or none) to
+        every connection; logged in the tlog. Whether it was sent (False: a target outside the
+        mission, the hub not running, or the port refused it)."""
+        if not self._started:
+            return False
+        if target_system == 0:
+            dests = [(c, None) for c in list(self._conns)]
+        elif self.registry.has(target_system):
+            conn = self._conn_of[target_system]
+            dests = [(conn, conn.addr_by_sysid.get(target_system))]
+        else:
+            return False
+        try:
+            for conn, addr in dests:
+                with conn.tx_lock:
+                    conn.port.write(buf, addr)
+                    self._log(buf, time.time(), conn.link_id)
+        except OSError as exc:
+            self.reader_errors.append(f"relaying a forwarded frame: {exc}")
+            return False
+        self.registry.count("messages_relayed")
+        return True
 
     def _send_to(self, sysid: int, msg: Any) -> None:
         conn = self._conn(sysid)

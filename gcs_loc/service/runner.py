@@ -661,6 +661,9 @@ class MissionRunner:
         if self.ends is not None:
             out["vehicles_landed"] = sum(e.state == "landed" for e in self.ends)
             out["vehicle_end_states"] = [e.as_dict() for e in self.ends]
+        forwarder = getattr(self.hub, "forwarder", None)
+        if forwarder is not None:  # --forward (docs/contracts.md §5.4): always the last key
+            out["forward"] = forwarder.summary()
         return out
 
     def _return_and_land(self) -> BaseException | None:

@@ -49,12 +49,15 @@ def fly_mission(
     solver: Any = None,
     confirm: Callable[[str], bool] | None = None,
     commands: Any = None,
+    forwarder: Any = None,
 ) -> RunResult:
     """Connect to the mission's drones and fly it; the outputs go to ``out_dir``.
 
     ``confirm(plan_text) -> bool`` is asked after the pre-flight checks, before anything is
     armed (``fly`` without ``--yes``); None does not ask. ``commands`` is the live map's
-    :class:`gcs_loc.service.commands.CommandQueue` (``--ui``), None without one.
+    :class:`gcs_loc.service.commands.CommandQueue` (``--ui``), None without one. ``forwarder``
+    is the ``--forward`` endpoints (:class:`gcs_loc.link.forward.Forwarder`, owned by the
+    caller), None without.
 
     ``solver`` is an already started (and warm) numeric tick (:func:`build_solver_for`), owned
     by the caller; without one it is built here and closed at the end (a worker process is
@@ -76,7 +79,8 @@ def fly_mission(
         specs = [VehicleSpec(sysid=v.sysid, connection=v.connection) for v in mission.vehicles]
         hub = LinkHub(specs, tlog_path=outputs.tlog_path, signing_key=key,
                       rss_name=mission.emitter.rss_name, command_tries=COMMAND_TRIES,
-                      rss_range_dbm=(mission.emitter.rss_min_dbm, mission.emitter.rss_max_dbm))
+                      rss_range_dbm=(mission.emitter.rss_min_dbm, mission.emitter.rss_max_dbm),
+                      forwarder=forwarder)
         try:
             with hub:
                 clock = HubVehicleClock(hub, [v.sysid for v in mission.vehicles],
@@ -104,6 +108,7 @@ def sim_mission(
     faults: dict[int, Any] | None = None,
     start_swarm: Callable[[Any], Any] | None = None,
     commands: Any = None,
+    forwarder: Any = None,
 ) -> RunResult:
     """Start the built-in SITL swarm on free loopback ports and fly ``mission`` against it.
 
@@ -118,6 +123,8 @@ def sim_mission(
         :func:`sitl_sim.start_swarm` (same process).
     commands : CommandQueue, optional
         The live map's commands (``--ui``), as :func:`fly_mission`.
+    forwarder : Forwarder, optional
+        The ``--forward`` endpoints, as :func:`fly_mission`.
     """
     # the numeric tick built and warmed before the swarm's clock starts running
     solver = build_solver_for(mission, settings)
@@ -127,7 +134,7 @@ def sim_mission(
         else:
             solver.wait_ready()
         return _fly_sim(mission, out_dir, speedup, seed, view, settings, faults, start_swarm,
-                        solver, commands)
+                        solver, commands, forwarder)
     finally:
         if hasattr(solver, "close"):
             solver.close()
@@ -136,7 +143,7 @@ def sim_mission(
 def _fly_sim(mission: Mission, out_dir: Path, speedup: float | None, seed: int | None,
              view: Any, settings: RunnerSettings, faults: dict[int, Any] | None,
              start_swarm: Callable[[Any], Any] | None, solver: Any,
-             commands: Any = None) -> RunResult:
+             commands: Any = None, forwarder: Any = None) -> RunResult:
     from sitl_sim import (
         RfConfig,
         Scenario,
@@ -179,4 +186,5 @@ def _fly_sim(mission: Mission, out_dir: Path, speedup: float | None, seed: int |
         ]
         flown = mission.model_copy(update={"vehicles": vehicles})
         return fly_mission(flown, out_dir, view=view, truth=swarm.emitter_truth,
-                           settings=settings, solver=solver, commands=commands)
+                           settings=settings, solver=solver, commands=commands,
+                           forwarder=forwarder)
