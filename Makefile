@@ -15,8 +15,11 @@ $(VENV)/.stamp-run: pyproject.toml | $(BIN)/python
 	$(BIN)/pip install -q -e .
 	touch $@
 
+# MAVProxy (tests/service/test_forward.py runs it on a --forward port) without its GUI
+# dependencies (opencv, vtk: ~1.3 GB); its console needs only pymavlink, pyserial and pillow
 $(VENV)/.stamp-dev: pyproject.toml | $(BIN)/python
 	$(BIN)/pip install -q -e '.[dev]'
+	$(BIN)/pip install -q --no-deps MAVProxy==1.8.75
 	touch $(VENV)/.stamp-run $@
 
 demo: $(VENV)/.stamp-run

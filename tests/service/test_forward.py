@@ -21,7 +21,6 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -153,31 +152,32 @@ def test_frames_go_out_byte_for_byte_signed_ones_too_and_the_estimate_is_adsb() 
     assert s["frames_forwarded"] == 200 and s["estimates_sent"] == 1 and s["send_errors"] == 0
 
 
-def test_what_the_forwarded_side_sends_is_dropped_and_counted_unless_commands_are_relayed() -> None:
-    for commands in (False, True):
-        port = _free_udp_port()
-        fwd = Forwarder([f"udpin:127.0.0.1:{port}"], commands=commands)
-        relayed: list[tuple[bytes, int]] = []
-        fwd.relay_to = lambda buf, target: relayed.append((buf, target)) or True
-        client = _Client(f"udpout:127.0.0.1:{port}")
-        try:
-            client.mav.mav.command_long_send(3, 1, 176, 0, 1, COPTER_LAND, 0, 0, 0, 0, 0)
-            client.wait("its frames counted", lambda: fwd.summary()["frames_received"] >= 2)
-            # the udpin endpoint learnt the client's address: forwarded frames reach it
-            fwd.forward(bytes(mavlink2.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3).pack(
-                make_codec(1, 1))))
-            client.wait("a forwarded frame", lambda: client.heartbeat_sysids() == {1})
-        finally:
-            client.stop()
-            fwd.close()
-        s = fwd.summary()
-        if commands:
-            assert s["frames_dropped"] == 0 and s["frames_relayed"] == s["frames_received"]
-            cmd = [(b, t) for b, t in relayed if b[7:10] == (76).to_bytes(3, "little")]
-            assert len(cmd) == 1 and cmd[0][1] == 3  # COMMAND_LONG, byte for byte, to sysid 3
-        else:
-            assert relayed == [] and s["frames_relayed"] == 0
-            assert s["frames_dropped"] == s["frames_received"] >= 2 and s["commands_dropped"] == 1
+@pytest.mark.parametrize("commands", [False, True], ids=["dropped", "relayed"])
+def test_what_the_forwarded_side_sends_is_dropped_and_counted_unless_commands_are_relayed(
+        commands) -> None:
+    port = _free_udp_port()
+    fwd = Forwarder([f"udpin:127.0.0.1:{port}"], commands=commands)
+    relayed: list[tuple[bytes, int]] = []
+    fwd.relay_to = lambda buf, target: relayed.append((buf, target)) or True
+    client = _Client(f"udpout:127.0.0.1:{port}")
+    try:
+        client.mav.mav.command_long_send(3, 1, 176, 0, 1, COPTER_LAND, 0, 0, 0, 0, 0)
+        client.wait("its frames counted", lambda: fwd.summary()["frames_received"] >= 2)
+        # the udpin endpoint learnt the client's address: forwarded frames reach it
+        fwd.forward(bytes(mavlink2.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3).pack(
+            make_codec(1, 1))))
+        client.wait("a forwarded frame", lambda: client.heartbeat_sysids() == {1})
+    finally:
+        client.stop()
+        fwd.close()
+    s = fwd.summary()
+    if commands:
+        assert s["frames_dropped"] == 0 and s["frames_relayed"] == s["frames_received"]
+        cmd = [(b, t) for b, t in relayed if b[7:10] == (76).to_bytes(3, "little")]
+        assert len(cmd) == 1 and cmd[0][1] == 3  # COMMAND_LONG, byte for byte, to sysid 3
+    else:
+        assert relayed == [] and s["frames_relayed"] == 0
+        assert s["frames_dropped"] == s["frames_received"] >= 2 and s["commands_dropped"] == 1
 
 
 # ---------------------------------------------------------------------- a real gcs-loc sim
