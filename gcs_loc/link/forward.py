@@ -14,7 +14,8 @@ message whose system id is not its own (``Vehicle::_mavlinkMessageReceived``), a
 ``ADSB_VEHICLE`` to its ``ADSBVehicleManager``, which draws it on the fly view's map with its
 callsign. So the estimate goes out as an onboard ADS-B receiver reports traffic: from the first
 mission drone's system id, component ``MAV_COMP_ID_ADSB`` (156). MAVProxy's ``adsb`` module
-(loaded by default) takes it from any system id; ``adsb status`` lists it, and its map draws it.
+(loaded by default) takes it from any system id as traffic (``adsb status`` counts it,
+``status ADSB_VEHICLE`` prints it) and its map draws it.
 """
 
 from __future__ import annotations

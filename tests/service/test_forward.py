@@ -312,11 +312,11 @@ def test_mavproxy_on_a_forward_port_sees_every_drone_and_the_estimate(tmp_path) 
     reader.start()
     box: dict[str, Any] = {}
 
-    def ask() -> None:  # "adsb status" every second while the mission flies
+    def ask() -> None:  # what MAVProxy made of the estimate, every second of the mission
         while "code" not in box:
             time.sleep(1.0)
             try:
-                proc.stdin.write("adsb status\n")
+                proc.stdin.write("adsb status\nstatus ADSB_VEHICLE\n")
                 proc.stdin.flush()
             except (BrokenPipeError, ValueError):
                 return
@@ -328,19 +328,23 @@ def test_mavproxy_on_a_forward_port_sees_every_drone_and_the_estimate(tmp_path) 
                             "--speedup", "20", "--forward", f"udpout:127.0.0.1:{port}"])
     finally:
         box.setdefault("code", None)
-        try:
-            proc.stdin.write("exit\n")
-            proc.stdin.flush()
-        except (BrokenPipeError, ValueError):
-            pass
+        asker.join(timeout=5)
+        proc.terminate()  # MAVProxy has no exit command on a piped console
         try:
             proc.wait(timeout=15)
         except subprocess.TimeoutExpired:
             proc.kill()
+            proc.wait(timeout=15)
         reader.join(timeout=5)
+        proc.stdin.close()
+        proc.stdout.close()
     text = "".join(lines)
     (tmp_path / "mavproxy.out").write_text(text)
     assert box["code"] == 0
     for sysid in range(1, 6):
         assert f"Detected vehicle {sysid}:1 on link 0" in text, text[-3000:]
-    assert "callsign: EMITTER" in text, text[-3000:]
+    # its adsb module holds the estimate as traffic (MAVProxy 1.8.75 never computes a threat's
+    # distance, so the per-threat line of "adsb status" fails; the count is right) ...
+    assert "total threat count: 1" in text, text[-3000:]
+    # ... and the message itself, from drone 1's ADS-B component, callsign EMITTER
+    assert "callsign : EMITTER" in text and "ICAO_address : 999" in text, text[-3000:]
