@@ -484,6 +484,7 @@ class LinkHub:
         mission, the hub not running, or the port refused it)."""
         if not self._started:
             return False
+        dests: list[tuple[_Connection, Address | None]]
         if target_system == 0:
             dests = [(c, None) for c in list(self._conns)]
         elif self.registry.has(target_system):
