@@ -233,7 +233,8 @@ def pair_path_min_distance(prev_m: NDArray, next_m: NDArray) -> NDArray[np.float
 
 
 def path_separation_violation(
-    prev_m: NDArray, next_m: NDArray, min_sep_m: float, fixed_m: NDArray | None = None
+    prev_m: NDArray, next_m: NDArray, min_sep_m: float, fixed_m: NDArray | None = None,
+    allow_opening: bool = True,
 ) -> NDArray:
     """Σ over pairs of ``max(0, min(min_sep, d0) − closest approach)`` along one step
     (continuous time), ``d0`` the pair's distance at the start.
@@ -250,6 +251,10 @@ def path_separation_violation(
     fixed_m : ndarray, shape (L, 2), optional
         Drones outside the plan (they hold): distance from each moving drone's segment to
         each point.
+    allow_opening : bool
+        False: the plain ``max(0, min_sep − closest approach)`` whatever the start distance
+        (the planner's soft penalty over the horizon, which pushes a close pair apart; its
+        numba kernel computes the same).
 
     Returns
     -------
@@ -260,7 +265,7 @@ def path_separation_violation(
     m = next_m.shape[-2]
     iu = np.triu_indices(m, 1)
     d = pair_path_min_distance(prev_m, next_m)[..., iu[0], iu[1]]
-    d0 = _pairwise(prev_m)[..., iu[0], iu[1]]
+    d0 = _pairwise(prev_m)[..., iu[0], iu[1]] if allow_opening else np.inf
     out = np.sum(np.maximum(np.minimum(min_sep_m, d0) - d, 0.0), axis=-1)
     if fixed_m is not None and len(fixed_m):
         a = prev_m[..., :, None, :]
@@ -269,7 +274,7 @@ def path_separation_violation(
         t = np.clip(np.sum((fixed_m - a) * ab, axis=-1) / np.where(den > 0, den, 1.0), 0.0, 1.0)
         r = fixed_m - a - t[..., None] * ab
         dist = np.sqrt(np.sum(r * r, axis=-1))
-        start = np.sqrt(np.sum((fixed_m - a) ** 2, axis=-1))
+        start = np.sqrt(np.sum((fixed_m - a) ** 2, axis=-1)) if allow_opening else np.inf
         out = out + np.sum(np.maximum(np.minimum(min_sep_m, start) - dist, 0.0), axis=(-1, -2))
     return out
 

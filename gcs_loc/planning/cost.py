@@ -159,7 +159,7 @@ class CrlbReferenceCost(_CostBase):
                 f = np.minimum(np.nan_to_num(f, nan=CAP_M2, posinf=CAP_M2), CAP_M2)
                 viol = (
                     path_separation_violation(prev, pos[p, :, h], c.min_separation_m,
-                                              self.fixed_m)
+                                              self.fixed_m, allow_opening=False)
                     + comm_violation(pos[p, :, h], c.comm_range_m, c.comm_connected)
                     + np.sum(geofence_violation(pos[p, :, h], c.fence_m))
                     + standoff_violation(pos[p, :, h], s[h].mean(axis=0), c.standoff_m)

@@ -105,6 +105,10 @@ def test_separation_counts_fixed_drones():
     # a step towards a drone outside the plan, from 50 m to 10 m of it: 20 m inside the limit
     toward = np.array([[40.0, 0.0], [100.0, 0.0]])
     assert path_separation_violation(pos, toward, 30.0, fixed) == pytest.approx(20.0)
+    # the planner's soft penalty counts a hovering drone 10 m from a fixed one in full
+    near = np.array([[10.0, 0.0]])
+    assert path_separation_violation(pos, pos, 30.0, near) == 0.0
+    assert path_separation_violation(pos, pos, 30.0, near, allow_opening=False) == pytest.approx(20.0)
 
 
 def test_a_pair_already_too_close_may_open_the_gap_not_close_it():
