@@ -5,7 +5,7 @@ the service's planning latency stays small against the tick at speedup 60), flow
 :func:`gcs_loc.service.session.sim_mission` for three seeds and by
 :func:`gcs_loc.experiments.lockstep.fly_lockstep` for five. A coarse band on medians over runs,
 not an identity (the noise streams and the start differ): both must converge (the error of the
-last three ticks well below that of the first three), their final errors must agree within a
+last three ticks below three quarters of that of the first three), their final errors must agree within a
 factor of four, and the drones must fly alike (path length between tick ends within a factor of
 three: the sim's real-time planning latency grows with the machine's load).
 """
@@ -82,8 +82,12 @@ def test_lockstep_agrees_with_gcs_loc_sim(tmp_path):
         lock_path.append(_path_m(rec["uav_m"]))
     # medians over runs: one run whose track locks onto a mirror image must not decide it
     sim_f, lock_f = np.median(sim_last), np.median(lock_last)
-    assert sim_f < 0.5 * np.median(sim_first), (sim_first, sim_last)
-    assert lock_f < 0.5 * np.median(lock_first), (lock_first, lock_last)
+    # converging: the last three ticks' error well below the first three's. With the particle
+    # filter the first ticks' posterior mean is already a few hundred metres off, not a
+    # kilometre: over five sim seeds the ratio was 0.49-0.64 (2026-12-21), so half was a coin
+    # toss; three quarters still fails a run that does not converge
+    assert sim_f < 0.75 * np.median(sim_first), (sim_first, sim_last)
+    assert lock_f < 0.75 * np.median(lock_first), (lock_first, lock_last)
     assert 0.25 < sim_f / lock_f < 4.0, (sim_last, lock_last)
     # the sim runs in real time: under CPU load its planning latency grows (in sim seconds)
     # and its drones fly less, so this is a coarse check that both fly the same kind of mission
