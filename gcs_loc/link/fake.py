@@ -24,6 +24,7 @@ from gcs_loc.link.base import (
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_CMD_DO_CHANGE_SPEED,
     MAV_CMD_DO_SET_MODE,
+    MAV_CMD_NAV_LAND,
     MAV_CMD_NAV_RETURN_TO_LAUNCH,
     MAV_CMD_NAV_TAKEOFF,
     LinkEvent,
@@ -36,11 +37,13 @@ __all__ = ["FakeLink", "SimWorld"]
 
 COPTER_GUIDED = 4
 COPTER_RTL = 6
+COPTER_LAND = 9
 MAV_RESULT_DENIED = 2
 EKF_GOOD = 0x1 | 0x2 | 0x4 | 0x8 | 0x10 | 0x20  # attitude, velocities, positions (EKF_STATUS_FLAGS)
 _COMMAND_IDS = {"mode": MAV_CMD_DO_SET_MODE, "arm": MAV_CMD_COMPONENT_ARM_DISARM,
                 "takeoff": MAV_CMD_NAV_TAKEOFF, "rtl": MAV_CMD_NAV_RETURN_TO_LAUNCH,
-                "speed": MAV_CMD_DO_CHANGE_SPEED, "disarm": MAV_CMD_COMPONENT_ARM_DISARM}
+                "speed": MAV_CMD_DO_CHANGE_SPEED, "disarm": MAV_CMD_COMPONENT_ARM_DISARM,
+                "land": MAV_CMD_NAV_LAND}
 
 
 class SimWorld(Protocol):
@@ -232,6 +235,12 @@ class FakeLink:
         """RTL; the fake drone is home at once, landed and disarmed (it does not fly back)."""
         i = self._command("rtl", sysid)
         self.mode[i] = COPTER_RTL
+        self.armed[i] = False
+
+    def land(self, sysid: int) -> None:
+        """LAND; the fake drone is down at once where it is, disarmed."""
+        i = self._command("land", sysid)
+        self.mode[i] = COPTER_LAND
         self.armed[i] = False
 
     def set_speed_limit(self, sysid: int, speed_mps: float) -> None:

@@ -101,9 +101,11 @@ def test_runner_on_a_fake_link_flies_the_lockstep_ticks(seed, tmp_path) -> None:
         np.testing.assert_allclose(track[f"uav{i + 1}_y_m"], uav[:, i, 1], atol=0.5)
     assert result.summary["rmse_m"] == pytest.approx(rec["rmse_m"], rel=1e-3)
     assert runner.holds == rec["holds"]
-    # the runner ended the flight as a flight ends: every drone told to RTL
-    assert sorted(s for c, s in link.commands if c == "rtl") == [v.sysid for v in
-                                                                  mission.vehicles]
+    # the runner ended the flight as a flight ends: every drone brought home and down (LAND
+    # over home after its guided route, or the vehicle's RTL as the fallback; §3.6)
+    assert sorted({s for c, s in link.commands if c in ("land", "rtl")}) == [
+        v.sysid for v in mission.vehicles]
+    assert not any(link.armed)
 
 
 @pytest.mark.integration
@@ -164,8 +166,11 @@ def test_a_refused_mode_change_stops_the_fake_flight_before_any_tick(tmp_path) -
     outputs.close()
     assert result.status == "failed" and isinstance(result.error, CommandRejected)
     assert result.error.sysid == sysids[1]
-    assert result.summary["ticks"] == 0 and world.t_s == 0.0
-    assert sorted(s for c, s in link.commands if c == "rtl") == sysids
+    # no tick flown (the return home that follows moves vehicle time on: guided routes, §3.6)
+    assert result.summary["ticks"] == 0 and not (tmp_path / "track.csv").read_text().strip(
+        ).splitlines()[1:]
+    assert sorted({s for c, s in link.commands if c in ("land", "rtl")}) == sysids
+    assert not any(link.armed)
 
 
 @pytest.mark.integration
