@@ -75,7 +75,7 @@ def _flight(mission_path: Path, forward: bool, speedup: float, seed: int) -> dic
     if forward:
         fwd = Forwarder([f"udpout:127.0.0.1:{_station(stop, got)}",
                          f"udpout:127.0.0.1:{_dead_port()}"],
-                        estimate_sysid=mission.vehicles[0].sysid)
+                        estimate_sysids=[v.sysid for v in mission.vehicles])
         inner = _with_forward(inner, fwd, mission)
     view = _TimedView(inner)
     try:

@@ -99,7 +99,7 @@ def _forwarder(args: argparse.Namespace, mission: Mission) -> Any:
     from gcs_loc.mission import signing_key_bytes
 
     return Forwarder(conns, commands=bool(getattr(args, "forward_commands", False)),
-                     estimate_sysid=mission.vehicles[0].sysid,
+                     estimate_sysids=[v.sysid for v in mission.vehicles],
                      signing_key=signing_key_bytes(mission.signing_key))
 
 

@@ -12,10 +12,13 @@ made with ``commands=True`` (``--forward-commands``), when the hub relays it to 
 Why ``ADSB_VEHICLE`` from a vehicle's system id: QGroundControl's ``Vehicle`` drops every
 message whose system id is not its own (``Vehicle::_mavlinkMessageReceived``), and hands
 ``ADSB_VEHICLE`` to its ``ADSBVehicleManager``, which draws it on the fly view's map with its
-callsign. So the estimate goes out as an onboard ADS-B receiver reports traffic: from the first
-mission drone's system id, component ``MAV_COMP_ID_ADSB`` (156). MAVProxy's ``adsb`` module
-(loaded by default) takes it from any system id as traffic (``adsb status`` counts it,
-``status ADSB_VEHICLE`` prints it) and its map draws it.
+callsign. So the estimate goes out as onboard ADS-B receivers report traffic: from every mission
+drone's system id, component ``MAV_COMP_ID_ADSB`` (156), one frame each. Every drone, not one:
+MAVProxy passes a message to its ``adsb`` module (which is not multi-vehicle) only when it
+comes from its target system, which is the first vehicle it heard (any of the drones); from
+that one it counts the estimate as traffic (``adsb status``), ``status ADSB_VEHICLE`` prints
+it, and its map draws it. QGroundControl keys ADS-B traffic by ICAO address, so the copies are
+one icon.
 """
 
 from __future__ import annotations
@@ -83,8 +86,9 @@ class Forwarder:
     commands : bool
         Relay what the forwarded side sends to the vehicles (``--forward-commands``); False
         drops and counts it.
-    estimate_sysid : int
-        The system id the ``ADSB_VEHICLE`` estimate is sent from (the first mission drone's).
+    estimate_sysids : sequence of int
+        The system ids the ``ADSB_VEHICLE`` estimate is sent from (every mission drone's), one
+        frame each, each with its own sequence numbers.
     signing_key : bytes of length 32, optional
         Sign the estimate (the mission's key); forwarded frames are never re-signed.
 
@@ -96,7 +100,8 @@ class Forwarder:
     """
 
     def __init__(self, connections: Sequence[str], commands: bool = False,
-                 estimate_sysid: int = 1, signing_key: bytes | None = None) -> None:
+                 estimate_sysids: Sequence[int] = (1,),
+                 signing_key: bytes | None = None) -> None:
         if not connections:
             raise ValueError("Forwarder needs at least one connection")
         self.connections = [check_forward_connection(c) for c in connections]
@@ -108,8 +113,12 @@ class Forwarder:
         except VehicleError as exc:
             self._close_ports()
             raise InputError(f"--forward: {exc}") from None
-        # the estimate's codec; a second, keyless one only parses what the forwarded side sends
-        self._tx = make_codec(int(estimate_sysid), ADSB_COMPID, signing_key, link_id=250)
+        if not estimate_sysids:
+            raise ValueError("Forwarder needs at least one estimate system id")
+        # the estimate's codecs, one per system id; a keyless one only parses what the
+        # forwarded side sends
+        self._tx = [make_codec(int(sysid), ADSB_COMPID, signing_key, link_id=250)
+                    for sysid in estimate_sysids]
         self._tx_lock = threading.Lock()
         self._rx = make_codec(0, 0)
         self._lock = threading.Lock()
@@ -146,8 +155,9 @@ class Forwarder:
 
     def send_estimate(self, lat_deg: float, lon_deg: float, alt_amsl_m: float,
                       course_deg: float, speed_mps: float) -> bool:
-        """Send the emitter estimate as ``ADSB_VEHICLE`` (callsign ``EMITTER``); whether it went
-        out (False: no finite position, or the network refused it).
+        """Send the emitter estimate as ``ADSB_VEHICLE`` (callsign ``EMITTER``), once from each
+        estimate system id; whether it went out (False: no finite position, or the network
+        refused a frame). ``estimates_sent`` counts calls that went out, not frames.
 
         Parameters
         ----------
@@ -171,10 +181,12 @@ class Forwarder:
             ADSB_ALTITUDE_TYPE_GEOMETRIC, alt_mm, int(round(course_deg * 100.0)) % 36000,
             min(int(round(speed_mps * 100.0)), 65535), 0, EMITTER_CALLSIGN.encode(),
             ADSB_EMITTER_TYPE_NO_INFO, 0, flags, 0)
+        ok = True
         with self._tx_lock:
-            buf = msg.pack(self._tx)
-            self._tx.seq = (self._tx.seq + 1) % 256
-        ok = self._send(buf)
+            for codec in self._tx:
+                buf = msg.pack(codec)
+                codec.seq = (codec.seq + 1) % 256
+                ok = self._send(buf) and ok
         if ok:
             self._count("estimates_sent")
         return ok

@@ -14,6 +14,7 @@ import contextlib
 import csv
 import json
 import os
+import select
 import shutil
 import socket
 import subprocess
@@ -51,30 +52,76 @@ def _free_udp_port() -> int:
 
 
 class _Client:
-    """A pymavlink station on a forward endpoint, collecting every message on a thread.
+    """A pymavlink station on a forward endpoint, collecting every datagram on a thread.
     ``conn`` is its own side: ``udpin:`` listens for a ``--forward udpout:``; ``udpout:`` talks
-    to a ``--forward udpin:`` (and sends a HEARTBEAT a second so that it is heard)."""
+    to a ``--forward udpin:`` (and sends a HEARTBEAT every 0.2 s so that it is heard early).
+
+    The reader thread only takes datagrams off the socket; they are parsed when read
+    (:attr:`got`). Parsing each frame on the reader thread, as ``recv_match`` does, let a busy
+    2-core machine overflow the socket's receive buffer at ``--speedup 60``, and a dropped
+    datagram is an estimate the test then misses (CI, stop 22)."""
 
     def __init__(self, conn: str) -> None:
         self.mav = mavutil.mavlink_connection(conn, source_system=CLIENT_SYSID,
                                               source_component=190)
         self.talks = conn.startswith("udpout")
-        self.got: list[Any] = []
-        self.raw: list[bytes] = []
+        self._datagrams: list[bytes] = []
+        self._parsed = 0
+        self._got: list[Any] = []
+        self._raw: list[bytes] = []
+        self._codec = make_codec(0, 0)
+        # MAVLink 2 from the first frame: pymavlink's own sender starts in MAVLink 1 and
+        # switches only when its reader hears MAVLink 2, which this reader bypasses
+        self._tx = make_codec(CLIENT_SYSID, 190)
+        self._lock = threading.Lock()
+        self._send_lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
+        sock = self.mav.port
         next_hb = 0.0
         while not self._stop.is_set():
             if self.talks and time.monotonic() >= next_hb:
-                self.mav.mav.heartbeat_send(6, 8, 0, 0, 4)  # GCS, INVALID autopilot
-                next_hb = time.monotonic() + 1.0
-            m = self.mav.recv_match(blocking=True, timeout=0.2)
-            if m is not None and m.get_type() != "BAD_DATA":
-                self.got.append(m)
-                self.raw.append(bytes(m.get_msgbuf()))
+                self._send(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))  # GCS
+                next_hb = time.monotonic() + 0.2
+            ready, _, _ = select.select([sock], [], [], 0.05)
+            while ready:
+                try:
+                    data = sock.recv(65536)
+                except (BlockingIOError, ConnectionRefusedError):
+                    break
+                with self._lock:
+                    self._datagrams.append(data)
+                ready, _, _ = select.select([sock], [], [], 0.0)
+
+    def command_long(self, *args: float) -> None:
+        """``COMMAND_LONG_SEND(*args)``, not interleaved with the reader's heartbeats."""
+        self._send(mavlink2.MAVLink_command_long_message(*args))
+
+    def _send(self, msg: Any) -> None:
+        with self._send_lock:  # one sequence, never two frames interleaved
+            self.mav.write(msg.pack(self._tx))
+
+    def _parse(self) -> None:
+        with self._lock:
+            new, self._parsed = self._datagrams[self._parsed:], len(self._datagrams)
+        for data in new:
+            for m in self._codec.parse_buffer(data) or []:
+                if m.get_type() != "BAD_DATA":
+                    self._got.append(m)
+                    self._raw.append(bytes(m.get_msgbuf()))
+
+    @property
+    def got(self) -> list[Any]:
+        self._parse()
+        return self._got
+
+    @property
+    def raw(self) -> list[bytes]:
+        self._parse()
+        return self._raw
 
     def heartbeat_sysids(self) -> set[int]:
         return {m.get_srcSystem() for m in self.got if m.get_type() == "HEARTBEAT"
@@ -128,7 +175,8 @@ def test_frames_go_out_byte_for_byte_signed_ones_too_and_the_estimate_is_adsb() 
     port = _free_udp_port()
     client = _Client(f"udpin:127.0.0.1:{port}")
     dead = _free_udp_port()  # nobody listens there: costs nothing, fails nothing
-    fwd = Forwarder([f"udpout:127.0.0.1:{dead}", f"udpout:127.0.0.1:{port}"], estimate_sysid=2)
+    fwd = Forwarder([f"udpout:127.0.0.1:{dead}", f"udpout:127.0.0.1:{port}"],
+                    estimate_sysids=[2, 4])
     try:
         key = bytes(range(32))
         vehicle = make_codec(3, 1, key, link_id=7)  # a signed vehicle frame
@@ -137,19 +185,22 @@ def test_frames_go_out_byte_for_byte_signed_ones_too_and_the_estimate_is_adsb() 
         for _ in range(200):
             fwd.forward(signed)
         assert fwd.send_estimate(47.4, 8.55, 488.0, 90.0, 2.5)
-        client.wait("the estimate", lambda: client.estimates())
-        client.wait("200 frames", lambda: len(client.raw) >= 201)
+        assert fwd.send_estimate(47.4, 8.55, 488.0, 90.0, 2.5)
+        client.wait("the estimates", lambda: len(client.estimates()) >= 4)
     finally:
         fwd.close()
         client.stop()
     assert client.raw[:200] == [signed] * 200  # as received, the signature kept
-    est = client.estimates()[0]
-    assert (est.get_srcSystem(), est.get_srcComponent()) == (2, ADSB_COMPID)
-    assert est.callsign == EMITTER_CALLSIGN and est.ICAO_address == EMITTER_ICAO
-    assert (est.lat, est.lon, est.altitude) == (474000000, 85500000, 488000)
-    assert (est.heading, est.hor_velocity) == (9000, 250) and est.flags & 0x1F == 0x1F
+    est = client.estimates()
+    # once from each estimate system id, each with its own sequence numbers
+    assert [(m.get_srcSystem(), m.get_srcComponent(), m.get_seq()) for m in est] == [
+        (2, ADSB_COMPID, 0), (4, ADSB_COMPID, 0), (2, ADSB_COMPID, 1), (4, ADSB_COMPID, 1)]
+    for m in est:
+        assert m.callsign == EMITTER_CALLSIGN and m.ICAO_address == EMITTER_ICAO
+        assert (m.lat, m.lon, m.altitude) == (474000000, 85500000, 488000)
+        assert (m.heading, m.hor_velocity) == (9000, 250) and m.flags & 0x1F == 0x1F
     s = fwd.summary()
-    assert s["frames_forwarded"] == 200 and s["estimates_sent"] == 1 and s["send_errors"] == 0
+    assert s["frames_forwarded"] == 200 and s["estimates_sent"] == 2 and s["send_errors"] == 0
 
 
 @pytest.mark.parametrize("commands", [False, True], ids=["dropped", "relayed"])
@@ -161,7 +212,7 @@ def test_what_the_forwarded_side_sends_is_dropped_and_counted_unless_commands_ar
     fwd.relay_to = lambda buf, target: relayed.append((buf, target)) or True
     client = _Client(f"udpout:127.0.0.1:{port}")
     try:
-        client.mav.mav.command_long_send(3, 1, 176, 0, 1, COPTER_LAND, 0, 0, 0, 0, 0)
+        client.command_long(3, 1, 176, 0, 1, COPTER_LAND, 0, 0, 0, 0, 0)
         client.wait("its frames counted", lambda: fwd.summary()["frames_received"] >= 2)
         # the udpin endpoint learnt the client's address: forwarded frames reach it
         fwd.forward(bytes(mavlink2.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3).pack(
@@ -206,12 +257,14 @@ def test_two_forward_stations_see_every_drone_and_the_estimate_every_tick(tmp_pa
         assert client.heartbeat_sysids() == {1, 2, 3, 4, 5}
         kinds = {m.get_type() for m in client.got}
         assert {"GLOBAL_POSITION_INT", "NAMED_VALUE_FLOAT", "SYS_STATUS"} <= kinds
-        est = client.estimates()
-        assert len(est) == len(rows)  # one per tick with an estimate
-        for m, row in zip(est, rows, strict=True):
-            lat, lon, _ = FRAME.to_geodetic(float(row["est_x_m"]), float(row["est_y_m"]), 0.0)
-            assert m.callsign == "EMITTER" and m.get_srcSystem() == 1
-            assert abs(m.lat - float(lat) * 1e7) <= 1 and abs(m.lon - float(lon) * 1e7) <= 1
+        for sysid in range(1, 6):  # from every drone's system id, one per tick with an estimate
+            est = [m for m in client.estimates() if m.get_srcSystem() == sysid]
+            assert len(est) == len(rows), (sysid, len(est))
+            for m, row in zip(est, rows, strict=True):
+                lat, lon, _ = FRAME.to_geodetic(float(row["est_x_m"]), float(row["est_y_m"]),
+                                                0.0)
+                assert m.callsign == "EMITTER" and m.get_srcComponent() == ADSB_COMPID
+                assert abs(m.lat - float(lat) * 1e7) <= 1 and abs(m.lon - float(lon) * 1e7) <= 1
     f = s["forward"]
     assert list(s)[-1] == "forward"
     assert f["endpoints"] == [f"udpout:127.0.0.1:{p_out}", f"udpin:127.0.0.1:{p_in}"]
@@ -263,7 +316,7 @@ def test_a_command_from_the_forwarded_side_reaches_the_drones_only_with_forward_
         truth = sim.swarm
         assert truth.vehicle(2).custom_mode == COPTER_GUIDED and truth.vehicle(2).armed
         for _ in range(3):  # uav3: LAND, as QGroundControl's Land button sends it
-            client.mav.mav.command_long_send(3, 1, 176, 0, 1, COPTER_LAND, 0, 0, 0, 0, 0)
+            client.command_long(3, 1, 176, 0, 1, COPTER_LAND, 0, 0, 0, 0, 0)
             time.sleep(0.3)
         t_end = time.monotonic() + 5.0
         while time.monotonic() < t_end and truth.vehicle(2).custom_mode != COPTER_LAND:
