@@ -268,11 +268,11 @@ def group_batch(batch: TickBatch, chunk_samples: int, outlier_mad: float,
         sel = np.flatnonzero(batch.sysid == sid)
         sel = sel[np.argsort(batch.t_s[sel], kind="stable")]
         span = float(span_m if not isinstance(span_m, Mapping) else span_m.get(int(sid), 0.0))
-        xy = batch.uav_m[sel, :2]
+        xs, ys = batch.uav_m[sel, 0].tolist(), batch.uav_m[sel, 1].tolist()
         starts = [0]
         for j in range(1, sel.size):
             a0 = starts[-1]
-            if j - a0 >= k or not (np.hypot(*(xy[j] - xy[a0])) <= span):
+            if j - a0 >= k or not (math.hypot(xs[j] - xs[a0], ys[j] - ys[a0]) <= span):
                 starts.append(j)
         starts.append(sel.size)
         spans = list(zip(starts[:-1], starts[1:], strict=False))
@@ -600,12 +600,16 @@ class RaoBlackwellParticleEstimator:
             return np.ones(groups.size) * tau
         return np.minimum(1.0, float(m) / groups.n) * tau
 
-    def _increment(self, groups: TickGroups, tau: NDArray, n_batch: float
-                   ) -> tuple[NDArray, NDArray, tuple[NDArray, ...]]:
-        before, r0 = self._log_evidence(self.S, self.T, self.Q, self.L, self.n_eff_total)
+    def _increment(self, groups: TickGroups, tau: NDArray, n_batch: float,
+                   before: tuple[NDArray, NDArray]
+                   ) -> tuple[NDArray, NDArray, NDArray, tuple[NDArray, ...]]:
+        """The tick's log-likelihood increment (N,), its residual increment (N,), the residual
+        after it (N,) and the statistics after it; ``before`` is the log evidence and residual
+        of the current statistics (``_log_evidence`` of them: a per-particle function, so
+        after a resampling it is the parent's, indexed)."""
         after_stats = self._stats_after(groups, tau)
         after, r1 = self._log_evidence(*after_stats, self.n_eff_total + n_batch)
-        return after - before, r1 - r0, after_stats
+        return after - before[0], r1 - before[1], r1, after_stats
 
     def _update(self, groups: TickGroups) -> bool:
         """Annealed update with the tick's groups; True when the tick says the cloud is lost.
@@ -619,7 +623,8 @@ class RaoBlackwellParticleEstimator:
         tau = self._tau(groups)
         n_batch = float(np.sum(tau * groups.n))
         n = self.state.shape[0]
-        inc, dR, stats = self._increment(groups, tau, n_batch)
+        before = self._log_evidence(self.S, self.T, self.Q, self.L, self.n_eff_total)
+        inc, dR, r1, stats = self._increment(groups, tau, n_batch, before)
         beta = 0.0
         for stage in range(int(s.max_stages)):
             self.stages += 1
@@ -629,22 +634,23 @@ class RaoBlackwellParticleEstimator:
             beta += step
             if beta >= 1.0 - 1e-12:
                 break
-            self._resample_move()
-            inc, dR, stats = self._increment(groups, tau, n_batch)
+            idx = self._resample_move()
+            before = (before[0][idx], before[1][idx])
+            inc, dR, r1, stats = self._increment(groups, tau, n_batch, before)
         self.S, self.T, self.Q, self.L = stats
         self.n_eff_total += n_batch
-        scale = self._noise_scale()
+        scale = self._noise_scale(r1)
         best = float(np.min(dR / max(n_batch, 1.0) / scale))
         if self.ess() < s.ess_fraction * n:
             self._resample_move()
         return bool(np.isfinite(best) and best > s.lost_chi2)
 
-    def _noise_scale(self) -> NDArray | float:
-        """Each particle's posterior mean of the noise-variance scale s² (1 when known)."""
+    def _noise_scale(self, R: NDArray) -> NDArray | float:
+        """Each particle's posterior mean of the noise-variance scale s² (1 when known), from
+        its residual quadratic form ``R`` (N,) of the current statistics."""
         if not self.channel.sigma_unknown:
             return 1.0
         a0 = 0.5 * self.channel.sigma_prior_dof
-        _, R = self._log_evidence(self.S, self.T, self.Q, self.L, self.n_eff_total)
         return (a0 + 0.5 * R) / (a0 + 0.5 * self.n_eff_total - 1.0 + 1e-9)
 
     def _next_step(self, inc: NDArray, left: float) -> float:
@@ -676,7 +682,7 @@ class RaoBlackwellParticleEstimator:
         w = np.exp(self.logw - self.logw.max())
         return w / w.sum()
 
-    def _resample_move(self) -> None:
+    def _resample_move(self) -> NDArray[np.int64]:
         """Systematic resampling, then a shrinkage (Liu–West) regularisation kernel per mode.
 
         Each particle's mode is a connected region of the weight histogram
@@ -684,7 +690,8 @@ class RaoBlackwellParticleEstimator:
         sd σ (per coordinate) a copy moves to ``a·x + (1 − a)·μ + h·σ·ε``, ``a = √(1 − h²)`` and
         h Silverman's factor, which keeps every mode's mean and variance (a plain jitter would
         add h²σ² at each resampling) and does not smear one mode towards another. Static
-        particles keep zero velocity; γ gets the same kernel over the whole cloud.
+        particles keep zero velocity; γ gets the same kernel over the whole cloud. Returns the
+        resampled indices (N,): particle i is now a moved copy of the former ``idx[i]``.
         """
         s = self.settings
         n = self.state.shape[0]
@@ -710,9 +717,10 @@ class RaoBlackwellParticleEstimator:
             self.gamma = np.clip(a * self.gamma + (1.0 - a) * g_mean
                                  + h * g_sd * self.rng.normal(0.0, 1.0, n),
                                  self.channel.gamma_min, self.channel.gamma_max)
-        self.S, self.T, self.Q = (a_[:, idx] for a_ in (self.S, self.T, self.Q))
+        self.S, self.T, self.Q = (np.take(a_, idx, axis=1) for a_ in (self.S, self.T, self.Q))
         self.L = self.L[idx]
         self.logw = np.zeros(n)
+        return idx
 
     # ------------------------------------------------------------------ reports
     def particles_at(self, t_s: float) -> NDArray[np.float64]:

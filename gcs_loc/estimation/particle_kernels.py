@@ -29,7 +29,7 @@ import math
 import numba as nb
 import numpy as np
 
-__all__ = ["accumulate_groups", "shrink_resample"]
+__all__ = ["accumulate_groups", "shrink_resample", "grid_bin", "weighted_lower_median"]
 
 _LOG10E = 1.0 / math.log(10.0)
 _LN2PI = math.log(2.0 * math.pi)
@@ -181,3 +181,109 @@ def shrink_resample(state: np.ndarray, static: np.ndarray, w: np.ndarray, labels
             vy *= vmax / sp
         out[i, 2] = vx
         out[i, 3] = vy
+
+
+@nb.njit(cache=True, nogil=True)
+def grid_bin(xy: np.ndarray, w: np.ndarray, cell_m: float, max_cells: int
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Bin weighted points on a grid over their bounding box, in two passes.
+
+    The cell is ``max(cell_m, span / max_cells, 1e-6)`` with ``span`` the larger side of the
+    box, so that neither side has more than ``max_cells`` + 1 cells; a point's cell is
+    ``floor((p − lo) / cell)`` per coordinate (the box's far edge falls in the last cell).
+
+    Parameters
+    ----------
+    xy : ndarray, shape (N, 2)
+        Points, m (N ≥ 1).
+    w : ndarray, shape (N,)
+        Their weights.
+    cell_m : float
+        The wanted cell side, m.
+    max_cells : int
+        Most cells along either side.
+
+    Returns
+    -------
+    flat : ndarray of int64, shape (N,)
+        Each point's cell, ``ix · ny + iy``.
+    hist : ndarray, shape (nx, ny)
+        Each cell's summed weight.
+    """
+    n = xy.shape[0]
+    x_lo, x_hi, y_lo, y_hi = xy[0, 0], xy[0, 0], xy[0, 1], xy[0, 1]
+    for i in range(1, n):
+        x, y = xy[i, 0], xy[i, 1]
+        if x < x_lo:
+            x_lo = x
+        elif x > x_hi:
+            x_hi = x
+        if y < y_lo:
+            y_lo = y
+        elif y > y_hi:
+            y_hi = y
+    sx, sy = x_hi - x_lo, y_hi - y_lo
+    cell = max(cell_m, max(sx, sy) / max_cells, 1e-6)
+    kx, ky = int(sx / cell), int(sy / cell)
+    nx, ny = kx + 1, ky + 1
+    flat = np.empty(n, dtype=np.int64)
+    hist = np.zeros((nx, ny))
+    for i in range(n):
+        ix = min(int((xy[i, 0] - x_lo) / cell), kx)
+        iy = min(int((xy[i, 1] - y_lo) / cell), ky)
+        flat[i] = ix * ny + iy
+        hist[ix, iy] += w[i]
+    return flat, hist
+
+
+@nb.njit(cache=True, nogil=True)
+def weighted_lower_median(r: np.ndarray, w: np.ndarray, frac: float) -> float:
+    """The smallest value v of ``r`` with ``Σ w[r ≤ v] ≥ frac · Σ w`` (a weighted quantile;
+    ``frac`` = 0.5: the weighted lower median), by three-way quickselect in O(N).
+
+    Parameters
+    ----------
+    r : ndarray, shape (N,)
+        Values (N ≥ 1), not modified.
+    w : ndarray, shape (N,)
+        Non-negative weights.
+    frac : float
+        The quantile in (0, 1].
+    """
+    n = r.shape[0]
+    v = r.copy()
+    u = w.copy()
+    target = frac * np.sum(u)
+    if not target > 0.0:  # no weight: the smallest value, as a cumulative sum would give
+        return np.min(v)
+    lo, hi = 0, n  # the window still undecided, v[lo:hi]
+    acc = 0.0  # weight of the values known to lie below the window
+    seed = 12345
+    while hi - lo > 1:
+        seed = (seed * 1103515245 + 12345) % 2147483648  # a fixed pivot sequence
+        pivot = v[lo + seed % (hi - lo)]
+        # three-way partition: [lo, lt) < pivot, [lt, i) == pivot, (gt, hi) > pivot
+        lt, i, gt = lo, lo, hi - 1
+        w_lt, w_eq = 0.0, 0.0
+        while i <= gt:
+            if v[i] < pivot:
+                v[lt], v[i] = v[i], v[lt]
+                u[lt], u[i] = u[i], u[lt]
+                w_lt += u[lt]
+                lt += 1
+                i += 1
+            elif v[i] > pivot:
+                v[gt], v[i] = v[i], v[gt]
+                u[gt], u[i] = u[i], u[gt]
+                gt -= 1
+            else:
+                w_eq += u[i]
+                i += 1
+        if acc + w_lt >= target and lt > lo:
+            hi = lt
+        elif acc + w_lt + w_eq >= target or gt + 1 >= hi:
+            return pivot
+        else:
+            acc += w_lt + w_eq
+            lo = gt + 1
+    return v[lo] if hi > lo else v[n - 1]

@@ -11,6 +11,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 
+from gcs_loc.estimation.particle_kernels import grid_bin, weighted_lower_median
+
 __all__ = ["Ellipse", "Mode", "ChannelEstimate", "PosteriorSummary", "ellipse_of",
            "weighted_moments", "cep50_m", "find_modes", "mode_labels", "CHI2_2DOF_95"]
 
@@ -144,12 +146,10 @@ def ellipse_of(cov_m2: ArrayLike, chi2: float = CHI2_2DOF_95) -> Ellipse:
 def cep50_m(xy: ArrayLike, w: ArrayLike, centre_m: ArrayLike) -> float:
     """Weighted median of the distances of points (N, 2) from ``centre_m`` (m)."""
     pts = np.asarray(xy, dtype=np.float64)
-    wt = np.asarray(w, dtype=np.float64)
-    r = np.hypot(*(pts - np.asarray(centre_m, dtype=np.float64)).T)
-    order = np.argsort(r)
-    cw = np.cumsum(wt[order])
-    k = int(np.searchsorted(cw, 0.5 * cw[-1]))
-    return float(r[order][min(k, r.size - 1)])
+    wt = np.ascontiguousarray(w, dtype=np.float64)
+    c = np.asarray(centre_m, dtype=np.float64).reshape(2)
+    r = np.hypot(pts[:, 0] - c[0], pts[:, 1] - c[1])
+    return float(weighted_lower_median(r, wt, 0.5))
 
 
 def mode_labels(xy: ArrayLike, w: ArrayLike, cell_m: float,
@@ -166,16 +166,10 @@ def mode_labels(xy: ArrayLike, w: ArrayLike, cell_m: float,
     label_weight : ndarray, shape (L + 1,)
         Normalised weight of each label (index 0: the unlabelled points).
     """
-    pts = np.asarray(xy, dtype=np.float64)
+    pts = np.ascontiguousarray(xy, dtype=np.float64)
     wt = np.asarray(w, dtype=np.float64)
     wt = wt / wt.sum()
-    lo = pts.min(axis=0)
-    span = pts.max(axis=0) - lo
-    cell = max(float(cell_m), float(span.max()) / max_cells, 1e-6)
-    idx = np.minimum((((pts - lo) / cell).astype(np.int64)), (span / cell).astype(np.int64))
-    nx, ny = (int(s) + 1 for s in idx.max(axis=0))
-    flat = idx[:, 0] * ny + idx[:, 1]
-    hist = np.bincount(flat, weights=wt, minlength=nx * ny).reshape(nx, ny)
+    flat, hist = grid_bin(pts, wt, float(cell_m), int(max_cells))
     labels, n_lab = ndimage.label(hist >= 1e-4, structure=np.ones((3, 3), bool))
     lab_of = labels.ravel()[flat].astype(np.int64)
     return lab_of, np.bincount(lab_of, weights=wt, minlength=n_lab + 1)
