@@ -1,5 +1,5 @@
 """``gcs-loc experiment NAME [--runs N] [--out DIR] [--engine local|ray] [--workers N]
-[--address A] [--seeds dev|heldout]``."""
+[--address A] [--seeds dev|heldout] [--methods PATTERNS]``."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         args.name, runs=args.runs, out_dir=args.out, engine=args.engine,
         workers=getattr(args, "workers", None), address=getattr(args, "address", None),
         options=ExperimentOptions(seeds=getattr(args, "seeds", "dev")),
-        progress=sys.stderr.isatty(),
+        progress=sys.stderr.isatty(), methods=getattr(args, "methods", None),
     )
     table = report.out_dir / "table.md"
     if table.is_file():

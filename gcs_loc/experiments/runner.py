@@ -2,18 +2,21 @@
 
 from __future__ import annotations
 
+import fnmatch
 import json
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from gcs_loc.errors import InputError
 from gcs_loc.experiments.base import ExperimentOptions, RunTask
 from gcs_loc.experiments.engines import build_engine
 from gcs_loc.experiments.report import finite_or_none, write_json
 from gcs_loc.experiments.store import RunStore
 
-__all__ = ["ExperimentReport", "run_experiment", "default_out"]
+__all__ = ["ExperimentReport", "run_experiment", "default_out", "select_methods"]
 
 
 def default_out(name: str) -> Path:
@@ -38,6 +41,28 @@ def _normalised(record: dict[str, Any]) -> dict[str, Any]:
     return json.loads(json.dumps(finite_or_none(record), allow_nan=False))
 
 
+def select_methods(names: Sequence[str], patterns: str, experiment: str) -> set[str]:
+    """The methods of ``names`` matching any comma-separated ``fnmatch`` pattern.
+
+    Raises
+    ------
+    InputError
+        An empty pattern list, or a pattern that matches none of ``names`` (exit 2).
+    """
+    pats = [p.strip() for p in patterns.split(",") if p.strip()]
+    if not pats:
+        raise InputError(f"--methods {patterns!r}: give one or more patterns")
+    chosen: set[str] = set()
+    for p in pats:
+        hit = {n for n in names if fnmatch.fnmatchcase(n, p)}
+        if not hit:
+            shown = ", ".join(names[:8]) + (", ..." if len(names) > 8 else "")
+            raise InputError(f"--methods {p!r}: no method of experiment {experiment} matches "
+                             f"(its methods: {shown})")
+        chosen |= hit
+    return chosen
+
+
 def run_experiment(
     name: str,
     runs: int | None = None,
@@ -47,6 +72,7 @@ def run_experiment(
     address: str | None = None,
     options: ExperimentOptions = ExperimentOptions(),
     progress: bool = True,
+    methods: str | None = None,
 ) -> ExperimentReport:
     """Run (or resume) experiment ``name`` and write its outputs.
 
@@ -64,6 +90,10 @@ def run_experiment(
     options : ExperimentOptions
     progress : bool
         Show a rich progress bar on stderr.
+    methods : str, optional
+        Comma-separated shell patterns (``fnmatch``): run only the methods matching one
+        (``--methods 'single/*'``); the outputs then cover those. A pattern matching no method
+        is an :class:`InputError` (exit 2), naming the experiment's methods.
 
     Returns
     -------
@@ -78,6 +108,9 @@ def run_experiment(
     exp.preflight(options)
     store = RunStore(out)
     tasks = exp.tasks(n_runs, options)
+    if methods is not None:
+        chosen = select_methods(exp.methods, methods, exp.name)
+        tasks = [t for t in tasks if t.method in chosen]
     records: dict[RunTask, dict[str, Any]] = {}
     todo: list[RunTask] = []
     reused = 0

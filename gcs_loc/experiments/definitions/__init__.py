@@ -16,6 +16,7 @@ EXPERIMENTS: dict[str, str] = {
     "tables": "gcs_loc.experiments.definitions.missions:TablesTiming",
     "estimators": "gcs_loc.experiments.definitions.estimators:EstimatorComparison",
     "baselines": "gcs_loc.experiments.definitions.comparison:BaselineComparison",
+    "channel": "gcs_loc.experiments.definitions.channel:ChannelSweep",
 }
 
 
