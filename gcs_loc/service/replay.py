@@ -457,7 +457,10 @@ def replay_log(
         view.tick({"tick": core.acc.ticks, "ticks": None, "t_s": t1, "est_m": row.est_m,
                    "err_m": row.err_m, "plan_ms": row.plan_ms, "mode": row.mode, "drones": [],
                    "crlb_rmse_m": row.crlb_rmse_m, "est_vel_mps": row.est_vel_mps,
-                   "est_cov_m2": row.est_cov_m2, "uav_m": row.uav_m})
+                   "est_cov_m2": row.est_cov_m2, "uav_m": row.uav_m,
+                   # --plan: the plan over the horizon and the predicted emitter path
+                   "plan_m": sol.result.trajectory_m if sol.result is not None else None,
+                   "predicted_m": sol.predicted_m, "predicted_cov_m2": sol.predicted_cov_m2})
 
     # a live run closes a tick once every live drone has reported its end plus the grace (or
     # a drone lags by LAG_LIMIT_S more): the same rule here, with "live" = heard in the tick

@@ -525,8 +525,11 @@ class MissionRunner:
             "crlb_rmse_m": row.crlb_rmse_m,
             "est_vel_mps": row.est_vel_mps, "est_cov_m2": row.est_cov_m2, "uav_m": row.uav_m,
             # for the live map (gcs_loc.service.ui): the truth, the plan over the horizon
-            # (M, H, 2), the posterior's modes, the safety events, the operator's state
+            # (M, H, 2), the predicted emitter path (H, 2) and its spread (H, 2, 2), the
+            # posterior's modes, the safety events, the operator's state
             "true_m": row.true_m, "plan_m": plan_m,
+            "predicted_m": sol.predicted_m if sol is not None else None,
+            "predicted_cov_m2": sol.predicted_cov_m2 if sol is not None else None,
             "modes": (sol.est.posterior.modes if sol is not None and sol.est.posterior
                       is not None else ()),
             "safety_events": self.monitor.summary_fields()["safety_events"],

@@ -45,6 +45,7 @@ __all__ = [
     "TickSettings",
     "TickInput",
     "TickSolution",
+    "sample_summary",
     "Solver",
     "TickSolver",
     "Decision",
@@ -117,6 +118,14 @@ class TickSolution:
         Why a planned tick has no plan, as a sentence.
     est_ms, predict_ms, plan_ms : float
         Wall milliseconds of estimation, prediction and planning (NaN when not run).
+    predicted_m : ndarray, shape (H, 2), or None
+        The predicted emitter path over the horizon: the mean over the K target samples the
+        planner was given, per step (steps ``tick_s, 2 tick_s, ... H tick_s`` after the tick's
+        end), m. None when no samples were made (not planned, a hold, no fix yet, or the
+        predictor failed).
+    predicted_cov_m2 : ndarray, shape (H, 2, 2), or None
+        The samples' covariance per step (their spread about ``predicted_m``), m²; None with
+        ``predicted_m``.
     """
 
     est: TickEstimate
@@ -127,6 +136,30 @@ class TickSolution:
     est_ms: float = math.nan
     predict_ms: float = math.nan
     plan_ms: float = math.nan
+    predicted_m: NDArray[np.float64] | None = None
+    predicted_cov_m2: NDArray[np.float64] | None = None
+
+
+def sample_summary(samples_m: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The mean path and per-step covariance of target samples over a horizon.
+
+    Parameters
+    ----------
+    samples_m : array_like, shape (H, K, 2)
+        K predicted emitter positions at each of H steps, m.
+
+    Returns
+    -------
+    mean_m : ndarray, shape (H, 2)
+        The samples' mean per step, m.
+    cov_m2 : ndarray, shape (H, 2, 2)
+        The samples' covariance per step (divisor K − 1; zeros for K = 1), m².
+    """
+    x = np.asarray(samples_m, dtype=np.float64)
+    mean = x.mean(axis=1)
+    d = x - mean[:, None, :]
+    cov = np.einsum("hki,hkj->hij", d, d) / max(x.shape[1] - 1, 1)
+    return mean, cov
 
 
 class Solver(Protocol):
@@ -240,6 +273,7 @@ class TickSolver:
             if self.plan_on_posterior and draw is not None:
                 spread = draw(t_s, samples.shape[1], self.rng) - fixes[-1]
                 samples = samples + spread[None, :, :]
+            sol.predicted_m, sol.predicted_cov_m2 = sample_summary(samples)
             t2 = time.perf_counter()
             sol.predict_ms = (t2 - t1) * 1e3
             sol.result = self.planner.plan(state, samples, self.rng)

@@ -5,7 +5,8 @@ Three parts, on two threads:
 
 - :class:`UiView` wraps the operator's live view. On the runner's thread, every ``tick`` turns
   the tick's figures into a small snapshot in WGS-84 (the drones, the estimate and its 95 %
-  ellipse, the plan over the horizon, the truth in ``sim``, the comm links) and hands it to
+  ellipse, the plan and the emitter's predicted path over the horizon, the truth in ``sim``,
+  the comm links) and hands it to
   :class:`UiState` — a lock-protected store that never waits on a client.
 - :class:`UiServer` runs a FastAPI app under uvicorn on a thread of its own: the page (a
   vendored Leaflet 1.9.4, no CDN), JSON read-outs, a Server-Sent-Events stream of the ticks,
@@ -166,6 +167,34 @@ def _comm_links(xy_m: NDArray[np.float64], range_m: float) -> list[list[int]]:
     return [[int(a), int(b)] for a, b in zip(i, j, strict=True)]
 
 
+def _predicted_m(info: dict[str, Any]) -> tuple[NDArray[np.float64] | None,
+                                                NDArray[np.float64] | None]:
+    """The tick's predicted emitter path and the 95 % ellipse ring of its spread at the
+    horizon's end, both local, m.
+
+    Parameters
+    ----------
+    info : dict
+        The tick's figures: ``predicted_m`` (H, 2) (the mean of the predictor's K samples per
+        horizon step) and ``predicted_cov_m2`` (H, 2, 2) (their covariance), either absent or
+        None when the tick made no prediction.
+
+    Returns
+    -------
+    path_m : ndarray, shape (H, 2), or None
+    ring_m : ndarray, shape (RING_VERTICES + 1, 2), or None
+        None without a path, or when the last step's covariance is not a finite one.
+    """
+    pred = info.get("predicted_m")
+    if pred is None:
+        return None, None
+    path = np.asarray(pred, dtype=np.float64).reshape(-1, 2)
+    cov = info.get("predicted_cov_m2")
+    ell = (error_ellipse(np.asarray(cov, dtype=np.float64).reshape(-1, 2, 2)[-1])
+           if cov is not None and len(path) and np.all(np.isfinite(path[-1])) else None)
+    return path, (ellipse_ring_m(path[-1], ell, RING_VERTICES) if ell is not None else None)
+
+
 class UiState:
     """What the page and the API show, shared by the runner's thread (writes) and the
     server's (reads): the static part, the latest tick, the per-tick history and the messages.
@@ -315,19 +344,23 @@ class UiView:
         modes = list(info.get("modes", ()))
         ring = (ellipse_ring_m(est, ell, RING_VERTICES) if ell is not None
                 else np.zeros((0, 2)))
-        # every local point of the tick in one conversion: est, truth, ring, uav, plan, modes
+        pred, pred_ring = _predicted_m(info)
+        # every local point of the tick in one conversion: est, truth, ring, uav, plan, modes,
+        # the predicted path and the 95 % ellipse of its spread at the horizon's end
         parts = [est[None], np.asarray(info.get("true_m", nan2), np.float64).reshape(1, 2),
                  ring, uav, plan_m.reshape(-1, 2),
                  np.array([np.asarray(m.mean_m, np.float64).reshape(2) for m in modes])
-                 .reshape(-1, 2)]
+                 .reshape(-1, 2),
+                 pred if pred is not None else np.zeros((0, 2)),
+                 pred_ring if pred_ring is not None else np.zeros((0, 2))]
         ll = _latlon(f, np.concatenate(parts))
-        cut = np.cumsum([len(p) for p in parts])
-        est_ll, true_ll = ll[0], ll[1]
-        ring_ll, uav_ll = ll[2:cut[2]], ll[cut[2]:cut[3]]
+        cut = np.concatenate([[0], np.cumsum([len(p) for p in parts])])
+        est_ll, true_ll, ring_ll, uav_ll, plan_flat, modes_ll, pred_ll, pred_ring_ll = (
+            ll[a:b] for a, b in zip(cut[:-1], cut[1:], strict=True))
+        est_ll, true_ll = est_ll[0], true_ll[0]
         h = plan_m.shape[1]
-        plan_ll = ([ll[cut[3] + i * h: cut[3] + (i + 1) * h] for i in range(uav.shape[0])]
+        plan_ll = ([plan_flat[i * h: (i + 1) * h] for i in range(uav.shape[0])]
                    if plan is not None else None)
-        modes_ll = ll[cut[4]:]
         left = set(info.get("left_plan", ()))
         drones = [_vehicle(st, self.names.get(s, str(s)), s in left)
                   for s, st in info.get("drones", [])]
@@ -344,7 +377,10 @@ class UiView:
         # the [lat, lon] lists and the drones are strict JSON already; the rest is made so
         return {
             "est": est_ll, "ellipse_ring": ring_ll if ell is not None else None,
-            "true": true_ll, "uav": uav_ll, "plan": plan_ll, "drones": drones,
+            "true": true_ll, "uav": uav_ll, "plan": plan_ll,
+            "predicted": pred_ll if pred is not None else None,
+            "predicted_ring": pred_ring_ll if pred_ring is not None else None,
+            "drones": drones,
             "modes": [{"weight": float(m.weight), "at": at}
                       for m, at in zip(modes, modes_ll, strict=True)],
             "links": links,

@@ -108,17 +108,14 @@ def test_runner_on_a_fake_link_flies_the_lockstep_ticks(seed, tmp_path) -> None:
     assert not any(link.armed)
 
 
-@pytest.mark.integration
-def test_a_worker_process_solves_exactly_as_in_process() -> None:
-    from gcs_loc.service.worker import ProcessTickSolver
-
-    mission = load_mission(SMALL)
-    world = LockstepWorld(mission, np.random.default_rng(3))
-    local = build_solver(mission, rng=np.random.default_rng(11), warm=True)
+def _world_batches(mission, seed: int, ticks: int) -> tuple[list[TickBatch], SwarmState]:
+    """``ticks`` 60 s batches of a lockstep world's RSS (drones hovering where they start),
+    and the swarm's state at the end."""
+    world = LockstepWorld(mission, np.random.default_rng(seed))
     batches = []
     m = len(mission.vehicles)
     sysids = np.array([v.sysid for v in mission.vehicles])
-    for tick in range(4):
+    for tick in range(ticks):
         rss, pos, t = [], [], []
         for _k in range(60):
             for _ in range(10):
@@ -130,6 +127,16 @@ def test_a_worker_process_solves_exactly_as_in_process() -> None:
         batches.append(TickBatch(60.0 * tick, 60.0 * (tick + 1), np.tile(sysids, 60),
                                  np.concatenate(t), np.concatenate(rss), np.concatenate(pos)))
     state = SwarmState(world.pos_xy(), np.zeros((m, 2)), np.ones(m, bool), world.altitude_m)
+    return batches, state
+
+
+@pytest.mark.integration
+def test_a_worker_process_solves_exactly_as_in_process() -> None:
+    from gcs_loc.service.worker import ProcessTickSolver
+
+    mission = load_mission(SMALL)
+    local = build_solver(mission, rng=np.random.default_rng(11), warm=True)
+    batches, state = _world_batches(mission, 3, 4)
     planned = 0
     with ProcessTickSolver(mission, seed=11, warm=True) as remote:
         remote.wait_ready()
@@ -143,9 +150,55 @@ def test_a_worker_process_solves_exactly_as_in_process() -> None:
             if a.result is not None:
                 planned += 1
                 np.testing.assert_array_equal(a.result.next_pos_m, r.result.next_pos_m)
+                # the predicted path for the live map comes back through the pipe too
+                assert r.predicted_m is not None and r.predicted_cov_m2 is not None
+                np.testing.assert_array_equal(a.predicted_m, r.predicted_m)
+                np.testing.assert_array_equal(a.predicted_cov_m2, r.predicted_cov_m2)
             else:
                 assert r.result is None
     assert planned >= 2  # the comparison covered plans, not only estimates
+
+
+class _SeeingPlanner:
+    """The mission's own planner, remembering the target samples it is given."""
+
+    def __init__(self, inner) -> None:
+        self.inner = inner
+        self.seen: list[np.ndarray] = []
+
+    def plan(self, state, samples, rng):
+        self.seen.append(np.array(samples, dtype=np.float64))
+        return self.inner.plan(state, samples, rng)
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+
+def test_a_planned_tick_carries_the_mean_and_spread_of_the_planners_samples() -> None:
+    """``TickSolution.predicted_m`` is the per-step mean of the (H, K, 2) samples the planner
+    planned against (the live map's predicted path), ``predicted_cov_m2`` their covariance;
+    both None on a tick that is not planned or holds."""
+    mission = load_mission(SMALL)
+    solver = build_solver(mission, rng=np.random.default_rng(5))
+    spy = _SeeingPlanner(solver.planner)
+    solver.planner = spy
+    batches, state = _world_batches(mission, 4, 4)
+    h, k = mission.planner.horizon, mission.planner.samples
+    first = solver.solve(TickInput(batches[0], plan=False))
+    assert first.predicted_m is None and first.predicted_cov_m2 is None
+    held = solver.solve(TickInput(batches[1], plan=True, state=state, hold="too few drones"))
+    assert held.result is None and held.predicted_m is None and not spy.seen
+    for b in batches[2:]:
+        sol = solver.solve(TickInput(b, plan=True, state=state))
+        assert sol.result is not None, sol.why
+        samples = spy.seen[-1]
+        assert samples.shape == (h, k, 2)
+        assert sol.predicted_m.shape == (h, 2) and sol.predicted_cov_m2.shape == (h, 2, 2)
+        np.testing.assert_allclose(sol.predicted_m, samples.mean(axis=1), rtol=0, atol=1e-9)
+        for step in (0, h - 1):
+            np.testing.assert_allclose(sol.predicted_cov_m2[step],
+                                       np.cov(samples[step].T), rtol=1e-9, atol=1e-9)
+    assert len(spy.seen) == 2
 
 
 def test_a_refused_mode_change_stops_the_fake_flight_before_any_tick(tmp_path) -> None:

@@ -292,3 +292,67 @@ def test_a_port_in_use_is_bad_input_naming_it(tmp_path: Path) -> None:
         with pytest.raises(InputError, match=rf"^--ui 127\.0\.0\.1:{port}: cannot listen there "
                                              r"\(Address already in use\)$"):
             server.start()
+
+
+def test_snapshot_draws_the_predicted_path_as_the_samples_mean_in_wgs84() -> None:
+    """The tick's predicted emitter path is the per-step mean of the predictor's (H, K, 2)
+    samples, in [lat, lon] by an independent pymap3d conversion; its ring is the 95 % ellipse
+    of the last step's samples; a tick without a prediction has neither (strict JSON)."""
+    import numpy as np
+    import pymap3d
+
+    from gcs_loc.estimation.posterior import Mode
+    from gcs_loc.service.live import NullView
+    from gcs_loc.service.tick import sample_summary
+    from gcs_loc.service.ui import UiView
+
+    mission = load_mission(QUICK)
+    o = mission.origin
+    state = UiState(static_of_mission(mission))
+    view = UiView(NullView(), state, mission)
+    rng = np.random.default_rng(7)
+    h, k, m = 5, 64, len(mission.vehicles)
+    mean_m = np.array([400.0, -250.0]) + np.arange(1, h + 1)[:, None] * np.array([30.0, 12.0])
+    spread = np.array([[40.0, 0.0], [25.0, 15.0]])
+    samples = mean_m[:, None, :] + rng.standard_normal((h, k, 2)) @ spread.T
+    pred_m, pred_cov = sample_summary(samples)
+    uav = rng.uniform(-300.0, 300.0, (m, 2))
+    plan = uav[:, None, :] + np.arange(1, h + 1)[None, :, None] * 20.0
+    info = {"tick": 3, "ticks": 20, "t_s": 180.0, "est_m": np.array([390.0, -262.0]),
+            "est_cov_m2": np.diag([900.0, 400.0]), "uav_m": uav, "plan_m": plan,
+            "true_m": np.array([410.0, -240.0]),
+            "modes": (Mode(1.0, np.array([395.0, -255.0]), np.eye(2)),),
+            "predicted_m": pred_m, "predicted_cov_m2": pred_cov}
+
+    def geodetic(xy: np.ndarray) -> np.ndarray:
+        lat, lon, _ = pymap3d.enu2geodetic(xy[..., 0], xy[..., 1], 0.0, o.lat_deg, o.lon_deg,
+                                           o.alt_m)
+        return np.stack([lat, lon], axis=-1)
+
+    view.tick(info)
+    snap = json.loads(json.dumps(state.snapshot()["latest"], allow_nan=False))
+    pred = np.array(snap["predicted"], dtype=np.float64)
+    assert pred.shape == (h, 2)
+    # the samples' mean per step, not any one sample, at the 1e-7 deg rounding
+    np.testing.assert_allclose(pred, geodetic(samples.mean(axis=1)), rtol=0, atol=6e-8)
+    # the ring: 95 % (chi-square 2 dof, 5.991) of the last step's samples' covariance
+    ring = np.array(snap["predicted_ring"], dtype=np.float64)
+    e, n, _ = pymap3d.geodetic2enu(ring[:, 0], ring[:, 1], o.alt_m, o.lat_deg, o.lon_deg,
+                                   o.alt_m)
+    d = np.stack([e, n], axis=-1) - samples[-1].mean(axis=0)
+    maha = np.einsum("ni,ij,nj->n", d, np.linalg.inv(np.cov(samples[-1].T)), d)
+    np.testing.assert_allclose(maha, 5.991, rtol=2e-3)
+    # the other layers of the same conversion keep their points
+    np.testing.assert_allclose(np.array(snap["plan"], dtype=np.float64), geodetic(plan),
+                               rtol=0, atol=6e-8)
+    np.testing.assert_allclose(snap["est"], geodetic(info["est_m"]), rtol=0, atol=6e-8)
+    np.testing.assert_allclose(snap["modes"][0]["at"], geodetic(np.array([395.0, -255.0])),
+                               rtol=0, atol=6e-8)
+    np.testing.assert_allclose(snap["uav"], geodetic(uav), rtol=0, atol=6e-8)
+    # a tick that made no prediction (not planned, held): no path, no ring
+    for none in ({"predicted_m": None, "predicted_cov_m2": None}, {}):
+        rest = {key: v for key, v in info.items() if not key.startswith("predicted")}
+        view.tick({**rest, **none, "tick": 4, "plan_m": None})
+        latest = state.snapshot()["latest"]
+        assert latest["predicted"] is None and latest["predicted_ring"] is None
+        assert latest["plan"] is None

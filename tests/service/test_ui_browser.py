@@ -1,7 +1,9 @@
 """The operator's map in a real browser (issue 19): headless Debian Chromium, driven by
-selenium, opens the page of a running ``sim --ui``, sees the 5 drones and an estimate that
-moves with the ticks, presses Abort and confirms; the SITL's own truth, taken when the service
-lets go of the swarm, shows every drone back at its launch point, landed and disarmed.
+selenium, opens the page of a running ``sim --ui``, sees the 5 drones, an estimate that
+moves with the ticks and the emitter's dashed predicted path over the horizon; presses Hold
+(the predicted path leaves the map with the first held tick), then Abort and confirms; the
+SITL's own truth, taken when the service lets go of the swarm, shows every drone back at its
+launch point, landed and disarmed.
 
 The flight is ``cmd_sim``'s wiring (:class:`gcs_loc.cli.run.LiveMap` around
 :func:`sim_mission`) with the swarm in this process, so that its truth can be read.
@@ -36,6 +38,15 @@ CHROMEDRIVER = "/usr/bin/chromedriver"
 CHROME_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
                 "--no-first-run", "--disable-background-networking",
                 "--disable-component-update", "--disable-sync", "--window-size=1400,900")
+
+
+# the page's predicted-path layer and the tick it last drew, in one script (no tick between)
+_PREDICTED_JS = """
+const ll = layers.predicted.getLatLngs().map((p) => [p.lat, p.lng]);
+const s = lastSnap || {};
+return {layer: ll, tick: s.tick ?? null, est: s.est ?? null, held: !!s.held,
+        predicted: s.predicted ?? null};
+"""
 
 
 def _browser(tmp_path: Path) -> Any:
@@ -102,6 +113,19 @@ def test_browser_sees_the_swarm_and_abort_lands_every_drone(tmp_path: Path,
         _wait(driver, "two more ticks",
               lambda d: int(d.find_element(By.TAG_NAME, "body").get_attribute("data-tick"))
               >= tick + 4)
+        # the predicted path: a dashed polyline from the estimate through the H predicted
+        # steps, the very points of the tick it drew (the page's layer and its last tick,
+        # read in one script)
+        h = mission.planner.horizon
+        drawn = driver.execute_script(_PREDICTED_JS)
+        assert drawn["tick"] is not None and drawn["predicted"] is not None, drawn
+        assert len(drawn["predicted"]) == h and len(drawn["layer"]) == h + 1, drawn
+        assert drawn["layer"] == [drawn["est"], *drawn["predicted"]], drawn
+        path = driver.find_element(By.CSS_SELECTOR, "path.predicted")
+        assert path.get_attribute("stroke-dasharray") == "8 6"
+        assert path.get_attribute("d").count("L") >= 1, path.get_attribute("d")
+        assert len(driver.find_elements(By.CSS_SELECTOR, "path.predicted-ring")) == 1
+        assert "predicted path" in driver.find_element(By.ID, "legend").text
         shot = tmp_path / "ui.png"
         driver.save_screenshot(str(shot))
         if os.environ.get("GCS_LOC_UI_SCREENSHOT"):
@@ -111,6 +135,13 @@ def test_browser_sees_the_swarm_and_abort_lands_every_drone(tmp_path: Path,
         _wait(driver, "the confirmation", lambda d: d.find_element(By.ID, "confirm").is_displayed())
         driver.find_element(By.ID, "confirm-no").click()
         assert live.commands.log() == [] and flight.is_alive()
+        # Hold: a held tick predicts nothing, and the page takes the predicted path away
+        driver.find_element(By.ID, "btn-hold").click()
+        _wait(driver, "the confirmation", lambda d: d.find_element(By.ID, "confirm").is_displayed())
+        driver.find_element(By.ID, "confirm-yes").click()
+        _wait(driver, "a held tick without a predicted path",
+              lambda d: (lambda st: st["held"] and st["predicted"] is None
+                         and st["layer"] == [])(d.execute_script(_PREDICTED_JS)))
         driver.find_element(By.ID, "btn-abort").click()
         _wait(driver, "the confirmation", lambda d: d.find_element(By.ID, "confirm").is_displayed())
         driver.find_element(By.ID, "confirm-yes").click()
@@ -128,8 +159,8 @@ def test_browser_sees_the_swarm_and_abort_lands_every_drone(tmp_path: Path,
     result = box["result"]
     assert result.status == "aborted", result.summary
     s = json.loads((out / "summary.json").read_text())
-    assert [c["command"] for c in s["operator_commands"]] == ["abort"]
-    assert s["operator_commands"][0]["result"] == "every drone returns to launch and lands"
+    assert [c["command"] for c in s["operator_commands"]] == ["hold", "abort"]
+    assert s["operator_commands"][1]["result"] == "every drone returns to launch and lands"
     assert s["ticks"] < mission.ticks
     assert s["vehicles_landed"] == 5, s["vehicle_end_states"]
     # the SITL's truth: every drone on the ground, disarmed, where it took off

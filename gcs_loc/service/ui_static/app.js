@@ -10,6 +10,7 @@ const drones = {};          // sysid -> {marker, label, trail}
 const layers = {};
 const series = [];          // [{t_s, err_m, crlb_rmse_m}]
 let ended = false;
+let lastSnap = null;        // the tick drawn last (for tools and tests that read the page)
 
 function $(id) { return document.getElementById(id); }
 function fmt(v, unit, digits) {
@@ -76,6 +77,13 @@ function initMap() {
   layers.estTrack = L.polyline([], {color: "#d81b60", weight: 2, opacity: 0.7}).addTo(map);
   layers.trueTrack = L.polyline([], {color: "#2e7d32", weight: 2, dashArray: "4 4"}).addTo(map);
   layers.ellipse = L.polygon([], {color: "#d81b60", weight: 2, fillOpacity: 0.12}).addTo(map);
+  // the emitter's predicted path over the horizon (the predictor's samples' mean per step,
+  // from the estimate on) and the 95 % ellipse of the samples at the horizon's end
+  layers.predicted = L.polyline([], {color: "#7b1fa2", weight: 2.5, dashArray: "8 6",
+    className: "predicted"}).bindTooltip("predicted emitter path over the horizon").addTo(map);
+  layers.predictedRing = L.polygon([], {color: "#7b1fa2", weight: 1, dashArray: "2 4",
+    fillOpacity: 0.05, className: "predicted-ring"})
+    .bindTooltip("95 % of the predicted samples at the horizon's end").addTo(map);
   layers.est = null;
   layers.truth = null;
 }
@@ -159,6 +167,10 @@ function drawEstimate(snap) {
     layers.truth.setLatLng(snap.true);
     layers.trueTrack.addLatLng(snap.true);
   }
+  // a tick without a prediction (not planned, held, no fix yet) leaves none on the map
+  const pred = (snap.predicted || []).filter(valid);
+  layers.predicted.setLatLngs(pred.length && valid(snap.est) ? [snap.est, ...pred] : pred);
+  layers.predictedRing.setLatLngs(pred.length ? (snap.predicted_ring || []) : []);
   layers.plan.clearLayers();
   if (snap.plan) {
     snap.plan.forEach((steps, i) => {
@@ -288,6 +300,7 @@ function frameSwarm(snap) {
 }
 
 function onTick(snap) {
+  lastSnap = snap;
   if (follow) frameSwarm(snap);
   drawDrones(snap);
   drawEstimate(snap);
