@@ -116,6 +116,34 @@ def test_replay_plan_logs_what_it_would_have_commanded(tmp_path) -> None:
     assert math.isfinite(x) and math.isfinite(y)
 
 
+def test_replay_plan_shows_the_plan_and_predicted_path_on_the_map(tmp_path) -> None:
+    """``replay --plan --ui``: each tick the planner planned has its plan and the emitter's
+    predicted path (H points) on the map; the others have neither."""
+    from gcs_loc.assembly import build_planner
+    from gcs_loc.prediction import build_predictor
+    from gcs_loc.service.live import NullView
+    from gcs_loc.service.replay import default_mission, read_log, replay_log
+    from gcs_loc.service.ui import UiState, UiView, static_of_mission
+
+    log = tmp_path / "one.tlog"
+    _one_drone_log(log, np.random.default_rng(12))
+    mission = default_mission(read_log(log), log, 300.0)
+    state = UiState(static_of_mission(mission, replay=True))
+    out = tmp_path / "out"
+    replay_log(log, mission, out, 300.0, True, UiView(NullView(), state, mission),
+               (build_predictor(mission.predictor), build_planner(mission)))
+    h = mission.planner.horizon
+    planned = len((out / "plan.csv").read_text().splitlines()) - 1
+    ticks = [state.tick_at(n) for n in range(1, len(state.ticks) + 1)]
+    shown = [t for t in ticks if t["predicted"] is not None]
+    assert planned >= 1 and len(shown) == planned
+    for t in shown:
+        assert len(t["predicted"]) == h and len(t["predicted_ring"]) > 3
+        assert len(t["plan"]) == 1 and len(t["plan"][0]) == h
+        assert all(v is not None for p in t["predicted"] for v in p)
+    assert all(t["plan"] is None for t in ticks if t["predicted"] is None)
+
+
 def test_replay_of_a_missing_or_foreign_file_is_bad_input(tmp_path, capsys) -> None:
     assert main(["replay", str(tmp_path / "nope.tlog"), "--quiet"]) == 2
     junk = tmp_path / "junk.tlog"
