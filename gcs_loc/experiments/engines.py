@@ -41,9 +41,12 @@ def execute(task: RunTask) -> dict[str, Any]:
     return get_experiment(task.experiment).run(task)
 
 
-def _execute_in_ray(task: RunTask) -> dict[str, Any]:
+def _execute_in_ray(task: RunTask) -> tuple[dict[str, Any], str]:
+    """The task's record and the id of the Ray node that ran it."""
+    import ray
+
     init_worker()
-    return execute(task)
+    return execute(task), str(ray.get_runtime_context().get_node_id())
 
 
 class LocalEngine:
@@ -120,6 +123,8 @@ class RayEngine:
     def __init__(self, workers: int | None = None, address: str | None = None) -> None:
         self.workers = int(workers) if workers else None
         self.address = address
+        #: node id -> tasks it ran, over every :meth:`run` of this engine
+        self.tasks_per_node: dict[str, int] = {}
 
     def run(self, tasks: Sequence[RunTask], on_done: OnDone) -> None:
         try:
@@ -145,7 +150,9 @@ class RayEngine:
             while waiting:
                 ready, waiting = ray.wait(waiting, num_returns=1)
                 for ref in ready:
-                    on_done(refs[ref], ray.get(ref))
+                    rec, node = ray.get(ref)
+                    self.tasks_per_node[node] = self.tasks_per_node.get(node, 0) + 1
+                    on_done(refs[ref], rec)
         finally:
             if started:
                 ray.shutdown()

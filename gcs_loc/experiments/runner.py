@@ -157,7 +157,9 @@ def run_experiment(
     finally:
         if bar is not None:
             bar.stop()
-    by_method = {m: [records[t] for t in tasks if t.method == m] for m in exp.methods}
+    chosen_methods = {t.method for t in tasks}
+    by_method = {m: [records[t] for t in tasks if t.method == m] for m in exp.methods
+                 if m in chosen_methods}
     out.mkdir(parents=True, exist_ok=True)
     summary = exp.aggregate(by_method, out, options)
     from gcs_loc.experiments.publish import provenance
