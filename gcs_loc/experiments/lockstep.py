@@ -31,13 +31,14 @@ over their start points at ``t = 0`` (no take-off).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs_loc.assembly import build_core, build_solver, rss_model_of
+from gcs_loc.assembly import build_core, build_planner, build_solver, rss_model_of
 from gcs_loc.estimation import TickBatch
 from gcs_loc.mission import Mission
 from gcs_loc.planning import SwarmState
@@ -47,7 +48,10 @@ from gcs_loc.service.outputs import TrackRow
 from gcs_loc.service.runner import RunnerSettings
 from gcs_loc.service.tick import TickInput, TickSolution
 
-__all__ = ["LockstepSettings", "LockstepWorld", "fly_lockstep"]
+if TYPE_CHECKING:
+    from gcs_loc.experiments.base import RunTask
+
+__all__ = ["LockstepSettings", "LockstepWorld", "fly_lockstep", "fly_or_fail"]
 
 
 @dataclass(frozen=True)
@@ -308,6 +312,50 @@ def fly_lockstep(
         "time_per_point_s": float(np.mean(work_s[planned])) if planned.any() else math.nan,
     })
     return rec
+
+
+def fly_or_fail(
+    mission: Mission,
+    task: RunTask,
+    stages: Callable[[], tuple[MotionPredictor, SwarmPlanner]] | None = None,
+) -> dict[str, Any]:
+    """One experiment run: :func:`fly_lockstep`, or a ``failed`` record if it crashes.
+
+    A crashed run is recorded and the others go on, so an experiment's definitions call this
+    rather than :func:`fly_lockstep` directly.
+
+    Parameters
+    ----------
+    mission : Mission
+        The method's mission.
+    task : RunTask
+        The run: its seeds (``task.seeds``), the ticks to fly (``task.options.ticks``), and the
+        ``method`` and ``index`` a failed record carries.
+    stages : callable, optional
+        Builds the ``(predictor, planner)`` to fly, inside the guard (a build that raises gives a
+        failed record too). Default: the mission's own,
+        :func:`gcs_loc.prediction.build_predictor` of ``mission.predictor`` and
+        :func:`gcs_loc.assembly.build_planner` of ``mission``.
+
+    Returns
+    -------
+    dict
+        The :func:`fly_lockstep` record, or ``{"method", "index", "failed"}`` with ``failed``
+        the exception as ``"<Type>: <message>"``. Only a failed record has the key ``failed``.
+    """
+    try:
+        predictor, planner = _mission_stages(mission) if stages is None else stages()
+        return fly_lockstep(mission, predictor, planner, task.seeds, ticks=task.options.ticks)
+    except Exception as exc:  # noqa: BLE001 - a crashed run is recorded, the others go on
+        return {"method": task.method, "index": task.index,
+                "failed": f"{type(exc).__name__}: {exc}"}
+
+
+def _mission_stages(mission: Mission) -> tuple[MotionPredictor, SwarmPlanner]:
+    """The mission's own predictor and planner (torch loads only here)."""
+    from gcs_loc.prediction import build_predictor
+
+    return build_predictor(mission.predictor), build_planner(mission)
 
 
 def _num(v: Any) -> float:

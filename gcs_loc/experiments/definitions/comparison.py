@@ -119,17 +119,11 @@ class BaselineComparison(Experiment):
             build_predictor(mission_for(options, m).predictor)  # weights: fail before any run
 
     def run(self, task: RunTask) -> dict[str, Any]:
-        from gcs_loc.assembly import build_planner
-        from gcs_loc.experiments.lockstep import fly_lockstep
-        from gcs_loc.prediction import build_predictor
+        from gcs_loc.experiments.lockstep import fly_or_fail
 
-        mission = mission_for(task.options, task.method)
-        try:
-            rec = fly_lockstep(mission, build_predictor(mission.predictor),
-                               build_planner(mission), task.seeds, ticks=task.options.ticks)
-        except Exception as exc:  # noqa: BLE001 - a crashed run is recorded, the others go on
-            return {"method": task.method, "index": task.index,
-                    "failed": f"{type(exc).__name__}: {exc}"}
+        rec = fly_or_fail(mission_for(task.options, task.method), task)
+        if "failed" in rec:
+            return rec
         err = np.asarray(rec["err_m"], dtype=np.float64)
         t_s = np.asarray(rec["t_s"], dtype=np.float64)
         return {

@@ -128,15 +128,13 @@ class MissionExperiment(Experiment):
             build_method(mission, m)  # weights, optimiser names: fail before any run
 
     def run(self, task: RunTask) -> dict[str, Any]:
-        from gcs_loc.experiments.lockstep import fly_lockstep
+        from gcs_loc.experiments.lockstep import fly_or_fail
 
         mission = load_experiment_mission(task.options, task.method)
-        predictor, planner = build_method(mission, task.method)
-        try:
-            rec = fly_lockstep(mission, predictor, planner, task.seeds, ticks=task.options.ticks)
-        except Exception as exc:  # noqa: BLE001 - a crashed run is recorded, the others go on
-            return {"method": task.method, "index": task.index,
-                    "failed": f"{type(exc).__name__}: {exc}"}
+        stages = build_method(mission, task.method)
+        rec = fly_or_fail(mission, task, lambda: stages)
+        if "failed" in rec:
+            return rec
         rec["method"] = task.method
         rec["index"] = task.index
         return rec
