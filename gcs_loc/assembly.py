@@ -195,7 +195,7 @@ def build_estimator(mission: Mission, rng: np.random.Generator | None = None) ->
         The particle filter's own stream (default seeded by ``estimator.seed``).
     """
     est = mission.estimator
-    if est.method in ("ml-kalman", "ml-imm"):
+    if est.ml_fix:
         return build_estimation(mission)
     settings = ParticleSettings(n_particles=int(est.particles),
                                 accel_sd_mps2=float(est.accel_sd_mps2),

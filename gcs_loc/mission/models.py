@@ -225,6 +225,13 @@ class Estimator(_Strict):
     plan_on: Literal["posterior", "track"] = "posterior"
     seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
 
+    @property
+    def ml_fix(self) -> bool:
+        """Whether the estimator fuses per-tick ML fixes (``ml-kalman``, ``ml-imm``): it then
+        takes the channel (γ, noise) as given and learns none of it, whatever ``gamma``,
+        ``sigma`` and ``receiver_offset_sd_db`` say."""
+        return self.method in ("ml-kalman", "ml-imm")
+
 
 class Obstacle(_Strict):
     """A circular no-fly zone in the local frame."""

@@ -291,7 +291,7 @@ def default_mission(content: LogContent, log_path: Path, tick_s: float | None) -
 
 def _channel_assumptions(mission: Mission) -> list[str]:
     em, est = mission.emitter, mission.estimator
-    if est.method == "ml-kalman":
+    if est.ml_fix:  # the ML fix assumes the channel, whichever tracker fuses it
         return [f"assumed: path-loss exponent gamma {em.gamma:g} (not estimated)",
                 f"assumed: RSS noise {em.sigma0_db:g} dB at every range (alpha {em.alpha:g})"]
     g = (f"estimated (prior {em.gamma:g} ± {est.gamma_sd:g})" if est.gamma == "unknown"

@@ -49,3 +49,21 @@ def test_the_region_is_the_flown_box_widened_by_three_extents_within_limits(exte
     assert est.method == "particle" and est.gamma == "unknown" and est.sigma == "unknown"
     assert est.static_fraction == 1.0 and est.receiver_offset_sd_db > 0
     assert any("does not move" in line for line in lines)
+
+
+@pytest.mark.parametrize("method", ["ml-kalman", "ml-imm"])
+def test_the_ml_fix_estimators_say_they_take_the_channel_as_given(method):
+    """``ml-kalman`` and ``ml-imm`` fuse the same ML fixes: neither learns gamma, the noise scale
+    or receiver offsets, whatever the estimator section asks of the particle filter."""
+    xy = np.array([[0.0, 0.0], [400.0, 0.0], [400.0, 200.0], [0.0, 200.0]])
+    content = _content(xy, [3, 9])
+    base = default_mission(content, Path("x.tlog"), None)
+    est = base.estimator  # the particle filter's: gamma, sigma and offsets unknown
+    assert est.gamma == "unknown" and est.sigma == "unknown" and est.receiver_offset_sd_db > 0
+    mission = base.model_copy(update={"estimator": est.model_copy(update={"method": method})})
+    lines = assumptions(mission, content)
+    channel = [line for line in lines if "gamma" in line or "noise" in line
+               or "receiver" in line]
+    assert channel == ["assumed: path-loss exponent gamma 2.5 (not estimated)",
+                       "assumed: RSS noise 4 dB at every range (alpha 0)"], lines
+    assert not any("does not move" in line for line in lines)
