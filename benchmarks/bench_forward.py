@@ -14,7 +14,6 @@ Run: ``.venv/bin/python -m benchmarks forward [--pairs N]``.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import socket
 import sys
@@ -24,21 +23,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.bench_ui import _TimedView  # noqa: E402
-from benchmarks.common import write_result  # noqa: E402
+from benchmarks.common import TimedView, paired_benchmark  # noqa: E402
 from gcs_loc.cli.run import _with_forward  # noqa: E402
 from gcs_loc.link.forward import Forwarder  # noqa: E402
 from gcs_loc.mission import load_mission  # noqa: E402
 from gcs_loc.service.live import NullView  # noqa: E402
 from gcs_loc.service.runner import RunnerSettings  # noqa: E402
 from gcs_loc.service.session import sim_mission  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _station(stop: threading.Event, got: list[int]) -> int:
@@ -77,7 +72,7 @@ def _flight(mission_path: Path, forward: bool, speedup: float, seed: int) -> dic
                          f"udpout:127.0.0.1:{_dead_port()}"],
                         estimate_sysids=[v.sysid for v in mission.vehicles])
         inner = _with_forward(inner, fwd, mission)
-    view = _TimedView(inner)
+    view = TimedView(inner)
     try:
         with tempfile.TemporaryDirectory() as d:
             result = sim_mission(mission, Path(d), speedup, seed, view,
@@ -96,44 +91,12 @@ def _flight(mission_path: Path, forward: bool, speedup: float, seed: int) -> dic
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="bench_forward")
-    ap.add_argument("--pairs", type=int, default=3, help="runs with and without --forward, each")
-    ap.add_argument("--speedup", type=float, default=30.0)
-    args = ap.parse_args(argv)
     names = {False: "without --forward", True: "with --forward (2 endpoints, 1 dead)"}
-    with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "quick.yaml"
-        path.write_text(yaml.safe_dump(yaml.safe_load((ROOT / "missions" / "quick.yaml")
-                                                      .read_text())))
-        runs: dict[str, list[dict[str, Any]]] = {n: [] for n in names.values()}
-        _flight(path, False, args.speedup, 1)  # warm-up (imports, numba, the first swarm)
-        for k in range(args.pairs):
-            for fw in ((False, True) if k % 2 == 0 else (True, False)):
-                r = _flight(path, fw, args.speedup, 1 + k)
-                runs[names[fw]].append(r)
-                print(f"  pair {k + 1}: {names[fw]}: plan {r['plan_ms_median']:.1f} ms, "
-                      f"view.tick {r['view_tick_ms_median']:.3f} ms, {r['ticks']} ticks, "
-                      f"{r['frames_forwarded']} frames forwarded, {r['station_received']} "
-                      f"received", flush=True)
-    res = {name: {"plan_ms_median": float(np.median([r["plan_ms_median"] for r in rs])),
-                  "view_tick_ms_median": float(np.median([r["view_tick_ms_median"]
-                                                           for r in rs])),
-                  "runs": rs}
-           for name, rs in runs.items()}
-    base = res[names[False]]["plan_ms_median"]
-    pair_ratio = float(np.median([f["plan_ms_median"] / n["plan_ms_median"] for f, n in
-                                  zip(runs[names[True]], runs[names[False]], strict=True)]))
-    print("\n| quick mission, numeric tick in-process | plan ms (median of runs) | ratio | "
-          "view.tick ms |")
-    print("|---|---|---|---|")
-    for name, r in res.items():
-        print(f"| {name} | {r['plan_ms_median']:.1f} | {r['plan_ms_median'] / base:.3f} | "
-              f"{r['view_tick_ms_median']:.3f} |")
-    print(f"\nmedian of the pairs' ratios (with / without): {pair_ratio:.3f}")
-    path = write_result("forward", {"results": res, "pairs": args.pairs,
-                                    "speedup": args.speedup, "pair_ratio_median": pair_ratio})
-    print(f"\nresults: {path}")
-    return 0
+    return paired_benchmark(
+        "forward", argv, feature="--forward", default_pairs=3, names=names, fly=_flight,
+        labels={k: f"{v}: " for k, v in names.items()},
+        tail=lambda r: (f"{r['frames_forwarded']} frames forwarded, "
+                        f"{r['station_received']} received"))
 
 
 if __name__ == "__main__":

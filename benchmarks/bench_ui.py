@@ -14,50 +14,26 @@ Run: ``.venv/bin/python -m benchmarks ui [--pairs N]``.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import http.client
 import sys
 import tempfile
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.common import write_result  # noqa: E402
+from benchmarks.common import TimedView, paired_benchmark  # noqa: E402
 from gcs_loc.mission import load_mission  # noqa: E402
 from gcs_loc.service.commands import CommandQueue  # noqa: E402
 from gcs_loc.service.live import NullView  # noqa: E402
 from gcs_loc.service.runner import RunnerSettings  # noqa: E402
 from gcs_loc.service.session import sim_mission  # noqa: E402
 from gcs_loc.service.ui import UiServer, UiState, UiView, static_of_mission  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-class _TimedView:
-    """Times the inner view's ``tick`` (the runner's thread waits for it)."""
-
-    def __init__(self, inner: Any) -> None:
-        self.inner = inner
-        self.tick_s: list[float] = []
-
-    def say(self, text: str) -> None:
-        self.inner.say(text)
-
-    def tick(self, info: dict[str, Any]) -> None:
-        t0 = time.perf_counter()
-        self.inner.tick(info)
-        self.tick_s.append(time.perf_counter() - t0)
-
-    def close(self) -> None:
-        self.inner.close()
 
 
 def _client(port: int, stop: threading.Event, seen: list[int]) -> None:
@@ -91,7 +67,7 @@ def _flight(mission_path: Path, ui: bool, speedup: float, seed: int) -> dict[str
         inner = UiView(NullView(), state, mission)
         reader = threading.Thread(target=_client, args=(server.port, stop, seen), daemon=True)
         reader.start()
-    view = _TimedView(inner)
+    view = TimedView(inner)
     try:
         with tempfile.TemporaryDirectory() as d:
             result = sim_mission(mission, Path(d), speedup, seed, view,
@@ -112,47 +88,15 @@ def _flight(mission_path: Path, ui: bool, speedup: float, seed: int) -> dict[str
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="bench_ui")
-    ap.add_argument("--pairs", type=int, default=4, help="runs with and without --ui, each")
-    ap.add_argument("--speedup", type=float, default=30.0)
-    args = ap.parse_args(argv)
-    with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "quick.yaml"
-        m = yaml.safe_load((ROOT / "missions" / "quick.yaml").read_text())
-        path.write_text(yaml.safe_dump(m))
-        runs: dict[str, list[dict[str, float]]] = {"without --ui": [], "with --ui + client": []}
-        _flight(path, False, args.speedup, 1)  # warm-up (imports, numba, the first swarm)
-        for k in range(args.pairs):
-            order = (False, True) if k % 2 == 0 else (True, False)
-            for ui in order:
-                r = _flight(path, ui, args.speedup, 1 + k)
-                runs["with --ui + client" if ui else "without --ui"].append(r)
-                print(f"  pair {k + 1}: {'ui' if ui else 'no ui'} plan {r['plan_ms_median']:.1f}"
-                      f" ms, view.tick {r['view_tick_ms_median']:.2f} ms, {r['ticks']} ticks, "
-                      f"client saw {r['client_ticks']}", flush=True)
-    res = {name: {"plan_ms_median": float(np.median([r["plan_ms_median"] for r in rs])),
-                  "view_tick_ms_median": float(np.median([r["view_tick_ms_median"]
-                                                           for r in rs])),
-                  "runs": rs}
-           for name, rs in runs.items()}
-    base = res["without --ui"]["plan_ms_median"]
-    # each pair flew one after the other: its ratio sees the same machine load
-    pair_ratio = float(np.median([u["plan_ms_median"] / n["plan_ms_median"] for u, n in
-                                  zip(runs["with --ui + client"], runs["without --ui"],
-                                      strict=True)]))
-    print("\n| quick mission, numeric tick in-process | plan ms (median of runs) | ratio | "
-          "view.tick ms |")
-    print("|---|---|---|---|")
-    for name, r in res.items():
-        print(f"| {name} | {r['plan_ms_median']:.1f} | {r['plan_ms_median'] / base:.3f} | "
-              f"{r['view_tick_ms_median']:.2f} |")
-    print(f"\nmedian of the pairs' ratios (with / without): {pair_ratio:.3f}")
-    out = {"results": res, "pairs": args.pairs, "speedup": args.speedup,
-           "ratio": res["with --ui + client"]["plan_ms_median"] / base,
-           "pair_ratio_median": pair_ratio}
-    path = write_result("ui", out)
-    print(f"\nresults: {path}")
-    return 0
+    names = {False: "without --ui", True: "with --ui + client"}
+
+    def ratio(res: dict[str, dict[str, Any]]) -> dict[str, float]:
+        return {"ratio": res[names[True]]["plan_ms_median"] / res[names[False]]["plan_ms_median"]}
+
+    return paired_benchmark(
+        "ui", argv, feature="--ui", default_pairs=4, names=names, fly=_flight,
+        labels={False: "no ui ", True: "ui "}, tail=lambda r: f"client saw {r['client_ticks']}",
+        view_digits=2, extra=ratio)
 
 
 if __name__ == "__main__":
