@@ -24,30 +24,11 @@ from gcs_loc.mission import load_mission
 from gcs_loc.service.runner import RunnerSettings
 from gcs_loc.service.session import sim_mission
 
-from .flights import small_mission
+from .flights import SwarmTruth, small_mission
 
 pytestmark = pytest.mark.integration
 
 SETTINGS = RunnerSettings(solver_process=False)
-
-
-class _Truth:
-    """``start_swarm`` for :func:`sim_mission`: the swarm in this process, and each vehicle's
-    true state at the moment the service let go of it (before the swarm stops)."""
-
-    def __init__(self, truth_csv: Path | None = None) -> None:
-        self.at_exit: list[Any] = []
-        self.truth_csv = truth_csv
-
-    @contextlib.contextmanager
-    def __call__(self, cfg: Any) -> Iterator[Any]:
-        from sitl_sim import start_swarm
-
-        if self.truth_csv is not None:
-            cfg = dataclasses.replace(cfg, truth_csv=self.truth_csv)
-        with start_swarm(cfg) as swarm:
-            yield swarm
-            self.at_exit = [swarm.vehicle(i) for i in range(len(cfg.vehicles))]
 
 
 class _View:
@@ -72,10 +53,9 @@ class _View:
         pass
 
 
-def _assert_all_down(truth: _Truth, n: int, said: list[str]) -> None:
+def _assert_all_down(truth: SwarmTruth, n: int, said: list[str]) -> None:
     assert len(truth.at_exit) == n, said
-    airborne = [(v.sysid, v.pos_m[2], v.armed) for v in truth.at_exit
-                if v.armed or v.pos_m[2] > 0.2]
+    airborne = truth.not_down()
     assert airborne == [], ("\n".join(said), airborne)
 
 
@@ -83,10 +63,10 @@ def _summary(out: Path) -> dict[str, Any]:
     return json.loads((out / "summary.json").read_text())
 
 
-def _fly(tmp_path: Path, view: _View, duration_s: float = 60.0) -> tuple[Any, _Truth, Path, int]:
+def _fly(tmp_path: Path, view: _View, duration_s: float = 60.0) -> tuple[Any, SwarmTruth, Path, int]:
     mpath = small_mission(tmp_path, duration_s)
     mission = load_mission(mpath)
-    truth = _Truth()
+    truth = SwarmTruth()
     out = tmp_path / "run"
     result = sim_mission(mission, out, speedup=30.0, view=view, settings=SETTINGS,
                          start_swarm=truth)
@@ -173,7 +153,7 @@ def _return_min_separation_m(truth_csv: Path, sysids: list[int], t_from_s: float
 SWAPPED_HOMES = {2: 4, 4: 2, 3: 5, 5: 3}
 
 
-class _SwappedHomes(_Truth):
+class _SwappedHomes(SwarmTruth):
     """The swarm with each drone spawned (its home) at another drone's mission start."""
 
     @contextlib.contextmanager
@@ -230,7 +210,7 @@ def test_without_the_stagger_those_returns_collide(tmp_path: Path) -> None:
     assert sep < mission.constraints.min_separation_m / 2, sep
 
 
-class _LowBattery(_Truth):
+class _LowBattery(SwarmTruth):
     """The swarm with drone ``sysid``'s pack small, its low-battery failsafe (RTL) set."""
 
     def __init__(self, truth_csv: Path, sysid: int, battery_mah: float, low_mah: float) -> None:

@@ -10,7 +10,6 @@ MAVProxy itself on a forward port.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import csv
 import json
 import os
@@ -21,11 +20,11 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
 from typing import Any
 
 import pytest
 from pymavlink import mavutil
+from reliability.flights import FlightThread, SwarmTruth
 
 from gcs_loc.cli import main
 from gcs_loc.cli.run import _forwarder, _with_forward
@@ -273,21 +272,6 @@ def test_two_forward_stations_see_every_drone_and_the_estimate_every_tick(tmp_pa
     assert f["frames_dropped"] == f["frames_received"] > 0 and f["frames_relayed"] == 0
 
 
-class _Swarm:
-    """``start_swarm``: the swarm in this process, kept for the test to read its truth."""
-
-    def __init__(self) -> None:
-        self.swarm: Any = None
-
-    @contextlib.contextmanager
-    def __call__(self, cfg: Any) -> Iterator[Any]:
-        from sitl_sim import start_swarm
-
-        with start_swarm(cfg) as swarm:
-            self.swarm = swarm
-            yield swarm
-
-
 @pytest.mark.integration
 @pytest.mark.parametrize("relay", [False, True], ids=["dropped", "forward-commands"])
 def test_a_command_from_the_forwarded_side_reaches_the_drones_only_with_forward_commands(
@@ -296,21 +280,12 @@ def test_a_command_from_the_forwarded_side_reaches_the_drones_only_with_forward_
     port = _free_udp_port()
     args = argparse.Namespace(forward=[f"udpin:127.0.0.1:{port}"], forward_commands=relay)
     fwd = _forwarder(args, mission)
-    sim = _Swarm()
-    box: dict[str, Any] = {}
-
-    def fly() -> None:
-        try:
-            box["result"] = sim_mission(mission, tmp_path / "out", 10.0, 3,
-                                        _with_forward(NullView(), fwd, mission),
-                                        settings=RunnerSettings(solver_process=False),
-                                        start_swarm=sim, forwarder=fwd)
-        except BaseException as exc:  # noqa: BLE001 - re-raised below
-            box["error"] = exc
-
+    sim = SwarmTruth()
     client = _Client(f"udpout:127.0.0.1:{port}")
-    flight = threading.Thread(target=fly, name="flight")
-    flight.start()
+    flight = FlightThread(lambda: sim_mission(mission, tmp_path / "out", 10.0, 3,
+                                              _with_forward(NullView(), fwd, mission),
+                                              settings=RunnerSettings(solver_process=False),
+                                              start_swarm=sim, forwarder=fwd)).start()
     try:
         client.wait("a first estimate", lambda: client.estimates(), timeout_s=120.0)
         truth = sim.swarm
@@ -325,11 +300,9 @@ def test_a_command_from_the_forwarded_side_reaches_the_drones_only_with_forward_
         others = [truth.vehicle(i).custom_mode for i in (0, 1, 3, 4)]
     finally:
         client.stop()
-        flight.join(timeout=300.0)
+        flight.join()
         fwd.close()
-    if "error" in box:
-        raise box["error"]
-    s = box["result"].summary
+    s = flight.outcome().summary
     events = [e for e in s["safety_events"] if e["kind"] == "mode_change"]
     assert others == [COPTER_GUIDED] * 4
     if relay:
@@ -341,6 +314,9 @@ def test_a_command_from_the_forwarded_side_reaches_the_drones_only_with_forward_
         assert events == [], s["safety_events"]
         assert s["forward"]["commands_dropped"] == 3 and s["forward"]["frames_relayed"] == 0
     assert s["vehicles_landed"] == 5, s["vehicle_end_states"]
+    # the SITL's truth once the service let go: every drone down and disarmed (uav3, landed
+    # where it was by the relayed command, is not home)
+    assert len(sim.at_exit) == 5 and sim.not_down() == []
 
 
 # ---------------------------------------------------------------------- MAVProxy

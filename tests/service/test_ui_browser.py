@@ -14,14 +14,11 @@ import argparse
 import json
 import os
 import shutil
-import threading
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
-from reliability.flights import small_mission
-from reliability.test_return_and_land import _Truth
+from reliability.flights import FlightThread, SwarmTruth, small_mission
 
 from gcs_loc.cli.run import LiveMap
 from gcs_loc.mission import load_mission
@@ -67,23 +64,19 @@ def test_browser_sees_the_swarm_and_abort_lands_every_drone(tmp_path: Path,
     monkeypatch.setenv("SE_OFFLINE", "true")  # selenium never looks for drivers online
     path = small_mission(tmp_path, duration_s=600.0)
     mission = load_mission(path)
-    truth = _Truth()
+    truth = SwarmTruth()
     live = LiveMap(argparse.Namespace(ui=("127.0.0.1", 0), ui_tiles=None), mission, NullView())
     assert live.server is not None and live.commands is not None
     out = tmp_path / "out"
-    box: dict[str, Any] = {}
 
-    def fly() -> None:
-        try:
-            box["result"] = sim_mission(mission, out, 10.0, 3, live.view,
-                                        settings=RunnerSettings(solver_process=False),
-                                        start_swarm=truth, commands=live.commands)
-            live.finish(box["result"])
-        except BaseException as exc:  # noqa: BLE001 - re-raised by the test below
-            box["error"] = exc
+    def fly() -> Any:
+        result = sim_mission(mission, out, 10.0, 3, live.view,
+                             settings=RunnerSettings(solver_process=False),
+                             start_swarm=truth, commands=live.commands)
+        live.finish(result)
+        return result
 
-    flight = threading.Thread(target=fly, name="flight")
-    flight.start()
+    flight = FlightThread(fly).start()
     driver = _browser(tmp_path)
     try:
         driver.get(f"{live.server.url}?token={live.server.token}")
@@ -121,11 +114,9 @@ def test_browser_sees_the_swarm_and_abort_lands_every_drone(tmp_path: Path,
               timeout_s=240.0)
     finally:
         driver.quit()
-        flight.join(timeout=300.0)
+        flight.join()
         live.close()
-    if "error" in box:
-        raise box["error"]
-    result = box["result"]
+    result = flight.outcome()
     assert result.status == "aborted", result.summary
     s = json.loads((out / "summary.json").read_text())
     assert [c["command"] for c in s["operator_commands"]] == ["abort"]
@@ -133,8 +124,6 @@ def test_browser_sees_the_swarm_and_abort_lands_every_drone(tmp_path: Path,
     assert s["ticks"] < mission.ticks
     assert s["vehicles_landed"] == 5, s["vehicle_end_states"]
     # the SITL's truth: every drone on the ground, disarmed, where it took off
-    assert len(truth.at_exit) == 5
-    for v, cfg in zip(truth.at_exit, mission.vehicles, strict=True):
-        assert not v.armed and v.pos_m[2] <= 0.2, (v.sysid, v.pos_m, v.armed)
-        home = np.array([cfg.start_x_m, cfg.start_y_m])
-        assert np.linalg.norm(np.asarray(v.pos_m[:2]) - home) < 15.0, (v.sysid, v.pos_m)
+    assert [v.sysid for v in truth.at_exit] == [v.sysid for v in mission.vehicles]
+    homes = {v.sysid: (v.start_x_m, v.start_y_m) for v in mission.vehicles}
+    assert truth.not_down(homes, home_tol_m=15.0) == []
