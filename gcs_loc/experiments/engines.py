@@ -140,7 +140,9 @@ class RayEngine:
                 # a cluster (or ray:// client): its nodes need gcs-loc installed
                 ray.init(address=self.address, log_to_driver=False)
             else:
-                ray.init(num_cpus=self.workers or (os.cpu_count() or 1),
+                # a new local instance, never a cluster left running on this machine by
+                # ``ray start`` (which a bare ray.init() would join)
+                ray.init(address="local", num_cpus=self.workers or (os.cpu_count() or 1),
                          include_dashboard=False, log_to_driver=False)
             started = True
         try:

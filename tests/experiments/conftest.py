@@ -34,7 +34,7 @@ def local_engine():
 @pytest.fixture(scope="session")
 def ray_engine():
     ray = pytest.importorskip("ray")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         yield RayEngine()
     finally:

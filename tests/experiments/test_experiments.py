@@ -46,8 +46,8 @@ def _without_timing(obj):
 
 
 def test_every_definition_is_registered():
-    assert set(EXPERIMENTS) == set(NAMES) | {"estimators", "baselines"}
-    for name in (*NAMES, "estimators", "baselines"):
+    assert set(EXPERIMENTS) == set(NAMES) | {"estimators", "baselines", "channel"}
+    for name in (*NAMES, "estimators", "baselines", "channel"):
         exp = get_experiment(name)
         assert exp.name == name and exp.version >= 1 and exp.methods
     with pytest.raises(InputError, match="unknown experiment"):

@@ -203,17 +203,12 @@ class ChannelSweep(Experiment):
             mission_for(options, f"{case}/particle/sh6-dc100-rx")
 
     def run(self, task: RunTask) -> dict[str, Any]:
-        from gcs_loc.assembly import build_planner
-        from gcs_loc.experiments.lockstep import fly_lockstep
-        from gcs_loc.prediction import build_predictor
+        from gcs_loc.experiments.lockstep import fly_or_fail
 
         mission = mission_for(task.options, task.method)
-        try:
-            rec = fly_lockstep(mission, build_predictor(mission.predictor),
-                               build_planner(mission), task.seeds, ticks=task.options.ticks)
-        except Exception as exc:  # noqa: BLE001 - a crashed run is recorded, the others go on
-            return {"method": task.method, "index": task.index,
-                    "failed": f"{type(exc).__name__}: {exc}"}
+        rec = fly_or_fail(mission, task)
+        if "failed" in rec:
+            return rec
         err = np.asarray(rec["err_m"], dtype=np.float64)
         crlb = np.asarray(rec["crlb_rmse_m"], dtype=np.float64)
         f_eff = tick_sample_fractions(mission, rec)
