@@ -229,6 +229,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seeds", choices=("dev", "heldout"), default="dev",
                    help="seed split: dev (development and tuning, default) or heldout (the "
                         "published tables only; docs/RESULTS.md 'Seeds')")
+    e.add_argument("--mission", type=Path, default=None, metavar="FILE",
+                   help="the mission of the mission-based experiments (fig13, fig14, tables, "
+                        "estimators, baselines; default missions/paper.yaml)")
     e.add_argument("--methods", default=None, metavar="PATTERNS",
                    help="run only the methods matching one of these comma-separated shell "
                         "patterns (e.g. 'single/*' of the channel sweep); the outputs cover "

@@ -111,3 +111,22 @@ def test_a_small_sweep_writes_its_table_runs_and_plots(tmp_path) -> None:
     assert (out / "single.png").stat().st_size > 10_000
     assert all(math.isfinite(float(r["rmse_m"])) for r in rows
                if r["method"].startswith("single/particle"))
+
+
+def test_experiment_mission_option_is_a_file_or_one_line(tmp_path, capsys) -> None:
+    import argparse
+
+    from gcs_loc.cli.experiment import _mission
+
+    assert main(["experiment", "baselines", "--mission", str(tmp_path / "none.yaml"),
+                 "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--mission" in err[0] and "none.yaml" in err[0]
+    f = tmp_path / "m.yaml"
+    f.write_text("x: 1\n")
+    assert _mission(argparse.Namespace(mission=f)) == str(f.resolve())
+    assert _mission(argparse.Namespace(mission=None)) is None
+    # a file that is not a mission: the experiment's preflight names it, exit 2
+    assert main(["experiment", "baselines", "--mission", str(f), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "m.yaml" in err[0]
