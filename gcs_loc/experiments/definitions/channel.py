@@ -43,6 +43,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gcs_loc.experiments.base import Experiment, ExperimentOptions, RunTask, repo_root
+from gcs_loc.experiments.records import column, common_runs, finished_runs
 from gcs_loc.experiments.report import ci_text, plot_bands, write_csv, write_markdown
 from gcs_loc.experiments.stats import median_ci, paired_median_ratio_ci, wilcoxon_p
 
@@ -232,11 +233,10 @@ class ChannelSweep(Experiment):
                   options: ExperimentOptions) -> dict[str, Any]:
         out_dir = Path(out_dir)
         rng = np.random.default_rng(20261221)
-        ok = {m: sorted((r for r in recs if "failed" not in r), key=lambda r: r["index"])
-              for m, recs in records.items()}
+        ok = finished_runs(records)
 
         def col(m: str, key: str) -> NDArray[np.float64]:
-            return np.array([r[key] for r in ok.get(m, [])], dtype=np.float64)
+            return column(ok.get(m, []), key)
 
         methods: dict[str, Any] = {}
         for m in self.methods:
@@ -260,12 +260,8 @@ class ChannelSweep(Experiment):
         def pair(a: str, b: str) -> dict[str, Any] | None:
             if not ok.get(a) or not ok.get(b):
                 return None
-            ia = {r["index"]: r["rmse_m"] for r in ok[a]}
-            ib = {r["index"]: r["rmse_m"] for r in ok[b]}
-            common = sorted(set(ia) & set(ib))
-            x = np.array([ia[i] for i in common], dtype=np.float64)
-            y = np.array([ib[i] for i in common], dtype=np.float64)
-            return {"n": len(common), "median_ratio": paired_median_ratio_ci(x, y, rng),
+            x, y = common_runs(ok[a], ok[b], "rmse_m")
+            return {"n": len(x), "median_ratio": paired_median_ratio_ci(x, y, rng),
                     "wilcoxon_p": wilcoxon_p(x, y)}
 
         paired: dict[str, Any] = {}

@@ -36,6 +36,7 @@ import numpy as np
 from gcs_loc.experiments.base import Experiment, ExperimentOptions, RunTask
 from gcs_loc.experiments.definitions.estimators import LOST_M, _ci
 from gcs_loc.experiments.definitions.missions import load_experiment_mission
+from gcs_loc.experiments.records import column, common_runs, finished_runs
 from gcs_loc.experiments.report import plot_bands, write_csv, write_markdown
 from gcs_loc.experiments.stats import (
     median_ci,
@@ -145,12 +146,10 @@ class BaselineComparison(Experiment):
                   options: ExperimentOptions) -> dict[str, Any]:
         out_dir = Path(out_dir)
         rng = np.random.default_rng(20261221)
-        ok = {m: sorted((r for r in recs if "failed" not in r), key=lambda r: r["index"])
-              for m, recs in records.items()}
+        ok = finished_runs(records)
 
         def col(m: str, key: str) -> np.ndarray:
-            return np.array([np.nan if r[key] is None else r[key] for r in ok.get(m, [])],
-                            dtype=np.float64)
+            return column(ok.get(m, []), key)
 
         methods: dict[str, Any] = {}
         for m in self.methods:
@@ -180,14 +179,10 @@ class BaselineComparison(Experiment):
         for a, b in PAIRS:
             if a not in ok or b not in ok:
                 continue
-            ia = {r["index"]: r for r in ok[a]}
-            ib = {r["index"]: r for r in ok[b]}
-            common = sorted(set(ia) & set(ib))
             for key in ("rmse_m", "final_error_m"):
-                x = np.array([ia[i][key] for i in common], dtype=np.float64)
-                y = np.array([ib[i][key] for i in common], dtype=np.float64)
+                x, y = common_runs(ok[a], ok[b], key)
                 paired[f"{a}/{b} {key}"] = {
-                    "n": len(common), "median_ratio": paired_median_ratio_ci(x, y, rng),
+                    "n": len(x), "median_ratio": paired_median_ratio_ci(x, y, rng),
                     "median_diff_m": paired_median_diff_ci(x, y, rng),
                     "wilcoxon_p": wilcoxon_p(x, y),
                     "first_better_runs": int(np.count_nonzero(x < y))}

@@ -1,0 +1,36 @@
+"""The records of an experiment's runs, as the definitions' ``aggregate`` reads them.
+
+A run's record is a JSON-able dict with ``index`` (the run) and, for a crashed run, ``failed``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["finished_runs", "column", "common_runs"]
+
+Record = Mapping[str, Any]
+
+
+def finished_runs(records: Mapping[str, Sequence[Record]]) -> dict[str, list[Record]]:
+    """Each method's runs that did not crash, in run order."""
+    return {m: sorted((r for r in recs if "failed" not in r), key=lambda r: r["index"])
+            for m, recs in records.items()}
+
+
+def column(runs: Sequence[Record], key: str) -> NDArray[np.float64]:
+    """``key`` of every run (R,), NaN where a record holds None (a NaN read back from JSON)."""
+    return np.array([np.nan if r[key] is None else r[key] for r in runs], dtype=np.float64)
+
+
+def common_runs(a: Sequence[Record], b: Sequence[Record], key: str
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``key`` of the runs both methods finished, paired by run index (n,), (n,)."""
+    ia = {r["index"]: r for r in a}
+    ib = {r["index"]: r for r in b}
+    common = sorted(set(ia) & set(ib))
+    return column([ia[i] for i in common], key), column([ib[i] for i in common], key)
