@@ -310,7 +310,10 @@ class _Return:
         except (GcsLocError, OSError) as exc:
             self.say(f"vehicle sysid {sysid}: disarm on the ground not confirmed ({exc})")
         else:
-            self.ends[sysid].rtl = "not_needed"
+            # a drone its confirmed RTL or LAND brought down keeps that record: "not_needed"
+            # is for one found on the ground
+            if self.ends[sysid].rtl != "confirmed":
+                self.ends[sysid].rtl = "not_needed"
             self.say(f"vehicle sysid {sysid}: on the ground, disarmed")
 
     def wait(self, t_s: float) -> float | None:

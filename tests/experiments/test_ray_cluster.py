@@ -26,7 +26,8 @@ import pytest
 from .conftest import RUNS, TINY
 from .test_experiments import _without_timing
 
-pytestmark = pytest.mark.integration
+# a cluster start, a driver and a drained stop: minutes on a busy 2-core machine
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]
 
 RAY = Path(sys.executable).with_name("ray")
 # token authentication off on every process alike (a ~/.ray/auth_token left by another run

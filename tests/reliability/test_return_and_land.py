@@ -131,7 +131,9 @@ def test_a_full_disk_during_the_final_rtl_is_recorded_after_every_drone_landed(
     assert s["status"] == "failed" and "telemetry log" in s["error"], s.get("error")
     assert s["vehicles_landed"] == n
     assert all(e["rtl"] == "confirmed" and e["route"] == "guided"
-               for e in s["vehicle_end_states"]), s["vehicle_end_states"]
+               for e in s["vehicle_end_states"]), (
+        [(e["sysid"], e["rtl"], e["route"]) for e in s["vehicle_end_states"]],
+        [t for t in view.said if "instead" in t])
 
 
 def _return_min_separation_m(truth_csv: Path, sysids: list[int], t_from_s: float) -> float:

@@ -356,3 +356,26 @@ def test_a_landing_drone_whose_heartbeat_still_says_guided_is_not_sent_rtl() -> 
     ends, _, _ = _fly(hub)
     assert [c[0] for c in hub.commands if c[0] in ("rtl", "land")] == ["land"]
     assert ends[1].route == "guided" and ends[1].state == "landed"
+
+
+class _StaysArmedHub(_Hub):
+    """Drones that touch down ``land_after_s`` after their RTL but stay armed on the ground
+    until disarmed (as a slow auto-disarm leaves them)."""
+
+    def state(self, sysid: int) -> VehicleState:
+        st = self.states[sysid]
+        t0, after = self.rtl_at.get(sysid), self.land_after_s.get(sysid)
+        if t0 is not None and after is not None and self.t_s >= t0 + after \
+                and st.landed_state != 1:
+            st = dataclasses.replace(st, landed_state=1, relative_alt_m=0.0)
+            self.states[sysid] = st
+        return st
+
+
+def test_a_drone_brought_down_by_its_confirmed_rtl_keeps_it_when_disarmed_on_the_ground() -> None:
+    hub = _StaysArmedHub({1: _state(1, 200.0)}, {1: 30.0})
+    ends, late, _ = _run(hub)
+    assert late is None
+    assert [c[:2] for c in hub.commands if c[0] in ("rtl", "disarm")][-1] == ("disarm", 1)
+    assert ends[1].state == "landed"
+    assert ends[1].rtl == "confirmed"  # the command that brought it down, not "not_needed"
