@@ -89,7 +89,7 @@ def gate_of(mission: Mission) -> PlausibilityGate:
 def cost_spec_of(mission: Mission) -> CostSpec:
     """The planner's objective and constraints (:class:`gcs_loc.planning.cost.CostSpec`).
 
-    Uses ``emitter`` (RSS model, known or unknown p0), ``planner`` (tick, decay),
+    Uses ``emitter`` (RSS model, known or unknown p0), ``planner`` (tick, decay, objective),
     ``sim.rss_rate_hz`` (RSS samples per tick: the information scale of the objective) and
     ``constraints``.
     """
@@ -104,6 +104,8 @@ def cost_spec_of(mission: Mission) -> CostSpec:
         decay=float(p.decay),
         dt_s=float(p.tick_s),
         constraints=ConstraintArrays.from_mission(mission.constraints),
+        accumulate=p.objective == "posterior",
+        prior_decay=float(p.prior_decay),
     )
 
 

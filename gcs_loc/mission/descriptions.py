@@ -146,6 +146,11 @@ FIELD_DESCRIPTIONS: dict[str, dict[str, str]] = {
         "tick_s": "Planning tick, seconds of vehicle time.",
         "horizon": "Planning horizon, ticks.",
         "decay": "Weight of each further step of the horizon (0 < decay <= 1).",
+        "objective": "a-criterion (the paper's: each step's CRLB from that step's samples "
+                     "alone) or posterior (the CRLB of the information gathered so far plus "
+                     "the plan's: a step is worth what it adds).",
+        "prior_decay": "posterior: a tick-old place's samples count this fraction of their "
+                       "information (0 < prior_decay <= 1; below 1 for a moving emitter).",
         "samples": "Predicted emitter samples per horizon step.",
         "optimizer": "Optimiser: hpso, pso, ipso or hpso8020.",
         "particles": "Swarm size of the optimiser.",

@@ -143,6 +143,11 @@ class Planner(_Strict):
     ``ring`` (a baseline without optimisation: every tick each drone steps towards its slot of
     the ideal static configuration around the predictor's first step, radius ``ring_radius_m``,
     default ``h·sqrt(2/(2+alpha))`` at the drones' mean altitude; :mod:`gcs_loc.planning.ring`).
+
+    ``objective``: ``a-criterion`` (the paper's: each horizon step's CRLB from that step's
+    samples alone) or ``posterior`` (the CRLB of the information gathered at the places flown
+    so far, weighted ``prior_decay^age``, plus the plan's up to that step;
+    :mod:`gcs_loc.planning.cost`).
     """
 
     kind: Literal["mpc", "ring"] = "mpc"
@@ -150,6 +155,8 @@ class Planner(_Strict):
     tick_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 60.0
     horizon: Annotated[int, Field(ge=1, le=50)] = 5
     decay: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.8
+    objective: Literal["a-criterion", "posterior"] = "a-criterion"
+    prior_decay: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.8
     samples: Annotated[int, Field(ge=1, le=4096)] = 64
     optimizer: Literal["hpso", "pso", "ipso", "hpso8020"] = "hpso"
     particles: Annotated[int, Field(ge=2, le=10000)] = 60

@@ -14,6 +14,11 @@ with ``p_h`` the drone positions at the end of step h (rolled forward from the c
 - with a single live drone the FIM has rank one and the CRLB is infinite everywhere, so
   ``f = 1 / (n · tr J)`` (the inverse total information) is used instead — documented degenerate
   mode, it drives the drone towards the informative range;
+- the **posterior** objective (``CostSpec.accumulate``) counts the information already
+  gathered: step h's bound is the CRLB of ``J_prior + Σ_{h' ≤ h} J(p_h', s_h'k)`` (in ticks'
+  worth: ``J_prior = Σ_g w_g J(u_g, s_0k)`` over the places u_g where samples were taken, each
+  weighing w_g ticks of samples), so a step is worth what it adds to what is known — a drone
+  goes where the geometry lacks, and one drone alone has a finite bound (no degenerate mode);
 - ``viol_h`` is the sum, in metres, of the separation and obstacle violations along the step
   from h−1 to h (continuous time: the drones' closest approach while they fly their straight
   segments in step, as the service's setpoint guard checks), and the communication, geofence
@@ -48,7 +53,8 @@ from gcs_loc.planning.kernels import sincos as _sincos  # noqa: F401 - re-export
 from gcs_loc.rss import LogDistanceRssModel
 from gcs_loc.rss.model import SINGULAR_RTOL
 
-__all__ = ["CostSpec", "CrlbReferenceCost", "CrlbNumbaCost", "CAP_M2", "check_samples"]
+__all__ = ["CostSpec", "CrlbReferenceCost", "CrlbNumbaCost", "CAP_M2", "check_samples",
+           "gathered_information"]
 
 # Per-sample cap of the objective (m²): keeps singular geometries finite and comparable.
 CAP_M2 = 1.0e12
@@ -72,6 +78,14 @@ class CostSpec:
     constraints : ConstraintArrays
     penalty_weight : float
         W, m² of objective per metre of violation.
+    accumulate : bool
+        The posterior objective (module docstring): information adds up over the horizon, on
+        top of the gathered information a cost is given (``prior_uav_m``); False: the paper's
+        per-epoch A-criterion.
+    prior_decay : float
+        Posterior objective: a place's samples count ``prior_decay^age`` (age in ticks) of their
+        information — in (0, 1]; below 1 for an emitter that moves (what was learnt of where it
+        was says less of where it is).
     """
 
     model: LogDistanceRssModel
@@ -81,6 +95,8 @@ class CostSpec:
     dt_s: float
     constraints: ConstraintArrays
     penalty_weight: float = DEFAULT_PENALTY_WEIGHT
+    accumulate: bool = False
+    prior_decay: float = 1.0
 
 
 def check_samples(samples_m: ArrayLike) -> NDArray[np.float64]:
@@ -95,8 +111,42 @@ def check_samples(samples_m: ArrayLike) -> NDArray[np.float64]:
     return s
 
 
+def gathered_information(spec: CostSpec, uav_m: ArrayLike, weight_ticks: ArrayLike,
+                         target_m: ArrayLike) -> NDArray[np.float64]:
+    """Information already gathered about emitter positions, in ticks' worth.
+
+    Parameters
+    ----------
+    spec : CostSpec
+    uav_m : array_like, shape (G, 3)
+        Where samples were taken: east, north (m) and altitude above the emitter's ground (m).
+    weight_ticks : array_like, shape (G,)
+        The samples taken at each place, in ticks' worth (samples / ``n_per_tick``).
+    target_m : array_like, shape (K, 2)
+        Emitter positions, m.
+
+    Returns
+    -------
+    ndarray, shape (K, 2, 2) or (K, 3, 3)
+        ``Σ_g w_g J(u_g, t_k)`` (the one-sample FIM of the RSS model; (x, y, p0) with p0
+        unknown), 1/m² in the position block.
+    """
+    u = np.asarray(uav_m, dtype=np.float64).reshape(-1, 3)
+    w = np.asarray(weight_ticks, dtype=np.float64).reshape(-1)
+    t = np.asarray(target_m, dtype=np.float64).reshape(-1, 2)
+    size = 3 if spec.unknown_p0 else 2
+    if u.shape[0] != w.shape[0]:
+        raise PlanningError(f"gathered information needs one weight per place, got {u.shape[0]} "
+                            f"places and {w.shape[0]} weights")
+    if u.shape[0] == 0:
+        return np.zeros((t.shape[0], size, size))
+    j = spec.model.fim(u[:, None, None, :], t[None], unknown_p0=spec.unknown_p0)  # (G, K, s, s)
+    return np.einsum("g,gkij->kij", w, j)
+
+
 class _CostBase:
-    """Shared state of a cost bound to one tick: the live drones' state and the lost ones."""
+    """Shared state of a cost bound to one tick: the live drones' state, the lost ones, and
+    (posterior objective) where samples were taken before."""
 
     def __init__(
         self,
@@ -105,8 +155,18 @@ class _CostBase:
         vel0_mps: ArrayLike,
         altitude_m: ArrayLike,
         fixed_m: ArrayLike | None = None,
+        prior_uav_m: ArrayLike | None = None,
+        prior_ticks: ArrayLike | None = None,
     ):
         self.spec = spec
+        self.prior_uav_m = (np.zeros((0, 3)) if prior_uav_m is None
+                            else np.asarray(prior_uav_m, dtype=np.float64).reshape(-1, 3))
+        self.prior_ticks = (np.zeros(0) if prior_ticks is None
+                            else np.asarray(prior_ticks, dtype=np.float64).reshape(-1))
+        if self.prior_uav_m.shape[0] != self.prior_ticks.shape[0] or not (
+                np.all(np.isfinite(self.prior_uav_m)) and np.all(self.prior_ticks >= 0)):
+            raise PlanningError("prior_uav_m (G, 3) and prior_ticks (G,) must match, be finite "
+                                "and the weights >= 0")
         self.pos0_m = np.asarray(pos0_m, dtype=np.float64).reshape(-1, 2)
         self.vel0_mps = np.asarray(vel0_mps, dtype=np.float64).reshape(-1, 2)
         self.altitude_m = np.asarray(altitude_m, dtype=np.float64).reshape(-1)
@@ -146,12 +206,27 @@ class CrlbReferenceCost(_CostBase):
         pos, _ = rollout(u, self.pos0_m, self.vel0_mps, sp.dt_s, c)
         p_count, m, h_count, _ = u.shape
         out = np.zeros(p_count)
+        if sp.accumulate:
+            prior = gathered_information(sp, self.prior_uav_m, self.prior_ticks, s[0])
         for p in range(p_count):
             total = 0.0
             prev = self.pos0_m
+            if sp.accumulate:
+                j_acc = prior.copy()
             for h in range(h_count):
                 uav = np.column_stack([pos[p, :, h], self.altitude_m])  # (M, 3)
-                if m >= 2:
+                if sp.accumulate:
+                    # trajectory k's information adds up along the horizon, at its own samples
+                    j_acc = j_acc + model.fim(uav[None], s[h], unknown_p0=sp.unknown_p0)
+                    jp = j_acc[:, :2, :2]
+                    if sp.unknown_p0:
+                        cross = j_acc[:, :2, 2]
+                        jp = jp - cross[:, :, None] * cross[:, None, :] / j_acc[:, 2, 2][:, None, None]
+                    a, b, cc = jp[:, 0, 0], jp[:, 0, 1], jp[:, 1, 1]
+                    det, tr = a * cc - b * b, a + cc
+                    ok = (det > SINGULAR_RTOL * 0.25 * tr * tr) & (tr > 0)
+                    f = np.where(ok, tr / np.where(ok, det, 1.0), CAP_M2) / sp.n_per_tick
+                elif m >= 2:
                     f = model.a_criterion(uav[None], s[h], unknown_p0=sp.unknown_p0) / sp.n_per_tick
                 else:
                     j = model.fim(uav[None], s[h], unknown_p0=False)
@@ -207,9 +282,9 @@ class CrlbNumbaCost(_CostBase):
 
     def __init__(
         self, spec: CostSpec, pos0_m, vel0_mps, altitude_m, fixed_m=None, dtype=np.float64,
-        parallel: bool = True,
+        parallel: bool = True, prior_uav_m=None, prior_ticks=None,
     ):
-        super().__init__(spec, pos0_m, vel0_mps, altitude_m, fixed_m)
+        super().__init__(spec, pos0_m, vel0_mps, altitude_m, fixed_m, prior_uav_m, prior_ticks)
         self.parallel = bool(parallel)
         self._dtype = np.dtype(dtype)
         if self._dtype not in (np.float32, np.float64):
@@ -257,18 +332,36 @@ class CrlbNumbaCost(_CostBase):
         return self._work[2]
 
     def _prepare(self, s: NDArray) -> tuple:
-        """Per-sample arrays of the kernel (bearing frames), cached for repeated calls."""
+        """Per-sample arrays of the kernel (bearing frames; with the posterior objective the
+        gathered information in them), cached for repeated calls."""
         if self._prepared is not None and np.array_equal(self._prepared[0], s):
             return self._prepared[1]
         rel = s - self._origin
-        rr = np.hypot(rel[..., 0], rel[..., 1])
-        safe = np.where(rr > 0, rr, 1.0)
-        ex = np.ascontiguousarray(np.where(rr > 0, rel[..., 0] / safe, 1.0), dtype=self._dtype)
-        ey = np.ascontiguousarray(np.where(rr > 0, rel[..., 1] / safe, 0.0), dtype=self._dtype)
-        rr = np.ascontiguousarray(rr, dtype=self._dtype)
+        acc = self.spec.accumulate
+        # the frame: each sample's own bearing, or (posterior objective: one frame per
+        # trajectory, its sums add up over the steps) its trajectory's first-step bearing
+        ref = np.broadcast_to(rel[:1], rel.shape) if acc else rel
+        r0 = np.hypot(ref[..., 0], ref[..., 1])
+        safe = np.where(r0 > 0, r0, 1.0)
+        ex64 = np.where(r0 > 0, ref[..., 0] / safe, 1.0)
+        ey64 = np.where(r0 > 0, ref[..., 1] / safe, 0.0)
+        rr64 = rel[..., 0] * ex64 + rel[..., 1] * ey64 if acc else r0
+        cr64 = rel[..., 0] * ey64 - rel[..., 1] * ex64 if acc else np.zeros_like(rr64)
+        ex, ey, rr, cr = (np.ascontiguousarray(a, dtype=self._dtype)
+                          for a in (ex64, ey64, rr64, cr64))
         tmean = np.ascontiguousarray(rel.mean(axis=1))
         decay_w = self.spec.decay ** np.arange(s.shape[0], dtype=np.float64)
-        arrays = (rr, ex, ey, tmean, decay_w)
+        prior = np.zeros((6, s.shape[1]), dtype=self._dtype)
+        if acc:
+            j = gathered_information(self.spec, self.prior_uav_m, self.prior_ticks, s[0])
+            e0, e1 = ex64[0], ey64[0]
+            rot = np.stack([np.stack([e0, e1], -1), np.stack([-e1, e0], -1)], -2)  # (K, 2, 2)
+            jr = rot @ j[:, :2, :2] @ np.swapaxes(rot, -1, -2)
+            prior[0], prior[1], prior[2] = jr[:, 0, 0], jr[:, 0, 1], jr[:, 1, 1]
+            if self.spec.unknown_p0:
+                cross = np.einsum("kij,kj->ki", rot, j[:, :2, 2])
+                prior[3], prior[4], prior[5] = j[:, 2, 2], cross[:, 0], cross[:, 1]
+        arrays = (rr, cr, ex, ey, tmean, decay_w, prior)
         self._prepared = (s.copy(), arrays)
         return arrays
 
@@ -301,15 +394,16 @@ class CrlbNumbaCost(_CostBase):
 
     def _run(self, u: NDArray, arrays: tuple, k: int) -> NDArray[np.float64]:
         """The kernel on validated, contiguous candidates and prepared sample arrays."""
-        rr, ex, ey, tmean, decay_w = arrays
+        rr, cr, ex, ey, tmean, decay_w, prior = arrays
         self._k = k
         out = np.empty(u.shape[0])
         kernel = cost_kernel_parallel if self.parallel else cost_kernel_serial
         kernel(
-            u, self._pos0, self._vel0, self._alt2, rr, ex, ey, tmean,
+            u, self._pos0, self._vel0, self._alt2, rr, cr, ex, ey, tmean,
             self._fixed, self._obstacles, self._fence, self._cpar,
             bool(self.spec.constraints.comm_connected), self._info, self._consts, self._alpha_mode,
-            bool(self.spec.unknown_p0), self._single, decay_w, float(self.spec.dt_s),
+            bool(self.spec.unknown_p0), self._single, bool(self.spec.accumulate), prior, decay_w,
+            float(self.spec.dt_s),
             float(self.spec.penalty_weight), CAP_M2, self._sing_rtol, out, *self._workspace(u.shape),
         )  # fmt: skip
         return out

@@ -18,8 +18,12 @@ results. Arguments, in order (P candidates, M live drones, H horizon steps, K sa
   each as a fraction of what the motion constraints allow this tick;
 - ``pos0`` (M, 2) m and ``vel0`` (M, 2) m/s: the live drones' current state;
 - ``alt2`` (M,) D: squared altitude, m²;
-- ``rr``, ``ex``, ``ey`` (H, K) D: each emitter sample's range from the origin (m) and unit
-  bearing (east, north) from it; ``tmean`` (H, 2): each step's mean sample, m;
+- ``rr``, ``cr``, ``ex``, ``ey`` (H, K) D: each emitter sample's frame, a unit bearing
+  (east, north) from the origin, and the sample's components along (m) and across (m) it: a
+  sample at ``rr·e + cr·e⊥`` with ``e⊥ = (ey, −ex)``. Per-epoch objective: the frame is the
+  sample's own bearing (``cr = 0``); accumulated objective: trajectory k's first-step bearing
+  for every step (its information sums add up in one frame);
+  ``tmean`` (H, 2): each step's mean sample, m;
 - ``fixed`` (F, 2): lost drones, holding, m; ``obstacles`` (O, 3): x, y, radius, m;
   ``fence`` (V, 2): geofence polygon, m ((0, 2): none);
 - ``cpar`` (11,): vmax, vmin, |Δv| max per tick (m/s), heading change max per tick (rad),
@@ -30,7 +34,11 @@ results. Arguments, in order (P candidates, M live drones, H horizon steps, K sa
   ``consts`` (7,) D: ``info[:5]``, 1, 0; ``alpha_mode`` (int): α when α ∈ {0, 1, 2, 3, 4},
   else -1 (0, 1, 2 avoid the power ``d^(α/2)``);
 - ``unknown`` (bool): p0 unknown (Schur complement); ``single`` (bool): one live drone
-  (f = 1 / (n · tr J)); ``decay_w`` (H,): decay^h; ``dt`` (s): tick; ``penalty_w``: m² per m
+  (f = 1 / (n · tr J), per-epoch objective only); ``accumulate`` (bool): the information of
+  step h is ``prior + Σ_{h' ≤ h} J(p_h', s_h'k)`` (posterior objective) instead of
+  ``J(p_h, s_hk)``; ``prior`` (6, K) D: the information already gathered, in ticks' worth, at
+  each trajectory's first-step sample and in its frame — rows a, b, c (position block), J_pp,
+  J_xp, J_yp (with p0 unknown) — read only when ``accumulate``; ``decay_w`` (H,): decay^h; ``dt`` (s): tick; ``penalty_w``: m² per m
   of violation; ``cap`` (m²): per-sample cap of f; ``sing_rtol``: det < sing_rtol · tr²/4 is
   singular (f = cap);
 - ``out`` (P,): written, the objective of each candidate, m²;
@@ -282,8 +290,9 @@ def _violations(pos, h, pos0, fixed, obstacles, fence, tmean, cpar, connected, s
 @nb.njit(**_JIT)
 def _particle_cost(
     p, w_pos, w_posf, w_scr, w_k,
-    u, pos0, vel0, alt2, rr, ex, ey, tmean, fixed, obstacles, fence, cpar, connected,
-    info, consts, alpha_mode, unknown, single, decay_w, dt, penalty_w, cap, sing_rtol,
+    u, pos0, vel0, alt2, rr, cr, ex, ey, tmean, fixed, obstacles, fence, cpar, connected,
+    info, consts, alpha_mode, unknown, single, accumulate, prior, decay_w, dt, penalty_w, cap,
+    sing_rtol,
 ):  # fmt: skip
     """Objective of particle p (everything in the module docstring, for one row of u)."""
     p_count, m, h_count, _ = u.shape
@@ -328,7 +337,10 @@ def _particle_cost(
             posf[i, h, 1] = y
     total = 0.0
     for h in range(h_count):
-        kb[:6] = zero
+        if not accumulate:
+            kb[:6] = zero
+        elif h == 0:
+            kb[:6] = prior
         for i in range(m):
             ux = posf[i, h, 0]
             uy = posf[i, h, 1]
@@ -336,11 +348,12 @@ def _particle_cost(
             if alpha_mode == 1 and not unknown:
                 # the common case (alpha = 1, known p0) in one fused, branch-free loop
                 rr_h = rr[h]
+                cr_h = cr[h]
                 ex_h = ex[h]
                 ey_h = ey[h]
                 for k in range(k_count):
                     dx = rr_h[k] - (ex_h[k] * ux + ey_h[k] * uy)
-                    dy = ey_h[k] * ux - ex_h[k] * uy
+                    dy = ey_h[k] * ux - ex_h[k] * uy - cr_h[k]
                     dd = dx * dx + dy * dy + a2
                     dc = max(dd, one)
                     w = (k32 / math.sqrt(dc) + ha32) / (dc * dc)
@@ -355,7 +368,7 @@ def _particle_cost(
                 # range components along / across the bearing from the swarm's centre to the
                 # sample: the 2x2 sums then stay well conditioned (no ac - b² cancellation)
                 dx = rr[h, k] - (ex[h, k] * ux + ey[h, k] * uy)
-                dy = ey[h, k] * ux - ex[h, k] * uy
+                dy = ey[h, k] * ux - ex[h, k] * uy - cr[h, k]
                 dd = dx * dx + dy * dy + a2
                 tdx[k] = dx
                 tdy[k] = dy
@@ -403,7 +416,7 @@ def _particle_cost(
                     b -= bx * by / jp
                     c -= by * by / jp
             tr = a + c
-            if single:
+            if single and not accumulate:
                 f = inv_n / tr if tr > 0.0 else cap
             else:
                 det = a * c - b * b
@@ -422,25 +435,27 @@ def _particle_cost(
 
 @nb.njit(parallel=True, **_JIT)
 def cost_kernel_parallel(
-    u, pos0, vel0, alt2, rr, ex, ey, tmean, fixed, obstacles, fence, cpar, connected,
-    info, consts, alpha_mode, unknown, single, decay_w, dt, penalty_w, cap, sing_rtol, out,
-    w_pos, w_posf, w_scr, w_k,
+    u, pos0, vel0, alt2, rr, cr, ex, ey, tmean, fixed, obstacles, fence, cpar, connected,
+    info, consts, alpha_mode, unknown, single, accumulate, prior, decay_w, dt, penalty_w, cap,
+    sing_rtol, out, w_pos, w_posf, w_scr, w_k,
 ):  # fmt: skip
     for p in nb.prange(u.shape[0]):
         out[p] = _particle_cost(
-            p, w_pos, w_posf, w_scr, w_k, u, pos0, vel0, alt2, rr, ex, ey, tmean, fixed, obstacles, fence, cpar, connected,
-            info, consts, alpha_mode, unknown, single, decay_w, dt, penalty_w, cap, sing_rtol,
+            p, w_pos, w_posf, w_scr, w_k, u, pos0, vel0, alt2, rr, cr, ex, ey, tmean, fixed,
+            obstacles, fence, cpar, connected, info, consts, alpha_mode, unknown, single,
+            accumulate, prior, decay_w, dt, penalty_w, cap, sing_rtol,
         )  # fmt: skip
 
 
 @nb.njit(**_JIT)
 def cost_kernel_serial(
-    u, pos0, vel0, alt2, rr, ex, ey, tmean, fixed, obstacles, fence, cpar, connected,
-    info, consts, alpha_mode, unknown, single, decay_w, dt, penalty_w, cap, sing_rtol, out,
-    w_pos, w_posf, w_scr, w_k,
+    u, pos0, vel0, alt2, rr, cr, ex, ey, tmean, fixed, obstacles, fence, cpar, connected,
+    info, consts, alpha_mode, unknown, single, accumulate, prior, decay_w, dt, penalty_w, cap,
+    sing_rtol, out, w_pos, w_posf, w_scr, w_k,
 ):  # fmt: skip
     for p in range(u.shape[0]):
         out[p] = _particle_cost(
-            p, w_pos, w_posf, w_scr, w_k, u, pos0, vel0, alt2, rr, ex, ey, tmean, fixed, obstacles, fence, cpar, connected,
-            info, consts, alpha_mode, unknown, single, decay_w, dt, penalty_w, cap, sing_rtol,
+            p, w_pos, w_posf, w_scr, w_k, u, pos0, vel0, alt2, rr, cr, ex, ey, tmean, fixed,
+            obstacles, fence, cpar, connected, info, consts, alpha_mode, unknown, single,
+            accumulate, prior, decay_w, dt, penalty_w, cap, sing_rtol,
         )  # fmt: skip

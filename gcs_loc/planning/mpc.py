@@ -12,6 +12,8 @@ shifted by one step, is the next tick's warm start.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -136,10 +138,42 @@ class MpcSwarmPlanner(SwarmPlanner):
         self.parallel = bool(parallel)
         self._prev_u: NDArray | None = None
         self._prev_alive: NDArray | None = None
+        # posterior objective: where the live drones were at each tick (east, north, altitude),
+        # and the tick; they stand for the samples taken on the way there
+        self._places: list[tuple[int, NDArray]] = []
+        self._ticks = 0
 
     def reset(self) -> None:
+        """Start afresh: forget the warm start and the places samples were taken at."""
+        self._drop_warm_start()
+        self._places = []
+        self._ticks = 0
+
+    def _drop_warm_start(self) -> None:
+        # within a flight (a hold, every drone lost): the places stay, what was learnt there
+        # stays learnt
         self._prev_u = None
         self._prev_alive = None
+
+    def gathered(self) -> tuple[NDArray, NDArray]:
+        """The places samples were taken at (G, 3) and their weights in ticks' worth (G,), as
+        the posterior objective counts them (``prior_decay^age``); empty for the A-criterion."""
+        if not self.spec.accumulate or not self._places:
+            return np.zeros((0, 3)), np.zeros(0)
+        uav = np.concatenate([p for _, p in self._places])
+        age = np.concatenate([np.full(p.shape[0], self._ticks - t, dtype=np.float64)
+                              for t, p in self._places])
+        return uav, float(self.spec.prior_decay) ** age
+
+    def _remember(self, state: SwarmState) -> None:
+        self._ticks += 1
+        if self.spec.accumulate:
+            alive = state.alive
+            self._places.append((self._ticks, np.column_stack(
+                [state.pos_m[alive], state.altitude_m[alive]])))
+            if self.spec.prior_decay < 1.0:  # drop what weighs < 1e-6
+                keep = math.log(1e-6) / math.log(float(self.spec.prior_decay))
+                self._places = [(t, p) for t, p in self._places if self._ticks - t <= keep]
 
     # -- helpers ---------------------------------------------------------------------------------
     def make_cost(self, state: SwarmState):
@@ -149,12 +183,15 @@ class MpcSwarmPlanner(SwarmPlanner):
         # float32 sums lose digits in the unknown-p0 Schur complement: float64 there
         dtype = np.float64 if self.spec.unknown_p0 else self.dtype
         kwargs = {"dtype": dtype, "parallel": self.parallel} if self.fast else {}
+        prior_uav, prior_w = self.gathered()
         return cls(
             self.spec,
             state.pos_m[alive],
             state.vel_mps[alive],
             state.altitude_m[alive],
             state.pos_m[~alive],
+            prior_uav_m=prior_uav,
+            prior_ticks=prior_w,
             **kwargs,
         )
 
@@ -217,7 +254,7 @@ class MpcSwarmPlanner(SwarmPlanner):
         alive = state.alive
         hold_traj = np.repeat(state.pos_m[:, None, :], h, axis=1)
         if not np.any(alive):
-            self.reset()
+            self._drop_warm_start()
             return PlanResult(
                 next_pos_m=state.pos_m.copy(),
                 next_vel_mps=np.zeros((m, 2)),
@@ -229,6 +266,7 @@ class MpcSwarmPlanner(SwarmPlanner):
             )
         c = self.spec.constraints
         m_live = int(alive.sum())
+        self._remember(state)
         cost = self.make_cost(state)
         res = self.optimizer.minimize(cost.bind(s), (m_live, h, 2), rng, x0=self.warm_start_for(state))
         pos0 = state.pos_m[alive]
@@ -297,7 +335,7 @@ class MpcSwarmPlanner(SwarmPlanner):
         next_pos = traj[:, 0].copy()
         violations = self.describe_violations(state, next_pos, next_vel, target0)
         if u_live is None:
-            self.reset()
+            self._drop_warm_start()
         else:
             self._prev_u = u_live.copy()
             self._prev_alive = alive.copy()

@@ -33,9 +33,10 @@ def test_a_small_estimator_comparison_writes_its_paired_table(tmp_path) -> None:
                          progress=False)
     summary = json.loads((tmp_path / "est" / "summary.json").read_text())
     methods = summary["methods"]
-    assert list(methods) == ["particle", "ml-kalman", "particle-unknown"]
+    assert list(methods) == ["particle", "ml-kalman", "particle-unknown", "particle-posterior"]
     assert all(s["n"] == 2 for s in methods.values())
     assert "particle/ml-kalman rmse_m" in summary["paired"]
+    assert summary["paired"]["particle-posterior/particle final_error_m"]["n"] == 2
     table = (tmp_path / "est" / "table.md").read_text()
     assert table.startswith("## ") and "no interval below 5 runs" in table
     assert "nan" not in table.split("\n\n")[1]  # no NaN interval printed for 2 runs

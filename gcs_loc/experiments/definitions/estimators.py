@@ -3,12 +3,16 @@ baseline, on paired runs.
 
 Every run flies the experiment's mission (default ``missions/paper.yaml``) in lockstep with the
 same predictor and planner (the mission's: CNN+RNN + time-period HPSO on the paper mission);
-only the estimator differs:
+only the estimator differs (and, for ``particle-posterior``, the planner's objective):
 
 * ``particle``: the Rao-Blackwellised particle filter with the mission's channel;
 * ``ml-kalman``: the per-tick ML fix + constant-velocity Kalman tracker;
 * ``particle-unknown``: the particle filter with p0 and γ unknown (p0 prior ±20 dB around the
-  mission's guess, γ ± 0.5 around the mission's value).
+  mission's guess, γ ± 0.5 around the mission's value);
+* ``particle-posterior``: the particle filter, and the planner on the posterior objective
+  (``planner.objective: posterior``: the CRLB of the information gathered so far plus the
+  plan's, instead of the paper's per-step A-criterion; the mission's ``prior_decay``) — the
+  comparison of the two objectives.
 
 Common random numbers: run i of every method sees the same emitter path, RSS noise and start,
 so the comparison is run by run (paired bootstrap intervals, Wilcoxon signed-rank p).
@@ -39,7 +43,8 @@ __all__ = ["EstimatorComparison", "LOST_M"]
 LOST_M = 500.0
 
 LABELS = {"particle": "particle filter", "ml-kalman": "ML fix + Kalman (baseline)",
-          "particle-unknown": "particle filter, p0 and γ unknown"}
+          "particle-unknown": "particle filter, p0 and γ unknown",
+          "particle-posterior": "particle filter, planner on the posterior objective"}
 
 
 def _finite_mean(x: np.ndarray) -> float:
@@ -64,6 +69,10 @@ def mission_for(options: ExperimentOptions, method: str):
     if method == "particle":
         return mission.model_copy(update={"estimator": est.model_copy(
             update={"method": "particle"})})
+    if method == "particle-posterior":
+        return mission.model_copy(update={
+            "estimator": est.model_copy(update={"method": "particle"}),
+            "planner": mission.planner.model_copy(update={"objective": "posterior"})})
     if method == "particle-unknown":
         guess = em.p0_for_model_dbm
         return mission.model_copy(update={
@@ -78,7 +87,7 @@ class EstimatorComparison(Experiment):
     name = "estimators"
     version = 1
     title = "Estimators: particle filter vs ML fix + Kalman"
-    methods = ("particle", "ml-kalman", "particle-unknown")
+    methods = ("particle", "ml-kalman", "particle-unknown", "particle-posterior")
     default_runs = 30
     common_random_numbers = True
 
@@ -142,6 +151,7 @@ class EstimatorComparison(Experiment):
         for key in ("rmse_m", "final_error_m"):
             pair("particle", "ml-kalman", key)
             pair("particle-unknown", "particle", key)
+            pair("particle-posterior", "particle", key)
         rows = []
         for m, s in methods.items():
             r, f, lost = s["rmse_median_m"], s["final_error_median_m"], s["lost"]
