@@ -204,6 +204,7 @@ def build_estimator(mission: Mission, rng: np.random.Generator | None = None) ->
                                 vmax_mps=float(est.vmax_mps),
                                 speed_prior_sd_mps=float(est.speed_sd_mps),
                                 static_fraction=float(est.static_fraction),
+                                mcmc_steps=int(est.mcmc_steps),
                                 n_eff_max=est.n_eff_max)
     return RaoBlackwellParticleEstimator(
         region_of(mission), channel_prior_of(mission), settings,

@@ -18,6 +18,10 @@ estimator:
   method: particle
   gamma: unknown
   sigma: unknown
+  # the operator's prior: as likely static as moving; the static particles are moved by 6
+  # Metropolis-Hastings steps a tick judged by every sample so far (against depletion)
+  static_fraction: 0.5
+  mcmc_steps: 6
 planner:
   tick_s: 30
   horizon: 3

@@ -148,6 +148,15 @@ class ParticleSettings:
         Histogram cell of :func:`gcs_loc.estimation.posterior.find_modes`, m.
     max_stages : int
         Annealing stages per tick at most.
+    mcmc_steps : int
+        Metropolis–Hastings moves of the static particles after each tick (resample-move,
+        Gilks & Berzuini 2001), each judged by the particle's whole history; 0: none. Undoes
+        the depletion of a long static recording and lets the cloud leave a wrong mode
+        (:meth:`RaoBlackwellParticleEstimator.rejuvenate`).
+    mcmc_global_fraction : float
+        Share of those moves proposed from the prior (uniform over the region, γ from its
+        prior) instead of a local random walk: how a cloud stuck in a wrong mode finds the
+        right one.
     """
 
     n_particles: int = 20000
@@ -168,6 +177,8 @@ class ParticleSettings:
     jitter_max_m: float = 25.0
     mode_cell_m: float = 50.0
     max_stages: int = 12
+    mcmc_steps: int = 0
+    mcmc_global_fraction: float = 0.1
 
 
 class Region:
@@ -358,6 +369,11 @@ class RaoBlackwellParticleEstimator:
         self._hist_n = np.zeros(0)
         self._range_m: dict[int, float] = {}  # each drone's slant range to the cloud, m
         self._tau_shadow = np.ones(0)
+        # every group the likelihood took (rejuvenation re-reads the whole history):
+        # ux, uy, h2, t, n, s1, s2, tau, col per group
+        self._hist_groups: list[NDArray[np.float64]] = []
+        self.mcmc_accepted = 0
+        self.mcmc_proposed = 0
 
     # ------------------------------------------------------------------ seam
     @property
@@ -392,6 +408,9 @@ class RaoBlackwellParticleEstimator:
                 self._inject(self.settings.lost_reseed_fraction)
                 self.logw[:] = 0.0
                 self._update(groups)
+            self._remember_groups(groups)
+            if self.settings.mcmc_steps > 0:
+                self.rejuvenate(int(self.settings.mcmc_steps))
             used = True
         else:
             why = "no RSS samples in this tick"
@@ -721,6 +740,103 @@ class RaoBlackwellParticleEstimator:
         self.L = self.L[idx]
         self.logw = np.zeros(n)
         return idx
+
+    # ------------------------------------------------------------------ rejuvenation
+    def _remember_groups(self, groups: TickGroups) -> None:
+        col = np.array([self._cols[int(sid)] for sid in groups.sysid], dtype=np.float64)
+        self._hist_groups.append(np.stack([groups.ux_m, groups.uy_m, groups.h2_m2, groups.t_s,
+                                           groups.n, groups.s1_dbm, groups.s2_dbm2,
+                                           self._tau(groups), col]))
+
+    def _history_stats(self, xy: NDArray, gamma: NDArray) -> tuple[NDArray, ...]:
+        """S, T, Q (C, n) and L (n,) of static emitters at ``xy`` (n, 2) with path-loss
+        exponents ``gamma`` (n,) over every group taken so far."""
+        h = np.concatenate(self._hist_groups, axis=1)
+        n = xy.shape[0]
+        c = self.S.shape[0]
+        S, T, Q = (np.zeros((c, n)) for _ in range(3))
+        L = np.zeros(n)
+        st = np.zeros((4, n))
+        st[:2] = xy.T
+        accumulate_groups(st, np.ascontiguousarray(gamma), 0.0, *(np.ascontiguousarray(r)
+                                                                  for r in h[:8]),
+                          np.ascontiguousarray(h[8].astype(np.int64)),
+                          float(self.channel.sigma0_db) ** 2, float(self.channel.alpha),
+                          S, T, Q, L)
+        return S, T, Q, L
+
+    def _log_target(self, stats: tuple[NDArray, ...], gamma: NDArray) -> NDArray:
+        """Log posterior (up to a constant) of static particles: their whole history's
+        evidence and γ's prior."""
+        ev, _ = self._log_evidence(*stats, self.n_eff_total)
+        c = self.channel
+        if c.gamma_sd > 0:
+            ev = ev - 0.5 * ((gamma - c.gamma) / c.gamma_sd) ** 2
+        return ev
+
+    def rejuvenate(self, steps: int) -> int:
+        """Move the static particles by ``steps`` Metropolis–Hastings steps whose target is
+        the posterior given every sample so far; returns the moves accepted.
+
+        Each static particle (position and γ) is first re-scored on the whole history (which
+        also repairs the statistics of particles re-seeded by injection or recovery, whose
+        statistics were another particle's). A step proposes, for a fraction
+        ``mcmc_global_fraction`` of the particles, an independent draw from the prior (uniform
+        over the region, γ from its prior: acceptance ``min(1, e^{ℓ' − ℓ})`` with ℓ the log
+        evidence), and for the others a Gaussian random walk (sd: 0.5 × the particle's mode's
+        sd per coordinate, at least 1 m; γ: 0.5 × the cloud's sd) accepted with
+        ``min(1, π'/π)``, π the evidence times γ's prior. A proposal outside the region is
+        rejected. Both kernels leave the posterior invariant, so the weights are kept.
+        """
+        idx = np.flatnonzero(self.static)
+        if idx.size == 0 or not self._hist_groups or steps <= 0:
+            return 0
+        c, s = self.channel, self.settings
+        xy = self.state[idx, :2].copy()
+        gam = self.gamma[idx].copy()
+        stats = self._history_stats(xy, gam)
+        cur = self._log_target(stats, gam)
+        w = self.weights()[idx]
+        labels, _ = mode_labels(xy, w / max(w.sum(), 1e-300), s.mode_cell_m)
+        n_lab = int(labels.max()) + 1
+        wl = np.bincount(labels, weights=w, minlength=n_lab) + 1e-300
+        mx = np.bincount(labels, weights=w * xy[:, 0], minlength=n_lab) / wl
+        my = np.bincount(labels, weights=w * xy[:, 1], minlength=n_lab) / wl
+        vx = np.bincount(labels, weights=w * (xy[:, 0] - mx[labels]) ** 2, minlength=n_lab) / wl
+        vy = np.bincount(labels, weights=w * (xy[:, 1] - my[labels]) ** 2, minlength=n_lab) / wl
+        sd_xy = 0.5 * np.maximum(np.sqrt(np.stack([vx, vy], axis=1))[labels], 1.0)
+        g_sd = 0.5 * float(np.sqrt(np.cov(gam, aweights=w + 1e-300))) if (
+            c.gamma_sd > 0 and gam.size > 1) else 0.0
+        accepted = 0
+        n = idx.size
+        for _ in range(int(steps)):
+            glob = self.rng.random(n) < s.mcmc_global_fraction
+            prop_xy = xy + sd_xy * self.rng.standard_normal((n, 2))
+            prop_g = gam + g_sd * self.rng.standard_normal(n)
+            k = int(glob.sum())
+            if k:
+                prop_xy[glob] = self.region.sample(k, self.rng)
+                prop_g[glob] = self._draw_gamma(k)
+            prop_g = np.clip(prop_g, c.gamma_min, c.gamma_max)
+            inside = self.region.contains(prop_xy)
+            p_stats = self._history_stats(prop_xy, prop_g)
+            new = self._log_target(p_stats, prop_g)
+            ratio = new - cur
+            if c.gamma_sd > 0:  # a prior draw's acceptance is the evidence ratio alone
+                prior_cur = -0.5 * ((gam - c.gamma) / c.gamma_sd) ** 2
+                prior_new = -0.5 * ((prop_g - c.gamma) / c.gamma_sd) ** 2
+                ratio = np.where(glob, ratio - prior_new + prior_cur, ratio)
+            ok = inside & (np.log(self.rng.random(n)) < ratio)
+            xy[ok], gam[ok], cur[ok] = prop_xy[ok], prop_g[ok], new[ok]
+            stats = tuple(np.where(ok, b, a) for a, b in zip(stats, p_stats, strict=True))
+            accepted += int(ok.sum())
+        self.mcmc_proposed += n * int(steps)
+        self.mcmc_accepted += accepted
+        self.state[idx, :2] = xy
+        self.gamma[idx] = gam
+        self.S[:, idx], self.T[:, idx], self.Q[:, idx] = stats[0], stats[1], stats[2]
+        self.L[idx] = stats[3]
+        return accepted
 
     # ------------------------------------------------------------------ reports
     def particles_at(self, t_s: float) -> NDArray[np.float64]:

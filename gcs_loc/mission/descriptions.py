@@ -52,6 +52,8 @@ FIELD_DESCRIPTIONS: dict[str, dict[str, str]] = {
         "vmax_mps": "Speed cap of the emitter, m/s.",
         "speed_sd_mps": "Prior sd of each component of the emitter's velocity, m/s.",
         "static_fraction": "Prior probability that the emitter does not move (0..1).",
+        "mcmc_steps": "Metropolis-Hastings moves of the static particles after each tick, "
+                      "judged by every sample so far (0: none; resample-move).",
         "n_eff_max": "A group of one drone's consecutive samples counts as at most this many "
                      "independent samples (correlated shadowing); none: all count.",
         "region": "Polygon [[x_m, y_m], ...] where the emitter may be (the prior); default the "

@@ -205,7 +205,9 @@ class Estimator(_Strict):
 
     Motion: constant velocity with white acceleration ``accel_sd_mps2``, velocity prior
     ``speed_sd_mps`` per axis, speeds capped at ``vmax_mps``; ``static_fraction`` of the
-    particles do not move (the prior probability of a static emitter).
+    particles do not move (the prior probability of a static emitter); ``mcmc_steps``
+    Metropolis–Hastings moves of those static particles after every tick, each judged by the
+    whole history (resample-move: against depletion, and a way out of a wrong mode).
 
     ``plan_on``: ``posterior`` — the planner's target samples are the predictor's predicted
     displacement applied to draws from the posterior (planning against the whole ring early on);
@@ -226,6 +228,7 @@ class Estimator(_Strict):
     vmax_mps: Annotated[float, Field(gt=0, le=300, allow_inf_nan=False)] = 15.0
     speed_sd_mps: Annotated[float, Field(gt=0, le=300, allow_inf_nan=False)] = 2.0
     static_fraction: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.0
+    mcmc_steps: Annotated[int, Field(ge=0, le=100)] = 0
     n_eff_max: Annotated[float, Field(ge=1, le=1e6, allow_inf_nan=False)] | None = None
     region: Annotated[list[tuple[Coord, Coord]], Field(min_length=3, max_length=1000)] | None = None
     region_margin_m: Annotated[float, Field(gt=0, le=MAX_LOCAL_M, allow_inf_nan=False)] = 5000.0

@@ -142,14 +142,27 @@ REGION_1 = Region.box([-1000.0, -1000.0], [1000.0, 1000.0])
     pytest.param("offsets", marks=pytest.mark.xfail(strict=True, reason=(
         "known approximation: a regularisation move keeps its parent's channel statistics "
         "(computed along the parent's path), which biases the per-drone-offset posterior by "
-        "~0.2 sd and inflates its variance ~12 %; the fix re-evaluates the moved particle's "
-        "history (docs/estimation.md, 'Limits')"))),
+        "~0.2 sd and inflates its variance ~12 %; rejuvenation (mcmc_steps) re-evaluates the "
+        "moved particle's history and mends it (the test below; docs/estimation.md)"))),
 ])
 def test_posterior_matches_the_exact_grid_posterior(case):
     """Static emitter, 4 drones (moved between ticks), 4 ticks: the particle posterior's mean
     and covariance against the exact posterior on a grid, averaged over 5 filter seeds (the
     average's Monte Carlo sd is about 0.02 posterior sd): mean within 0.08 sd, variances
     within 20 %."""
+    _check_against_grid(case, _static_settings(20000))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["known", "p0-unknown", "offsets"])
+def test_rejuvenated_posterior_matches_the_exact_grid_posterior(case):
+    """The same with every particle static and 2 Metropolis-Hastings moves a tick judged by
+    the whole history (``mcmc_steps``): the moves keep the exact posterior, and re-scoring each
+    particle on its own history mends the offsets case that plain regularisation biases."""
+    _check_against_grid(case, _static_settings(20000, static_fraction=1.0, mcmc_steps=2))
+
+
+def _check_against_grid(case: str, settings: ParticleSettings) -> None:
     rng = np.random.default_rng(101)
     offsets = np.array([1.5, -2.0, 0.5, 2.5]) if case == "offsets" else None
     batches = [_tick(t * TICK_S, _ring(TRUTH_1, [420.0, 560.0, 700.0, 480.0], 0.4 + 0.7 * t),
@@ -163,10 +176,11 @@ def test_posterior_matches_the_exact_grid_posterior(case):
                            offset_sd_db=kw.get("offset_sd_db", 0.0))
     means, covs = [], []
     for seed in range(5):
-        est = RaoBlackwellParticleEstimator(REGION_1, channel, _static_settings(20000),
+        est = RaoBlackwellParticleEstimator(REGION_1, channel, settings,
                                             np.random.default_rng(seed))
         for b in batches:
             est.estimate(b)
+        assert settings.mcmc_steps == 0 or est.mcmc_accepted > 0
         means.append(est.last.mean_m)
         covs.append(est.last.cov_m2)
     mean_pf, cov_pf = np.mean(means, axis=0), np.mean(covs, axis=0)
@@ -351,6 +365,45 @@ def test_recovery_counts_each_sample_once():
     assert est.recoveries >= 1
     kept = n_samples - est.dropped
     assert est.n_eff_total == pytest.approx(kept), (est.n_eff_total, kept)
+
+
+def test_rejuvenation_takes_a_cloud_out_of_a_wrong_mode():
+    """A static cloud put wholly 1 km from the emitter (as if an early tick had misled it):
+    no update can bring it back (the samples only reweight where particles are), but moves
+    proposed from the prior and judged by the whole history find the emitter, resampling
+    multiplies the finds, and the local moves gather the cloud there."""
+    rng = np.random.default_rng(7)
+    truth = np.array([300.0, -200.0])
+    region = Region.box([-1500.0, -1500.0], [1500.0, 1500.0])
+    channel = ChannelPrior(p0_dbm=P0_DBM, p0_sd_db=10.0, gamma=GAMMA, alpha=ALPHA,
+                           sigma0_db=SIGMA0_DB)
+
+    def run(mcmc_steps: int) -> tuple[RaoBlackwellParticleEstimator, np.ndarray]:
+        data = np.random.default_rng(7)
+        est = RaoBlackwellParticleEstimator(
+            region, channel, _static_settings(4000, static_fraction=1.0, mcmc_steps=mcmc_steps),
+            np.random.default_rng(1))
+        for t in range(3):
+            est.estimate(_tick(t * TICK_S, _ring(truth, [500.0, 650.0, 800.0], 0.5 * t), truth,
+                               data))
+        assert np.linalg.norm(est.last.mean_m - truth) < 30.0
+        wrong = truth + np.array([-900.0, 600.0])
+        est.state[:, :2] = wrong + rng.normal(0.0, 30.0, (4000, 2))
+        est.logw[:] = 0.0
+        err = []
+        for t in range(3, 6):
+            est.estimate(_tick(t * TICK_S, _ring(truth, [500.0, 650.0, 800.0], 0.5 * t), truth,
+                               data))
+            err.append(float(np.linalg.norm(est.last.mean_m - truth)))
+        return est, np.array(err)
+
+    stuck, err_stuck = run(0)
+    assert np.all(err_stuck > 500.0), err_stuck  # without the moves it stays where it was put
+    est, err = run(3)
+    assert est.mcmc_accepted > 0 and est.mcmc_proposed == 3 * 3 * 4000 + 3 * 3 * 4000
+    assert err[-1] < 30.0, err.round(1)
+    near = np.linalg.norm(est.state[:, :2] - truth, axis=1) < 100.0
+    assert est.weights() @ near > 0.8  # most of the mass (the rest still on its way)
 
 
 # ------------------------------------------------------------ 6. determinism and helpers
