@@ -189,6 +189,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the static emitter's true position ({\"emitter\": {\"lat_deg\", "
                         "\"lon_deg\"}}, as convert-rss writes): errors go to track.csv and "
                         "summary.json")
+    r.add_argument("--calibration", type=Path, default=None, metavar="CAL.json",
+                   help="receiver calibration (offsets by system id, gamma; as convert-rss "
+                        "--calibrate writes): offsets subtracted, gamma and the offsets' "
+                        "remaining sd taken as priors (docs/realdata.md)")
     r.add_argument("--quiet", action="store_true")
     r.add_argument("--cot", default=None, metavar="URL",
                    help="send Cursor-on-Target events every tick to udp://HOST:PORT")
@@ -214,6 +218,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", type=Path, required=True, help="folder for the tlogs and sidecars")
     c.add_argument("--tag-height-m", type=_non_negative_float, default=0.5,
                    help="BLE: the robot's tag height above the floor, m (not in the data set)")
+    c.add_argument("--calibrate", action="store_true",
+                   help="also write <name>.calibration.json per recording: its receivers' "
+                        "offsets and gamma fitted on the other recordings of SOURCE (leave one "
+                        "out; needs at least 3 recordings), for replay --calibration")
     c.add_argument("--quiet", action="store_true")
 
     names = _experiment_names()

@@ -253,10 +253,15 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """``gcs-loc replay LOG.tlog [--mission M.yaml] [--out DIR] [--tick-s S] [--plan]
-    [--truth T.json]``."""
+    [--truth T.json] [--calibration C.json]``."""
     from gcs_loc.service.replay import read_truth, replay_log
 
     truth = read_truth(args.truth) if getattr(args, "truth", None) is not None else None
+    calibration = None
+    if getattr(args, "calibration", None) is not None:
+        from gcs_loc.tools.calibration import read_calibration
+
+        calibration = read_calibration(args.calibration)
 
     mission = (load_mission(args.mission, CheckScope(links=False))
                if args.mission is not None else None)
@@ -295,7 +300,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
                 live = LiveMap(args, mission, view, replay=True)
                 view = live.view
         summary = replay_log(Path(args.log), mission, out, args.tick_s, args.plan, view,
-                             planning, truth_deg=truth)
+                             planning, truth_deg=truth, calibration=calibration)
         if live is not None and live.state is not None:
             live.state.finish(summary)
             _serve_until_interrupted(summary, out)

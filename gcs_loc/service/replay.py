@@ -8,12 +8,13 @@ its end plus the same grace), so replaying a sim run's log reproduces the live e
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,6 +31,9 @@ from gcs_loc.service.live import LiveView, NullView
 from gcs_loc.service.outputs import RunOutputs, rejected_samples
 from gcs_loc.service.runner import LAG_LIMIT_S, RunnerSettings
 from gcs_loc.service.tick import TickInput
+
+if TYPE_CHECKING:
+    from gcs_loc.tools.calibration import SysidCalibration
 
 __all__ = ["LogContent", "read_log", "replay_log", "default_mission", "assumptions", "read_truth"]
 
@@ -49,6 +53,9 @@ DEFAULT_SPEED_SD_MPS = 0.1
 DEFAULT_VMAX_MPS = 2.0
 DEFAULT_ACCEL_SD_MPS2 = 0.0005
 DEFAULT_STATIC_FRACTION = 1.0
+# Metropolis-Hastings moves of its particles a tick, judged by every sample so far (a long
+# static recording depletes a sequential filter; docs/estimation.md "Rejuvenation").
+DEFAULT_MCMC_STEPS = 6
 # Its region: the flown positions' box widened by this factor × its larger side, clipped.
 REGION_MARGIN_FACTOR = 3.0
 REGION_MARGIN_MIN_M = 100.0
@@ -279,7 +286,8 @@ def default_mission(content: LogContent, log_path: Path, tick_s: float | None) -
                                            speed_sd_mps=DEFAULT_SPEED_SD_MPS,
                                            vmax_mps=DEFAULT_VMAX_MPS,
                                            accel_sd_mps2=DEFAULT_ACCEL_SD_MPS2,
-                                           static_fraction=DEFAULT_STATIC_FRACTION))
+                                           static_fraction=DEFAULT_STATIC_FRACTION,
+                                           mcmc_steps=DEFAULT_MCMC_STEPS))
     except ValidationError as exc:
         err = exc.errors()[0]
         where = ".".join(str(p) for p in err["loc"])
@@ -287,6 +295,21 @@ def default_mission(content: LogContent, log_path: Path, tick_s: float | None) -
             f"{log_path}: the mission built from its first position fix (sysid {fp.sysid}, "
             f"time_boot_ms {fp.time_boot_ms}) is invalid: {where or exc.title}: {err['msg']}"
         ) from None
+
+
+def _calibrated(content: LogContent, mission: Mission, cal: SysidCalibration
+                ) -> tuple[LogContent, Mission]:
+    """``content`` with each calibrated drone's offset taken off its RSS, and ``mission``
+    with the calibration's channel priors."""
+    events = [(k, s._replace(rss_dbm=s.rss_dbm - cal.offsets_db[s.sysid]))
+              if k == "rss" and s.sysid in cal.offsets_db else (k, s)
+              for k, s in content.events]
+    est = mission.estimator.model_copy(update={
+        "gamma": "unknown", "gamma_sd": max(cal.gamma_sd, 1e-3),
+        "receiver_offset_sd_db": cal.offset_sd_db})
+    em = mission.emitter.model_copy(update={"gamma": cal.gamma})
+    return (dataclasses.replace(content, events=events),
+            mission.model_copy(update={"estimator": est, "emitter": em}))
 
 
 def _channel_assumptions(mission: Mission) -> list[str]:
@@ -363,6 +386,7 @@ def replay_log(
     planning: tuple[Any, Any] | None = None,
     settings: RunnerSettings = RunnerSettings(),
     truth_deg: tuple[float, float] | None = None,
+    calibration: SysidCalibration | None = None,
 ) -> dict[str, Any]:
     """Rerun localisation and tracking on ``log_path``; write ``track.csv`` + ``summary.json``.
 
@@ -385,6 +409,10 @@ def replay_log(
     truth_deg : (lat_deg, lon_deg), optional
         A static emitter's true position: ``true_*``/``err_m`` in ``track.csv`` and
         ``rmse_m``/``final_error_m`` in ``summary.json`` are then filled.
+    calibration : SysidCalibration, optional
+        Receivers calibrated on other recordings (:mod:`gcs_loc.tools.calibration`): each
+        drone's offset is subtracted from its RSS, and the file's γ (± its sd) and the offsets'
+        remaining sd become the estimator's priors.
 
     Returns
     -------
@@ -404,10 +432,20 @@ def replay_log(
             f"{log_path} carries no RSS: none of its {content.records} records is a "
             f"NAMED_VALUE_FLOAT named {rss_name!r} from a drone, so there is nothing to locate"
         )
+    given = mission is not None
     if mission is None:
         mission = default_mission(content, log_path, tick_s)
+    if calibration is not None:
+        content, mission = _calibrated(content, mission, calibration)
+    if not given:
         for line in assumptions(mission, content):
             view.say(line)
+    if calibration is not None:
+        cal_ids = sorted(set(calibration.offsets_db) & set(content.rss_sysids))
+        view.say(f"assumed: receivers calibrated: offsets of system id(s) {cal_ids} subtracted "
+                 f"from their RSS, gamma prior {calibration.gamma:.2f} ± "
+                 f"{calibration.gamma_sd:.2f}, remaining offset sd "
+                 f"{calibration.offset_sd_db:.1f} dB")
     tick = float(tick_s if tick_s is not None else mission.planner.tick_s)
     sysids = [v.sysid for v in mission.vehicles]
     if not set(sysids) & set(content.rss_sysids):

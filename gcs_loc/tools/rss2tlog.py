@@ -156,11 +156,23 @@ def convert(source: Path, out_dir: Path, tag_height_m: float = DEFAULT_TAG_HEIGH
 
 def run(args: argparse.Namespace) -> int:
     """``gcs-loc convert-rss``: convert and list what was written."""
+    if getattr(args, "calibrate", False):
+        recs = load_recordings(Path(args.source), args.tag_height_m)
+        if len(recs) < 3:
+            raise InputError(f"{args.source}: --calibrate needs at least 3 recordings (each is "
+                             f"calibrated on the others), found {len(recs)}")
     done = convert(args.source, args.out, args.tag_height_m)
+    cals: dict[str, Path] = {}
+    if getattr(args, "calibrate", False):
+        from gcs_loc.tools.calibration import leave_one_out, write_calibration
+
+        for rec, cal in leave_one_out([rec for rec, _t, _s in done]):
+            cals[rec.name] = write_calibration(cal, rec, Path(args.out))
     if not args.quiet:
         for rec, tlog, _side in done:
+            also = f"; calibration {cals[rec.name].name}" if rec.name in cals else ""
             print(f"{tlog}: {rec.n} samples from {len(rec.receivers)} receiver(s) over "
-                  f"{rec.t_s[-1]:.0f} s ({rec.dataset}, {CREDITS[rec.dataset].licence})")
+                  f"{rec.t_s[-1]:.0f} s ({rec.dataset}, {CREDITS[rec.dataset].licence}){also}")
     return 0
 
 

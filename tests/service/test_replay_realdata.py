@@ -76,3 +76,46 @@ def test_a_converted_real_recording_is_located_by_replay_without_a_mission(
         centroid = LocalFrame(truth["emitter"]["lat_deg"], truth["emitter"]["lon_deg"]).to_local(
             rx[:, 0], rx[:, 1])[:, :2].mean(axis=0)
         assert final_m < 0.8 * float(np.hypot(*centroid))
+
+
+def test_receivers_calibrated_on_the_other_recordings_locate_a_recording(tmp_path) -> None:
+    """``convert-rss --calibrate``: each recording's receivers calibrated on the others (leave
+    one out); ``replay --calibration`` takes the offsets off and γ as its prior, says so, and
+    on POWDER stationary6 (calibrated on stationary4 and 7, which share 23 of its receivers)
+    ends within 60 m of the truth (the naive fit: 44 m; the receivers' centroid: 228 m)."""
+    src = tmp_path / "src"
+    src.mkdir()
+    for k in (4, 6, 7):
+        name = f"stationary{k}.json"
+        (src / name).write_bytes((REAL_RSS / "powder-frs" / "stationary" / name).read_bytes())
+    conv = _gcs_loc("convert-rss", str(src), "--out", str(tmp_path), "--calibrate")
+    assert conv.returncode == 0, conv.stderr
+    assert "calibration powder-stationary6.calibration.json" in conv.stdout
+    cal = json.loads((tmp_path / "powder-stationary6.calibration.json").read_text())
+    assert cal["from"] == ["powder-stationary4", "powder-stationary7"]
+    assert len(cal["offsets_db"]) >= 20 and 2.0 < cal["gamma"] < 4.5
+    out = tmp_path / "out"
+    run = _gcs_loc("replay", str(tmp_path / "powder-stationary6.tlog"), "--truth",
+                   str(tmp_path / "powder-stationary6.truth.json"), "--calibration",
+                   str(tmp_path / "powder-stationary6.calibration.json"), "--out", str(out))
+    assert run.returncode == 0, run.stderr
+    assert "assumed: receivers calibrated: offsets of system id(s)" in run.stdout + run.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["final_error_m"] < 60.0, s["final_error_m"]
+
+
+def test_calibrate_needs_three_recordings_and_a_bad_calibration_is_one_line(tmp_path) -> None:
+    one = REAL_RSS / "powder-frs" / "stationary" / "stationary6.json"
+    conv = _gcs_loc("convert-rss", str(one), "--out", str(tmp_path), "--calibrate")
+    assert conv.returncode == 2
+    assert conv.stderr.strip().count("\n") == 0 and "at least 3 recordings" in conv.stderr
+    assert not list(tmp_path.glob("*.tlog"))  # nothing half-written
+    ok = _gcs_loc("convert-rss", str(one), "--out", str(tmp_path), "--quiet")
+    assert ok.returncode == 0, ok.stderr
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"gamma": 3, "gamma_sd": 0.2, "offset_sd_db": 3, "offsets_db": {"1": "x"}}')
+    run = _gcs_loc("replay", str(tmp_path / "powder-stationary6.tlog"), "--calibration", str(bad),
+                   "--out", str(tmp_path / "out"))
+    assert run.returncode == 2
+    assert run.stderr.strip().count("\n") == 0 and "offsets_db['1']" in run.stderr
+    assert not (tmp_path / "out").exists()
