@@ -157,6 +157,9 @@ class ParticleSettings:
         Share of those moves proposed from the prior (uniform over the region, γ from its
         prior) instead of a local random walk: how a cloud stuck in a wrong mode finds the
         right one.
+    mcmc_max_particles : int
+        Each tick at most this many static particles, drawn at random, are moved (a move's
+        cost is the whole history's length; moving any subset keeps the posterior).
     """
 
     n_particles: int = 20000
@@ -179,6 +182,7 @@ class ParticleSettings:
     max_stages: int = 12
     mcmc_steps: int = 0
     mcmc_global_fraction: float = 0.1
+    mcmc_max_particles: int = 4000
 
 
 class Region:
@@ -775,8 +779,9 @@ class RaoBlackwellParticleEstimator:
         return ev
 
     def rejuvenate(self, steps: int) -> int:
-        """Move the static particles by ``steps`` Metropolis–Hastings steps whose target is
-        the posterior given every sample so far; returns the moves accepted.
+        """Move the static particles (at most ``mcmc_max_particles`` of them, drawn at random)
+        by ``steps`` Metropolis–Hastings steps whose target is the posterior given every sample
+        so far; returns the moves accepted.
 
         Each static particle (position and γ) is first re-scored on the whole history (which
         also repairs the statistics of particles re-seeded by injection or recovery, whose
@@ -791,6 +796,9 @@ class RaoBlackwellParticleEstimator:
         idx = np.flatnonzero(self.static)
         if idx.size == 0 or not self._hist_groups or steps <= 0:
             return 0
+        cap = int(self.settings.mcmc_max_particles)
+        if idx.size > cap:
+            idx = np.sort(self.rng.choice(idx, size=cap, replace=False))
         c, s = self.channel, self.settings
         xy = self.state[idx, :2].copy()
         gam = self.gamma[idx].copy()

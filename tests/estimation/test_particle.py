@@ -157,9 +157,12 @@ def test_posterior_matches_the_exact_grid_posterior(case):
 @pytest.mark.parametrize("case", ["known", "p0-unknown", "offsets"])
 def test_rejuvenated_posterior_matches_the_exact_grid_posterior(case):
     """The same with every particle static and 2 Metropolis-Hastings moves a tick judged by
-    the whole history (``mcmc_steps``): the moves keep the exact posterior, and re-scoring each
-    particle on its own history mends the offsets case that plain regularisation biases."""
-    _check_against_grid(case, _static_settings(20000, static_fraction=1.0, mcmc_steps=2))
+    the whole history (``mcmc_steps``), every particle moved (``mcmc_max_particles`` = N): the
+    moves keep the exact posterior, and re-scoring each particle on its own history mends the
+    offsets case that plain regularisation biases. (With the default cap of 4000 of the 20,000
+    particles a tick, the offsets case keeps part of the bias.)"""
+    _check_against_grid(case, _static_settings(20000, static_fraction=1.0, mcmc_steps=2,
+                                               mcmc_max_particles=20000))
 
 
 def _check_against_grid(case: str, settings: ParticleSettings) -> None:
