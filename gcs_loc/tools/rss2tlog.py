@@ -156,12 +156,11 @@ def convert(source: Path, out_dir: Path, tag_height_m: float = DEFAULT_TAG_HEIGH
 
 def run(args: argparse.Namespace) -> int:
     """``gcs-loc convert-rss``: convert and list what was written."""
-    if getattr(args, "calibrate", False):
-        recs = load_recordings(Path(args.source), args.tag_height_m)
-        if len(recs) < 3:
-            raise InputError(f"{args.source}: --calibrate needs at least 3 recordings (each is "
-                             f"calibrated on the others), found {len(recs)}")
-    done = convert(args.source, args.out, args.tag_height_m)
+    recs = load_recordings(Path(args.source), args.tag_height_m)
+    if getattr(args, "calibrate", False) and len(recs) < 3:
+        raise InputError(f"{args.source}: --calibrate needs at least 3 recordings (each is "
+                         f"calibrated on the others), found {len(recs)}")
+    done = [(rec, *write_recording(rec, Path(args.out))) for rec in recs]
     cals: dict[str, Path] = {}
     if getattr(args, "calibrate", False):
         from gcs_loc.tools.calibration import leave_one_out, write_calibration
