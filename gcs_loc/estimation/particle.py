@@ -752,10 +752,9 @@ class RaoBlackwellParticleEstimator:
                                            groups.n, groups.s1_dbm, groups.s2_dbm2,
                                            self._tau(groups), col]))
 
-    def _history_stats(self, xy: NDArray, gamma: NDArray) -> tuple[NDArray, ...]:
+    def _history_stats(self, h: NDArray, xy: NDArray, gamma: NDArray) -> tuple[NDArray, ...]:
         """S, T, Q (C, n) and L (n,) of static emitters at ``xy`` (n, 2) with path-loss
-        exponents ``gamma`` (n,) over every group taken so far."""
-        h = np.concatenate(self._hist_groups, axis=1)
+        exponents ``gamma`` (n,) over the groups ``h`` (9, G): every group taken so far."""
         n = xy.shape[0]
         c = self.S.shape[0]
         S, T, Q = (np.zeros((c, n)) for _ in range(3))
@@ -802,7 +801,8 @@ class RaoBlackwellParticleEstimator:
         c, s = self.channel, self.settings
         xy = self.state[idx, :2].copy()
         gam = self.gamma[idx].copy()
-        stats = self._history_stats(xy, gam)
+        hist = np.concatenate(self._hist_groups, axis=1)
+        stats = self._history_stats(hist, xy, gam)
         cur = self._log_target(stats, gam)
         w = self.weights()[idx]
         labels, _ = mode_labels(xy, w / max(w.sum(), 1e-300), s.mode_cell_m)
@@ -827,7 +827,7 @@ class RaoBlackwellParticleEstimator:
                 prop_g[glob] = self._draw_gamma(k)
             prop_g = np.clip(prop_g, c.gamma_min, c.gamma_max)
             inside = self.region.contains(prop_xy)
-            p_stats = self._history_stats(prop_xy, prop_g)
+            p_stats = self._history_stats(hist, prop_xy, prop_g)
             new = self._log_target(p_stats, prop_g)
             ratio = new - cur
             if c.gamma_sd > 0:  # a prior draw's acceptance is the evidence ratio alone
