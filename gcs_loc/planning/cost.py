@@ -51,7 +51,7 @@ from gcs_loc.planning.constraints import (
 from gcs_loc.planning.kernels import cost_kernel_parallel, cost_kernel_serial
 from gcs_loc.planning.kernels import sincos as _sincos  # noqa: F401 - re-exported (tests)
 from gcs_loc.rss import LogDistanceRssModel
-from gcs_loc.rss.model import SINGULAR_RTOL
+from gcs_loc.rss.model import SINGULAR_RTOL, inverse_trace_2x2
 
 __all__ = ["CostSpec", "CrlbReferenceCost", "CrlbNumbaCost", "CAP_M2", "check_samples",
            "gathered_information"]
@@ -222,10 +222,7 @@ class CrlbReferenceCost(_CostBase):
                     if sp.unknown_p0:
                         cross = j_acc[:, :2, 2]
                         jp = jp - cross[:, :, None] * cross[:, None, :] / j_acc[:, 2, 2][:, None, None]
-                    a, b, cc = jp[:, 0, 0], jp[:, 0, 1], jp[:, 1, 1]
-                    det, tr = a * cc - b * b, a + cc
-                    ok = (det > SINGULAR_RTOL * 0.25 * tr * tr) & (tr > 0)
-                    f = np.where(ok, tr / np.where(ok, det, 1.0), CAP_M2) / sp.n_per_tick
+                    f = inverse_trace_2x2(jp[:, 0, 0], jp[:, 0, 1], jp[:, 1, 1]) / sp.n_per_tick
                 elif m >= 2:
                     f = model.a_criterion(uav[None], s[h], unknown_p0=sp.unknown_p0) / sp.n_per_tick
                 else:

@@ -46,9 +46,12 @@ def _case(rng, m, h, k, p, g):
 @pytest.mark.parametrize("model", MODELS.values(), ids=MODELS.keys())
 def test_fast_matches_reference_posterior_objective(model, unknown, dtype, constraint_arrays):
     rng = np.random.default_rng(11)
-    # (one drone with nothing gathered is left out: its first step has a rank-one FIM whose
-    # determinant is rounding noise, singular or not by chance in either implementation)
-    for m, h, k, g in ((1, 3, 8, 2), (1, 3, 8, 5), (4, 2, 16, 12), (2, 1, 1, 3)):
+    cases = [(1, 3, 8, 2), (1, 3, 8, 5), (4, 2, 16, 12), (2, 1, 1, 3)]
+    if dtype == np.float64:
+        # one drone with nothing gathered: a singular first step, the cap in both (float32
+        # calls near-singular later steps singular below 1e-5, documented, the reference 1e-12)
+        cases.append((1, 3, 8, 0))
+    for m, h, k, g in cases:
         pos0, vel0, alt, samples, u, places, w = _case(rng, m, h, k, 10, g)
         spec = _spec(model, unknown, constraint_arrays)
         ref = CrlbReferenceCost(spec, pos0, vel0, alt, None, places, w)(u, samples)
