@@ -6,8 +6,12 @@ time = ``speedup`` × wall time, and between steps services every vehicle's UDP 
 single :mod:`selectors` loop (no mavutil, no polling sleeps: it blocks in ``select`` until the next
 step is due or a datagram arrives).
 
-If the machine cannot keep up (more than 0.5 s of wall time behind), the clock is re-based rather
-than bursting to catch up; ``Swarm.stats["clock_slips"]`` counts that.
+If the machine cannot keep up (more than ``MAX_LAG_SIM_S`` = 1 s of sim time or 0.5 s of wall time
+behind, whichever comes first), the clock is re-based rather than bursting to catch up;
+``Swarm.stats["clock_slips"]`` counts that. The bound is in sim time because the autopilot's
+timeouts are: a burst of several sim seconds with the station's setpoints still arriving at wall
+pace would trip ``GUID_TIMEOUT`` (3 s) and brake every drone (at speedup 60 a 50 ms stall did, on
+a loaded 2-core machine). A real SITL under load runs slower than asked, not in bursts.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ __all__ = ["SwarmWorld", "RealtimeSwarmRunner", "VehicleSnapshot"]
 
 MAX_STEPS_PER_PASS = 200
 MAX_LAG_WALL_S = 0.5
+MAX_LAG_SIM_S = 1.0
 MAX_READS_PER_SOCKET = 256
 
 
@@ -420,6 +425,11 @@ class RealtimeSwarmRunner:
             sel.register(s, selectors.EVENT_READ, i)
         sel.register(self._wake_r, selectors.EVENT_READ, -1)
         step_wall = self.cfg.physics_dt_s / self.cfg.speedup
+        # the most steps behind before the clock re-bases, and so the longest burst of steps
+        # between two reads of the sockets
+        max_lag_steps = max(1, min(int(MAX_LAG_WALL_S / step_wall),
+                                   int(MAX_LAG_SIM_S / self.cfg.physics_dt_s)))
+        max_pass = min(MAX_STEPS_PER_PASS, max_lag_steps)
         mono = time.monotonic
         try:
             while not self._stop.is_set():
@@ -428,13 +438,13 @@ class RealtimeSwarmRunner:
                 if self.stop_at_sim_s is not None:
                     due = min(due, int(round(self.stop_at_sim_s / w.dt_s)))
                 n = 0
-                while w.step_count < due and n < MAX_STEPS_PER_PASS:
+                while w.step_count < due and n < max_pass:
                     w.step()
                     n += 1
                 if self.stop_at_sim_s is not None and w.t_s >= self.stop_at_sim_s - 1e-9:
                     self._stop.set()
                     break
-                if due - w.step_count > MAX_LAG_WALL_S / step_wall:
+                if due - w.step_count > max_lag_steps:
                     self.wall0 = now - w.step_count * step_wall
                     w.stats["clock_slips"] += 1
                 now = mono()
@@ -442,7 +452,7 @@ class RealtimeSwarmRunner:
                 dl = w.next_delayed_wall()
                 if dl is not None:
                     nxt = min(nxt, dl)
-                timeout = 0.0 if n >= MAX_STEPS_PER_PASS else max(0.0, nxt - now)
+                timeout = 0.0 if n >= max_pass else max(0.0, nxt - now)
                 if w.transfers:
                     timeout = min(timeout, 0.1)
                 for key, _ in sel.select(timeout):
