@@ -10,6 +10,7 @@ import argparse
 import signal
 import sys
 import threading
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -197,17 +198,28 @@ def cmd_fly(args: argparse.Namespace) -> int:
         raise InputError("fly asks the operator to confirm before arming, and stdin is not a "
                          "terminal: pass --yes to fly without asking")
     out = claim_out_dir(args.out, mission.name, getattr(args, "overwrite", False))
+    return _run_with_outputs(
+        args, mission, out, f"gcs-loc fly {mission.name}",
+        lambda view, commands, forwarder: fly_mission(
+            mission, out, view, settings=_settings(args),
+            confirm=None if args.yes else _ask_operator,
+            commands=commands, forwarder=forwarder))
+
+
+def _run_with_outputs(args: argparse.Namespace, mission: Mission, out: Path, title: str,
+                      run: Callable[[Any, Any, Any], RunResult]) -> int:
+    """Fly ``run(view, commands, forwarder)`` with the run's outputs around it: the terminal view,
+    CoT, the live map and the forwarder, each closed whatever happens; then the report and the
+    exit code."""
     sender = _cot_sender(getattr(args, "cot", None))
     forwarder = None
     _stop_on_signals()
     live: LiveMap | None = None
     try:
         forwarder = _forwarder(args, mission)
-        view = _with_cot(_view(args.quiet, f"gcs-loc fly {mission.name}"), sender, mission)
+        view = _with_cot(_view(args.quiet, title), sender, mission)
         live = LiveMap(args, mission, _with_forward(view, forwarder, mission))
-        result = fly_mission(mission, out, live.view, settings=_settings(args),
-                             confirm=None if args.yes else _ask_operator,
-                             commands=live.commands, forwarder=forwarder)
+        result = run(live.view, live.commands, forwarder)
         live.finish(result)
     finally:
         if live is not None:
@@ -228,27 +240,11 @@ def cmd_sim(args: argparse.Namespace) -> int:
     LiveMap.check(args)
     mission = load_mission(args.mission, CheckScope(links=False))
     out = claim_out_dir(args.out, mission.name, getattr(args, "overwrite", False))
-    sender = _cot_sender(getattr(args, "cot", None))
-    forwarder = None
-    _stop_on_signals()
-    live: LiveMap | None = None
-    try:
-        forwarder = _forwarder(args, mission)
-        view = _with_cot(_view(args.quiet, f"gcs-loc sim {mission.name}"), sender, mission)
-        live = LiveMap(args, mission, _with_forward(view, forwarder, mission))
-        result = sim_mission(mission, out, args.speedup, args.seed, live.view,
-                             settings=_settings(args), commands=live.commands,
-                             forwarder=forwarder)
-        live.finish(result)
-    finally:
-        if live is not None:
-            live.close()
-        if sender is not None:
-            sender.close()
-        if forwarder is not None:
-            forwarder.close()
-    _report(result, out, args.quiet)
-    return _exit_code(result)
+    return _run_with_outputs(
+        args, mission, out, f"gcs-loc sim {mission.name}",
+        lambda view, commands, forwarder: sim_mission(
+            mission, out, args.speedup, args.seed, view, settings=_settings(args),
+            commands=commands, forwarder=forwarder))
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
