@@ -11,7 +11,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["finished_runs", "column", "common_runs"]
+from gcs_loc.experiments.stats import median_ci, wilson_ci
+
+__all__ = ["finished_runs", "column", "common_runs", "accuracy_summary"]
 
 Record = Mapping[str, Any]
 
@@ -34,3 +36,23 @@ def common_runs(a: Sequence[Record], b: Sequence[Record], key: str
     ib = {r["index"]: r for r in b}
     common = sorted(set(ia) & set(ib))
     return column([ia[i] for i in common], key), column([ib[i] for i in common], key)
+
+
+def accuracy_summary(runs: Sequence[Record], n_records: int, rng: np.random.Generator,
+                     lost_m: float) -> dict[str, Any]:
+    """The accuracy rows every localisation experiment reports for one method.
+
+    ``runs`` are its finished runs (each with ``rmse_m`` and ``final_error_m``), ``n_records``
+    how many it started. Returns ``n``, ``failed_runs``, ``rmse_median_m`` and
+    ``final_error_median_m`` (medians with bootstrap 95 % intervals, drawn from ``rng`` in that
+    order) and ``lost`` (runs whose final error is over ``lost_m``, with a Wilson 95 % interval).
+    """
+    fin = column(runs, "final_error_m")
+    lost = int(np.count_nonzero(fin > lost_m))
+    return {
+        "n": len(runs),
+        "failed_runs": n_records - len(runs),
+        "rmse_median_m": median_ci(column(runs, "rmse_m"), rng),
+        "final_error_median_m": median_ci(fin, rng),
+        "lost": [lost, *wilson_ci(lost, fin.size)[1:]],
+    }

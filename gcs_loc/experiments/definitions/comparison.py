@@ -36,14 +36,12 @@ import numpy as np
 from gcs_loc.experiments.base import Experiment, ExperimentOptions, RunTask
 from gcs_loc.experiments.definitions.estimators import LOST_M, _ci
 from gcs_loc.experiments.definitions.missions import load_experiment_mission
-from gcs_loc.experiments.records import column, common_runs, finished_runs
+from gcs_loc.experiments.records import accuracy_summary, column, common_runs, finished_runs
 from gcs_loc.experiments.report import plot_bands, write_csv, write_markdown
 from gcs_loc.experiments.stats import (
-    median_ci,
     paired_median_diff_ci,
     paired_median_ratio_ci,
     wilcoxon_p,
-    wilson_ci,
 )
 
 __all__ = ["BaselineComparison", "METHODS", "PAIRS", "LABELS", "CONVERGED_M", "time_below_s",
@@ -156,17 +154,12 @@ class BaselineComparison(Experiment):
             if m not in ok:
                 continue
             fin = col(m, "final_error_m")
-            lost = int(np.count_nonzero(fin > LOST_M))
             tb = col(m, "time_below_100m_s")
             conv = np.isfinite(tb)
             methods[m] = {
-                "n": len(ok[m]),
-                "failed_runs": len(records.get(m, [])) - len(ok[m]),
-                "rmse_median_m": median_ci(col(m, "rmse_m"), rng),
-                "final_error_median_m": median_ci(fin, rng),
+                **accuracy_summary(ok[m], len(records.get(m, [])), rng, LOST_M),
                 "cep50_m": float(np.percentile(fin, 50)) if fin.size else math.nan,
                 "cep95_m": float(np.percentile(fin, 95)) if fin.size else math.nan,
-                "lost": [lost, *wilson_ci(lost, fin.size)[1:]],
                 "converged_runs": int(conv.sum()),
                 "time_below_100m_median_s": float(np.median(tb[conv])) if conv.any()
                 else math.nan,

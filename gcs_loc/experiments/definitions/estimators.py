@@ -27,14 +27,12 @@ import numpy as np
 
 from gcs_loc.experiments.base import Experiment, ExperimentOptions, RunTask
 from gcs_loc.experiments.definitions.missions import load_experiment_mission
-from gcs_loc.experiments.records import column, common_runs, finished_runs
+from gcs_loc.experiments.records import accuracy_summary, column, common_runs, finished_runs
 from gcs_loc.experiments.report import write_csv, write_markdown
 from gcs_loc.experiments.stats import (
     MIN_RUNS_FOR_CI,
-    median_ci,
     paired_median_ratio_ci,
     wilcoxon_p,
-    wilson_ci,
 )
 
 __all__ = ["EstimatorComparison", "LOST_M"]
@@ -127,14 +125,8 @@ class EstimatorComparison(Experiment):
         for m in self.methods:
             if m not in ok:
                 continue
-            fin = col(m, "final_error_m")
-            lost = int(np.count_nonzero(fin > LOST_M))
             methods[m] = {
-                "n": len(ok[m]),
-                "failed_runs": len(records.get(m, [])) - len(ok[m]),
-                "rmse_median_m": median_ci(col(m, "rmse_m"), rng),
-                "final_error_median_m": median_ci(fin, rng),
-                "lost": [lost, *wilson_ci(lost, fin.size)[1:]],
+                **accuracy_summary(ok[m], len(records.get(m, [])), rng, LOST_M),
                 "cover95_mean": _finite_mean(col(m, "cover95")),
                 "est_ms_median": float(np.median(col(m, "est_ms_median"))),
             }
