@@ -10,8 +10,9 @@ If the machine cannot keep up (more than ``MAX_LAG_SIM_S`` = 1 s of sim time or 
 behind, whichever comes first), the clock is re-based rather than bursting to catch up;
 ``Swarm.stats["clock_slips"]`` counts that. The bound is in sim time because the autopilot's
 timeouts are: a burst of several sim seconds with the station's setpoints still arriving at wall
-pace would trip ``GUID_TIMEOUT`` (3 s) and brake every drone (at speedup 60 a 50 ms stall did, on
-a loaded 2-core machine). A real SITL under load runs slower than asked, not in bursts.
+pace would trip ``GUID_TIMEOUT`` (3 s) and brake every drone (at speedup 60, 3 s is a 50 ms stall;
+on a loaded 2-core machine the drones of a 300 s mission flew a tenth of their path). A real SITL
+under load runs slower than asked, not in bursts.
 """
 
 from __future__ import annotations

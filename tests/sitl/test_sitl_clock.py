@@ -38,11 +38,15 @@ def test_twenty_vehicles_at_speedup_60_keep_the_clock():
     assert received > 20 * 60 * 3 * 3     # positions (2 Hz sim), local position, RSS: >= 3 per sim s
 
 
-def _latest_boot_ms(s: socket.socket, mav, for_s: float) -> int:
-    """Drain the socket for ``for_s`` wall seconds; the newest ``time_boot_ms`` seen (-1: none)."""
+def _latest_boot_ms(s: socket.socket, mav, for_s: float, wait_s: float = 2.0) -> int:
+    """Drain the socket for ``for_s`` wall seconds (longer, up to ``wait_s``, until a position
+    arrives); the newest ``time_boot_ms`` of GLOBAL_POSITION_INT seen (-1: none)."""
     latest = -1
-    t_end = time.monotonic() + for_s
-    while time.monotonic() < t_end:
+    t0 = time.monotonic()
+    while True:
+        now = time.monotonic()
+        if now >= t0 + wait_s or (now >= t0 + for_s and latest >= 0):
+            return latest
         try:
             data = s.recv(65535)
         except TimeoutError:
@@ -50,7 +54,6 @@ def _latest_boot_ms(s: socket.socket, mav, for_s: float) -> int:
         for m in mav.parse_buffer(data) or []:
             if m.get_type() == "GLOBAL_POSITION_INT":
                 latest = max(latest, int(m.time_boot_ms))
-    return latest
 
 
 def test_a_stalled_swarm_slips_its_clock_instead_of_bursting():
@@ -85,3 +88,4 @@ def test_a_stalled_swarm_slips_its_clock_instead_of_bursting():
     # 0.05 s wall of running is 3 s sim; the burst the old runner stepped was the whole 18 s
     advanced_s = (after_ms - before_ms) / 1000.0
     assert 0.0 < advanced_s < 8.0, advanced_s
+    assert sw.stats["clock_slips"] >= 1, sw.stats  # 0.3 s wall behind: the old bound was 0.5 s
