@@ -126,16 +126,30 @@ def paired_flights(
                   "runs": rs}
            for name, rs in runs.items()}
     base = res[names[False]]["plan_ms_median"]
-    pair_ratio = float(np.median([w["plan_ms_median"] / n["plan_ms_median"] for w, n in
-                                  zip(runs[names[True]], runs[names[False]], strict=True)]))
+    pair_ratio, lo, hi, p = pair_statistics(runs[names[True]], runs[names[False]])
     print("\n| quick mission, numeric tick in-process | plan ms (median of runs) | ratio | "
           "view.tick ms |")
     print("|---|---|---|---|")
     for name, r in res.items():
         print(f"| {name} | {r['plan_ms_median']:.1f} | {r['plan_ms_median'] / base:.3f} | "
               f"{r['view_tick_ms_median']:.{view_digits}f} |")
-    print(f"\nmedian of the pairs' ratios (with / without): {pair_ratio:.3f}")
+    print(f"\nmedian of the pairs' ratios (with / without): {pair_ratio:.3f} "
+          f"(bootstrap 95 % [{lo:.2f}, {hi:.2f}]; Wilcoxon signed-rank p = {p:.2f})")
     return res, pair_ratio
+
+
+def pair_statistics(with_runs: list[dict[str, Any]], without_runs: list[dict[str, Any]]
+                    ) -> tuple[float, float, float, float]:
+    """The pairs' ``plan_ms_median`` ratios (with / without, pair k = the k-th run of each):
+    their median, its bootstrap 95 % interval (4000 resamples, ``default_rng(1)``) and the
+    Wilcoxon signed-rank p of with against without. Reads the ``runs`` of a saved
+    ``results/<name>.json`` as well."""
+    from gcs_loc.experiments.stats import median_ci, wilcoxon_p
+
+    w = np.array([r["plan_ms_median"] for r in with_runs], dtype=np.float64)
+    n = np.array([r["plan_ms_median"] for r in without_runs], dtype=np.float64)
+    med, lo, hi = median_ci(w / n, np.random.default_rng(1))
+    return float(med), float(lo), float(hi), float(wilcoxon_p(w, n))
 
 
 def paired_benchmark(
