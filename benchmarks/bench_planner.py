@@ -151,6 +151,41 @@ def bench_tick(ticks, cases=(("hpso", None), ("pso", None), ("hpso", True))):
     return out
 
 
+def bench_objectives(ticks, rounds=3):
+    """The tick's cost by objective: the paper's A-criterion, the posterior objective, and the
+    new-places objective (posterior under the estimator's 6 dB / 100 m correlated shadowing),
+    each over ``ticks`` closed-loop ticks (the gathered places grow tick by tick), alternated
+    ``rounds`` times in this process; medians of the ticks' CPU times over every round."""
+    objectives = ("a-criterion", "posterior", "new-places")
+    cpu = {o: [] for o in objectives}
+    for r in range(rounds + 1):  # round 0 compiles and warms the caches
+        for obj in objectives:
+            mission = _mission(objective=obj)
+            mission = mission.model_copy(update={"estimator": mission.estimator.model_copy(
+                update={"shadowing_sd_db": 6.0, "shadowing_decorrelation_m": 100.0})})
+            got = []
+            _closed_loop(mission, ticks if r else 2, np.random.default_rng(3 + r), cpu=got)
+            if r:
+                cpu[obj] += got
+    base = float(np.median(cpu["a-criterion"]))
+    post = float(np.median(cpu["posterior"]))
+    out = {}
+    print(f"\n### (c) objectives: M=5 H=5 K=64 N=60 T=100, {ticks} ticks x {rounds} rounds "
+          "alternated (CPU ms per tick)\n")
+    print("| objective | median CPU ms | p95 | x a-criterion | x posterior |")
+    print("|---|---|---|---|---|")
+    for obj in objectives:
+        c = np.asarray(cpu[obj]) * 1e3
+        row = {"ticks": int(c.size), "cpu_median_ms": float(np.median(c)),
+               "cpu_p95_ms": float(np.percentile(c, 95)),
+               "x_a_criterion": float(np.median(c)) / (base * 1e3),
+               "x_posterior": float(np.median(c)) / (post * 1e3)}
+        out[obj] = row
+        print(f"| {obj} | {row['cpu_median_ms']:.1f} | {row['cpu_p95_ms']:.1f} | "
+              f"{row['x_a_criterion']:.2f} | {row['x_posterior']:.2f} |")
+    return out
+
+
 def bench_scaling(ticks):
     out = {}
     print("\n### (b) scaling: H=3 K=32 N=60 T=100 (goals: M=20 <= 120 ms, M=50 <= 150 ms)\n")
@@ -362,7 +397,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="bench_planner")
     ap.add_argument("--full", action="store_true", help="30 instances, 100 ticks, long runs")
     ap.add_argument("--sweep", action="store_true", help="run the HPSO tuning sweep")
-    ap.add_argument("--only", default="kernel,tick,scaling,pyswarms,quality",
+    ap.add_argument("--only", default="kernel,tick,scaling,objectives,pyswarms,quality",
                     help="comma-separated parts to run")  # fmt: skip
     ap.add_argument("--json", default=None,
                     help="write the results here instead of benchmarks/results/planner.json")
@@ -383,6 +418,8 @@ def main(argv: list[str] | None = None) -> int:
         data["tick"] = bench_tick(ticks)
     if "scaling" in parts:
         data["scaling"] = bench_scaling(ticks // 3 if not args.full else 30)
+    if "objectives" in parts:
+        data["objectives"] = bench_objectives(ticks)
     instances = _instances(n_inst) if parts & {"pyswarms", "quality"} or args.sweep else []
     if "pyswarms" in parts:
         data["pyswarms"] = bench_pyswarms(instances, min(len(instances), 8))
@@ -394,7 +431,7 @@ def main(argv: list[str] | None = None) -> int:
                          "cold": bench_sweep(instances, "cold")}  # fmt: skip
     data["loadavg_end"] = os.getloadavg()[0]
     previous = RESULTS / "planner.json"
-    if previous.exists() and args.only != "kernel,tick,scaling,pyswarms,quality":
+    if previous.exists() and args.only != "kernel,tick,scaling,objectives,pyswarms,quality":
         # a partial run (--only) updates the parts it ran and keeps the others
         old = json.loads(previous.read_text())
         old.pop("machine", None)

@@ -89,7 +89,8 @@ def gate_of(mission: Mission) -> PlausibilityGate:
 def cost_spec_of(mission: Mission) -> CostSpec:
     """The planner's objective and constraints (:class:`gcs_loc.planning.cost.CostSpec`).
 
-    Uses ``emitter`` (RSS model, known or unknown p0), ``planner`` (tick, decay, objective),
+    Uses ``emitter`` (RSS model, known or unknown p0), ``planner`` (tick, decay, objective;
+    ``new-places`` takes the shadowing from ``estimator``),
     ``sim.rss_rate_hz`` (RSS samples per tick: the information scale of the objective) and
     ``constraints``.
     """
@@ -104,8 +105,11 @@ def cost_spec_of(mission: Mission) -> CostSpec:
         decay=float(p.decay),
         dt_s=float(p.tick_s),
         constraints=ConstraintArrays.from_mission(mission.constraints),
-        accumulate=p.objective == "posterior",
+        accumulate=p.objective in ("posterior", "new-places"),
         prior_decay=float(p.prior_decay),
+        shadowing_sd_db=(float(mission.estimator.shadowing_sd_db)
+                         if p.objective == "new-places" else 0.0),
+        shadowing_decorrelation_m=float(mission.estimator.shadowing_decorrelation_m),
     )
 
 

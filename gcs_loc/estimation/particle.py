@@ -49,6 +49,7 @@ from gcs_loc.estimation.posterior import (
     weighted_moments,
 )
 from gcs_loc.rss import LogDistanceRssModel
+from gcs_loc.rss.shadowing import group_weight
 
 # Outlier yardstick widening for n pooled samples: × (1 + 20/n) (see group_batch).
 SMALL_SAMPLE_WIDENING = 20.0
@@ -486,7 +487,9 @@ class RaoBlackwellParticleEstimator:
         gives ``1 / (1 + n σ_sh²/σ²)``; a place hovered over for long gives ever less. At one
         place the sum is exactly the information of all the samples; between places it is
         conservative (0.69–1 of the exact ``1ᵀ Σ⁻¹ 1`` for two groups, worst near 2 d_c;
-        ``tests/estimation/test_shadowing_tau.py``).
+        ``tests/estimation/test_shadowing_tau.py``). The weight is
+        :func:`gcs_loc.rss.shadowing.group_weight`, which the planner's ``new-places``
+        objective shares.
         """
         c = self.channel
         g = groups.size
@@ -497,17 +500,14 @@ class RaoBlackwellParticleEstimator:
         hist_xy = np.concatenate([self._hist_xy, xy])
         hist_n = np.concatenate([self._hist_n, groups.n])
         k0 = self._hist_xy.shape[0]
-        tau = np.empty(g)
+        n_prev, var = np.empty(g), np.empty(g)
         for j in range(g):
             dist = np.hypot(*(hist_xy[:k0 + j] - xy[j]).T)
-            n_prev = float(hist_n[:k0 + j] @ np.exp(-dist / c.shadowing_decorrelation_m))
+            n_prev[j] = float(hist_n[:k0 + j] @ np.exp(-dist / c.shadowing_decorrelation_m))
             d_m = max(1.0, self._range_m.get(int(groups.sysid[j]), 1.0))
-            var = float(c.sigma0_db) ** 2 * d_m ** float(c.alpha)
-            n = float(groups.n[j])
-            info = (n_prev + n) / (var + (n_prev + n) * var_sh) - n_prev / (var + n_prev * var_sh)
-            tau[j] = min(1.0, info * var / n)
+            var[j] = float(c.sigma0_db) ** 2 * d_m ** float(c.alpha)
         self._hist_xy, self._hist_n = hist_xy, hist_n
-        return tau
+        return group_weight(n_prev, groups.n, var, var_sh)
 
     # ------------------------------------------------------------------ cloud
     def _init_cloud(self, t_s: float) -> None:

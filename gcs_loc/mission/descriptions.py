@@ -149,8 +149,10 @@ FIELD_DESCRIPTIONS: dict[str, dict[str, str]] = {
         "horizon": "Planning horizon, ticks.",
         "decay": "Weight of each further step of the horizon (0 < decay <= 1).",
         "objective": "a-criterion (the paper's: each step's CRLB from that step's samples "
-                     "alone) or posterior (the CRLB of the information gathered so far plus "
-                     "the plan's: a step is worth what it adds).",
+                     "alone), posterior (the CRLB of the information gathered so far plus "
+                     "the plan's: a step is worth what it adds) or new-places (posterior, "
+                     "with places near where samples were taken worth only what the "
+                     "estimator's correlated shadowing leaves of them).",
         "prior_decay": "posterior: a tick-old place's samples count this fraction of their "
                        "information (0 < prior_decay <= 1; below 1 for a moving emitter).",
         "samples": "Predicted emitter samples per horizon step.",

@@ -147,7 +147,10 @@ class Planner(_Strict):
     ``objective``: ``a-criterion`` (the paper's: each horizon step's CRLB from that step's
     samples alone) or ``posterior`` (the CRLB of the information gathered at the places flown
     so far, weighted ``prior_decay^age``, plus the plan's up to that step;
-    :mod:`gcs_loc.planning.cost`).
+    :mod:`gcs_loc.planning.cost`) or ``new-places`` (the posterior objective under the
+    estimator's correlated shadowing, ``estimator.shadowing_sd_db`` > 0 and
+    ``shadowing_decorrelation_m``: samples taken close to where samples were taken count only
+    what the shared shadowing leaves of them, so the swarm values moving to new places).
     """
 
     kind: Literal["mpc", "ring"] = "mpc"
@@ -155,7 +158,7 @@ class Planner(_Strict):
     tick_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 60.0
     horizon: Annotated[int, Field(ge=1, le=50)] = 5
     decay: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.8
-    objective: Literal["a-criterion", "posterior"] = "a-criterion"
+    objective: Literal["a-criterion", "posterior", "new-places"] = "a-criterion"
     prior_decay: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.8
     samples: Annotated[int, Field(ge=1, le=4096)] = 64
     optimizer: Literal["hpso", "pso", "ipso", "hpso8020"] = "hpso"
@@ -364,6 +367,10 @@ class Mission(_Strict):
     def _unique(self) -> Mission:
         msg = identity_problem([v.id for v in self.vehicles], [v.sysid for v in self.vehicles])
         msg = msg or ticks_problem(self.duration_s, self.planner.tick_s)
+        if msg is None and self.planner.objective == "new-places" and not (
+                self.estimator.shadowing_sd_db > 0):
+            msg = ("planner.objective new-places needs the channel's correlated shadowing: set "
+                   "estimator.shadowing_sd_db > 0 (and shadowing_decorrelation_m)")
         if msg is not None:
             raise ValueError(msg)
         return self

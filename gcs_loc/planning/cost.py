@@ -19,6 +19,20 @@ with ``p_h`` the drone positions at the end of step h (rolled forward from the c
   worth: ``J_prior = Σ_g w_g J(u_g, s_0k)`` over the places u_g where samples were taken, each
   weighing w_g ticks of samples), so a step is worth what it adds to what is known — a drone
   goes where the geometry lacks, and one drone alone has a finite bound (no degenerate mode);
+- the **new-places** objective (the posterior one with ``CostSpec.shadowing_sd_db`` > 0) adds
+  spatially correlated shadowing: every place's information — a gathered place's and each
+  horizon step's (one tick of samples at the step's end) — is scaled by the weight
+  :func:`gcs_loc.rss.shadowing.group_weight` of its samples given the correlated samples taken
+  before it (``N_prev = Σ_j n_j exp(−Δ_j/d_c)`` over the gathered places, in time order, then
+  the plan's earlier steps, step-major, drones in order within a step; correlation counted out
+  to ``CORRELATION_CUTOFF`` d_c; the gathered places' part read from a grid,
+  :class:`gcs_loc.planning.shadowing.CountField`), with the noise variance at the range from
+  the place to the step's mean sample (a gathered place: the first step's). A step that re-measures where the
+  swarm has been, or where another drone of the plan measures, is worth ever less — the swarm
+  goes to new places, as the particle filter (which weighs its samples the same way) can use.
+  The objective is multiplied by the weight of a first visit from the swarm's centre
+  (:meth:`_CostBase.objective_scale`, one constant per tick) so that it reads on the CRLB's
+  scale and the penalties keep their weight against it;
 - ``viol_h`` is the sum, in metres, of the separation and obstacle violations along the step
   from h−1 to h (continuous time: the drones' closest approach while they fly their straight
   segments in step, as the service's setpoint guard checks), and the communication, geofence
@@ -33,6 +47,7 @@ determinant, float64 rollout and penalties; the kernels and their contract are i
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,8 +65,10 @@ from gcs_loc.planning.constraints import (
 )
 from gcs_loc.planning.kernels import cost_kernel_parallel, cost_kernel_serial
 from gcs_loc.planning.kernels import sincos as _sincos  # noqa: F401 - re-exported (tests)
+from gcs_loc.planning.shadowing import CountField, place_weights, sample_var, step_weights
 from gcs_loc.rss import LogDistanceRssModel
 from gcs_loc.rss.model import SINGULAR_RTOL, inverse_trace_2x2
+from gcs_loc.rss.shadowing import CORRELATION_CUTOFF, group_weight
 
 __all__ = ["CostSpec", "CrlbReferenceCost", "CrlbNumbaCost", "CAP_M2", "check_samples",
            "gathered_information"]
@@ -86,6 +103,11 @@ class CostSpec:
         Posterior objective: a place's samples count ``prior_decay^age`` (age in ticks) of their
         information — in (0, 1]; below 1 for an emitter that moves (what was learnt of where it
         was says less of where it is).
+    shadowing_sd_db : float
+        Posterior objective: σ_sh of the correlated shadowing (dB); > 0 makes it the new-places
+        objective (module docstring), 0 (default) counts every sample as independent.
+    shadowing_decorrelation_m : float
+        d_c, the distance over which the shadowing decorrelates, m.
     """
 
     model: LogDistanceRssModel
@@ -97,6 +119,22 @@ class CostSpec:
     penalty_weight: float = DEFAULT_PENALTY_WEIGHT
     accumulate: bool = False
     prior_decay: float = 1.0
+    shadowing_sd_db: float = 0.0
+    shadowing_decorrelation_m: float = 100.0
+
+    def __post_init__(self) -> None:
+        if not (self.shadowing_sd_db >= 0.0 and math.isfinite(self.shadowing_sd_db)):
+            raise PlanningError(f"shadowing_sd_db must be finite and >= 0, got "
+                                f"{self.shadowing_sd_db}")
+        if not (self.shadowing_decorrelation_m > 0.0
+                and math.isfinite(self.shadowing_decorrelation_m)):
+            raise PlanningError(f"shadowing_decorrelation_m must be finite and > 0, got "
+                                f"{self.shadowing_decorrelation_m}")
+
+    @property
+    def new_places(self) -> bool:
+        """The new-places objective: posterior and correlated shadowing."""
+        return self.accumulate and self.shadowing_sd_db > 0.0
 
 
 def check_samples(samples_m: ArrayLike) -> NDArray[np.float64]:
@@ -177,6 +215,42 @@ class _CostBase:
         if m < 1 or self.vel0_mps.shape != (m, 2) or self.altitude_m.shape != (m,):
             raise PlanningError("cost needs pos0 (M, 2), vel0 (M, 2) and altitude (M,) with M >= 1")
         self.evaluations = 0
+        self._fields: dict[int, CountField] = {}
+
+    def count_field(self, horizon: int) -> CountField:
+        """New-places objective: the gathered places' correlated samples
+        (:class:`gcs_loc.planning.shadowing.CountField`, counts ``n_per_tick`` × their weights
+        in ticks) over the box the live drones can reach in ``horizon`` steps."""
+        if horizon not in self._fields:
+            sp, c = self.spec, self.spec.constraints
+            speed = max(float(c.vmax_mps), float(np.max(np.hypot(*self.vel0_mps.T))))
+            reach = (speed + float(c.dvmax_mps)) * float(sp.dt_s) * horizon + 1.0
+            self._fields[horizon] = CountField.build(
+                self.prior_uav_m[:, :2], self.prior_ticks * sp.n_per_tick,
+                self.pos0_m.min(axis=0) - reach, self.pos0_m.max(axis=0) + reach,
+                sp.shadowing_decorrelation_m)
+        return self._fields[horizon]
+
+    def prior_weights(self, samples_m: NDArray) -> NDArray[np.float64]:
+        """The gathered places' weights in ticks' worth (G,): ``prior_ticks``, and with the
+        new-places objective each scaled by its shadowing weight (:func:`place_weights`, at the
+        range to the first step's mean sample)."""
+        if not self.spec.new_places:
+            return self.prior_ticks
+        return self.prior_ticks * place_weights(self.spec, self.prior_uav_m, self.prior_ticks,
+                                                samples_m[0].mean(axis=0))
+
+    def objective_scale(self, samples_m: NDArray) -> float:
+        """The factor of the objective: 1, and with the new-places objective the weight of a
+        first visit (``group_weight(0, n_per_tick, σ²)``) at the slant range from the live
+        drones' centre to the first step's mean sample — the CRLB's scale for the objective,
+        so that the penalties weigh what they weigh with the other objectives."""
+        sp = self.spec
+        if not sp.new_places:
+            return 1.0
+        var = sample_var(sp, self.pos0_m.mean(axis=0) - samples_m[0].mean(axis=0),
+                          float(self.altitude_m.mean()))
+        return float(group_weight(0.0, sp.n_per_tick, var, float(sp.shadowing_sd_db) ** 2))
 
     def _check(self, candidates: ArrayLike, samples_m: ArrayLike) -> tuple[NDArray, NDArray]:
         u = np.asarray(candidates, dtype=np.float64)
@@ -206,18 +280,25 @@ class CrlbReferenceCost(_CostBase):
         pos, _ = rollout(u, self.pos0_m, self.vel0_mps, sp.dt_s, c)
         p_count, m, h_count, _ = u.shape
         out = np.zeros(p_count)
+        scale = self.objective_scale(s)
         if sp.accumulate:
-            prior = gathered_information(sp, self.prior_uav_m, self.prior_ticks, s[0])
+            prior = gathered_information(sp, self.prior_uav_m, self.prior_weights(s), s[0])
+            field = self.count_field(h_count) if sp.new_places else None
+            tmean = s.mean(axis=1)
         for p in range(p_count):
             total = 0.0
             prev = self.pos0_m
             if sp.accumulate:
                 j_acc = prior.copy()
+                tau = step_weights(sp, pos[p], self.altitude_m, tmean, field)
             for h in range(h_count):
                 uav = np.column_stack([pos[p, :, h], self.altitude_m])  # (M, 3)
                 if sp.accumulate:
-                    # trajectory k's information adds up along the horizon, at its own samples
-                    j_acc = j_acc + model.fim(uav[None], s[h], unknown_p0=sp.unknown_p0)
+                    # trajectory k's information adds up along the horizon, at its own samples,
+                    # each drone's step weighted by what the shadowing leaves of it
+                    for i in range(m):
+                        j_acc = j_acc + tau[i, h] * model.fim(uav[i:i + 1][None], s[h],
+                                                              unknown_p0=sp.unknown_p0)
                     jp = j_acc[:, :2, :2]
                     if sp.unknown_p0:
                         cross = j_acc[:, :2, 2]
@@ -228,7 +309,7 @@ class CrlbReferenceCost(_CostBase):
                 else:
                     j = model.fim(uav[None], s[h], unknown_p0=False)
                     f = 1.0 / (sp.n_per_tick * np.trace(j, axis1=-2, axis2=-1))
-                f = np.minimum(np.nan_to_num(f, nan=CAP_M2, posinf=CAP_M2), CAP_M2)
+                f = np.minimum(np.nan_to_num(f * scale, nan=CAP_M2, posinf=CAP_M2), CAP_M2)
                 viol = (
                     path_separation_violation(prev, pos[p, :, h], c.min_separation_m,
                                               self.fixed_m, allow_opening=False)
@@ -325,6 +406,7 @@ class CrlbNumbaCost(_CostBase):
             self._work = (shape, self._k, (
                 np.empty((p, m, h, 2)), np.empty((p, m, h, 2), dtype=self._dtype),
                 np.empty((p, 7, m)), np.empty((p, 11, self._k), dtype=self._dtype),
+                np.empty((p, m, h), dtype=self._dtype), np.empty((p, 2, m * h)),
             ))  # fmt: skip
         return self._work[2]
 
@@ -350,7 +432,7 @@ class CrlbNumbaCost(_CostBase):
         decay_w = self.spec.decay ** np.arange(s.shape[0], dtype=np.float64)
         prior = np.zeros((6, s.shape[1]), dtype=self._dtype)
         if acc:
-            j = gathered_information(self.spec, self.prior_uav_m, self.prior_ticks, s[0])
+            j = gathered_information(self.spec, self.prior_uav_m, self.prior_weights(s), s[0])
             e0, e1 = ex64[0], ey64[0]
             rot = np.stack([np.stack([e0, e1], -1), np.stack([-e1, e0], -1)], -2)  # (K, 2, 2)
             jr = rot @ j[:, :2, :2] @ np.swapaxes(rot, -1, -2)
@@ -358,7 +440,20 @@ class CrlbNumbaCost(_CostBase):
             if self.spec.unknown_p0:
                 cross = np.einsum("kij,kj->ki", rot, j[:, :2, 2])
                 prior[3], prior[4], prior[5] = j[:, 2, 2], cross[:, 0], cross[:, 1]
-        arrays = (rr, cr, ex, ey, tmean, decay_w, prior)
+        shadow = np.zeros(9)
+        grid = np.zeros((2, 2))
+        if self.spec.new_places:
+            field = self.count_field(s.shape[0])
+            dc = float(self.spec.shadowing_decorrelation_m)
+            shadow = np.array([float(self.spec.shadowing_sd_db) ** 2, 1.0 / dc,
+                               float(self.spec.n_per_tick), float(self.spec.model.sigma0_db) ** 2,
+                               float(self.spec.model.alpha), CORRELATION_CUTOFF,
+                               field.x0_m - self._origin[0], field.y0_m - self._origin[1],
+                               field.cell_m])
+            grid = field.grid
+        info = self._info.copy()
+        info[5] *= self.objective_scale(s)
+        arrays = (rr, cr, ex, ey, tmean, decay_w, prior, shadow, grid, info)
         self._prepared = (s.copy(), arrays)
         return arrays
 
@@ -391,16 +486,16 @@ class CrlbNumbaCost(_CostBase):
 
     def _run(self, u: NDArray, arrays: tuple, k: int) -> NDArray[np.float64]:
         """The kernel on validated, contiguous candidates and prepared sample arrays."""
-        rr, cr, ex, ey, tmean, decay_w, prior = arrays
+        rr, cr, ex, ey, tmean, decay_w, prior, shadow, grid, info = arrays
         self._k = k
         out = np.empty(u.shape[0])
         kernel = cost_kernel_parallel if self.parallel else cost_kernel_serial
         kernel(
             u, self._pos0, self._vel0, self._alt2, rr, cr, ex, ey, tmean,
             self._fixed, self._obstacles, self._fence, self._cpar,
-            bool(self.spec.constraints.comm_connected), self._info, self._consts, self._alpha_mode,
+            bool(self.spec.constraints.comm_connected), info, self._consts, self._alpha_mode,
             bool(self.spec.unknown_p0), self._single, bool(self.spec.accumulate), prior, decay_w,
-            float(self.spec.dt_s),
+            bool(self.spec.new_places), shadow, grid, float(self.spec.dt_s),
             float(self.spec.penalty_weight), CAP_M2, self._sing_rtol, out, *self._workspace(u.shape),
         )  # fmt: skip
         return out

@@ -38,12 +38,19 @@ results. Arguments, in order (P candidates, M live drones, H horizon steps, K sa
   step h is ``prior + Σ_{h' ≤ h} J(p_h', s_h'k)`` (posterior objective) instead of
   ``J(p_h, s_hk)``; ``prior`` (6, K) D: the information already gathered, in ticks' worth, at
   each trajectory's first-step sample and in its frame — rows a, b, c (position block), J_pp,
-  J_xp, J_yp (with p0 unknown) — read only when ``accumulate``; ``decay_w`` (H,): decay^h; ``dt`` (s): tick; ``penalty_w``: m² per m
-  of violation; ``cap`` (m²): per-sample cap of f; ``sing_rtol``: det < sing_rtol · tr²/4 is
-  singular (f = cap);
+  J_xp, J_yp (with p0 unknown) — read only when ``accumulate``; ``decay_w`` (H,): decay^h;
+- ``new_places`` (bool): scale each drone-step's information by its shadowing weight
+  (:func:`gcs_loc.planning.shadowing.step_weights`, computed by ``_step_weights``); ``shadow``
+  (9,): σ_sh² (dB²), 1/d_c (1/m), n (samples per step), σ0² (dB²), α, the correlation's
+  cutoff (in d_c), and the count grid's first node x0, y0 and spacing (m);
+  ``grid`` (ny, nx): the gathered places' correlated sample count at the nodes
+  (``count_grid_kernel``) — read only when ``new_places``;
+- ``dt`` (s): tick; ``penalty_w``: m² per m of violation; ``cap`` (m²): per-sample cap of f;
+  ``sing_rtol``: det < sing_rtol · tr²/4 is singular (f = cap);
 - ``out`` (P,): written, the objective of each candidate, m²;
 - scratch, per particle: ``w_pos`` (P, M, H, 2), ``w_posf`` (P, M, H, 2) D, ``w_scr``
-  (P, 7, M), ``w_k`` (P, 11, K) D.
+  (P, 7, M), ``w_k`` (P, 11, K) D, ``w_tau`` (P, M, H) D (the steps' shadowing weights),
+  ``w_xy`` (P, 2, M·H) (their positions, step-major).
 
 Helpers (``inline="always"`` but ``_particle_cost``, which the entry points call)
 --------------------------------------------------------------------------------
@@ -54,6 +61,8 @@ Helpers (``inline="always"`` but ``_particle_cost``, which the entry points call
   approach (m²) of two drones flying straight segments in step;
 - ``_fence_violation(x, y, fence)``: 0 inside the polygon, else distance to it (m);
 - ``_violations(pos (M, H, 2), h, ...)``: summed violation (m) of one particle at step h;
+- ``_exp_neg`` / ``_group_weight`` / ``_grid_value`` / ``_step_weights``: the new-places objective's
+  shadowing weights; ``count_grid_kernel`` (an entry point of its own) fills the count grid;
 - ``_particle_cost(p, ...)``: the objective of particle p (the entry points' loop body).
 """
 
@@ -66,7 +75,7 @@ import numpy as np
 
 from gcs_loc.planning.constraints import V_EPS_MPS
 
-__all__ = ["cost_kernel_parallel", "cost_kernel_serial", "sincos"]
+__all__ = ["cost_kernel_parallel", "cost_kernel_serial", "count_grid_kernel", "sincos"]
 
 _FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}  # no nnan/ninf: inf is meaningful here
 _JIT = {"cache": True, "error_model": "numpy", "fastmath": _FASTMATH, "nogil": True}
@@ -287,12 +296,108 @@ def _violations(pos, h, pos0, fixed, obstacles, fence, tmean, cpar, connected, s
     return total
 
 
+@nb.njit(inline="always", **_JIT)
+def _group_weight(n_prev, n, var, var_sh):
+    """Scalar twin of :func:`gcs_loc.rss.shadowing.group_weight` (n > 0)."""
+    tot = n_prev + n
+    info = tot / (var + tot * var_sh) - n_prev / (var + n_prev * var_sh)
+    return min(1.0, info * var / n)
+
+
+@nb.njit(**_JIT)
+def count_grid_kernel(places, x0, y0, cell, inv_dc, cutoff, grid):
+    """The gathered places' correlated sample count at every grid node, into ``grid``
+    (ny, nx), zeroed first: ``Σ_g n_g exp(−Δ/d_c)`` over the places (G, 3: x, y (m), n_g) closer
+    than ``cutoff`` (m); node (j, i) is at ``(x0 + i·cell, y0 + j·cell)``
+    (:class:`gcs_loc.planning.shadowing.CountField`)."""
+    ny, nx = grid.shape
+    grid[:, :] = 0.0
+    reach = int(math.ceil(cutoff / cell))
+    cut2 = cutoff * cutoff
+    for g in range(places.shape[0]):
+        px = places[g, 0]
+        py = places[g, 1]
+        ng = places[g, 2]
+        ci = int(math.floor((px - x0) / cell))
+        cj = int(math.floor((py - y0) / cell))
+        for j in range(max(0, cj - reach), min(ny, cj + reach + 2)):
+            dy = y0 + j * cell - py
+            for i in range(max(0, ci - reach), min(nx, ci + reach + 2)):
+                dx = x0 + i * cell - px
+                d2 = dx * dx + dy * dy
+                if d2 < cut2:
+                    grid[j, i] += ng * math.exp(-math.sqrt(d2) * inv_dc)
+
+
+@nb.njit(inline="always", **_JIT)
+def _grid_value(grid, x0, y0, cell, x, y):
+    """Bilinear value of ``grid`` at (x, y) (the twin of ``CountField.__call__``)."""
+    ny, nx = grid.shape
+    fx = (x - x0) / cell
+    fy = (y - y0) / cell
+    ix = min(max(int(math.floor(fx)), 0), nx - 2)
+    iy = min(max(int(math.floor(fy)), 0), ny - 2)
+    tx = min(max(fx - ix, 0.0), 1.0)
+    ty = min(max(fy - iy, 0.0), 1.0)
+    return ((1.0 - ty) * ((1.0 - tx) * grid[iy, ix] + tx * grid[iy, ix + 1])
+            + ty * ((1.0 - tx) * grid[iy + 1, ix] + tx * grid[iy + 1, ix + 1]))
+
+
+@nb.njit(inline="always", **_JIT)
+def _exp_neg(r):
+    """``exp(−r)`` for 0 ≤ r ≤ 6.4 as ``(e^(−r/64))^64``, the inner one by its Taylor series to
+    degree 7: relative error < 3e-11, only multiplications (a loop of them vectorises; numba
+    has no vector ``exp`` without SVML)."""
+    y = r * (1.0 / 64.0)
+    e = 1.0 - y * (1.0 - y * (1.0 / 2.0) * (1.0 - y * (1.0 / 3.0) * (1.0 - y * (1.0 / 4.0) * (
+        1.0 - y * (1.0 / 5.0) * (1.0 - y * (1.0 / 6.0) * (1.0 - y * (1.0 / 7.0)))))))
+    e = e * e
+    e = e * e
+    e = e * e
+    e = e * e
+    e = e * e
+    return e * e
+
+
+@nb.njit(**_JIT)
+def _step_weights(pos, alt2, tmean, grid, shadow, tau, xs, ys):
+    """New-places objective: each drone-step's shadowing weight of one particle, into ``tau``
+    (M, H) — the twin of :func:`gcs_loc.planning.shadowing.step_weights` (module docstring).
+    ``xs``, ``ys`` (M·H,): scratch, the steps' positions step-major (the steps before step k
+    are then the first k, one contiguous, branch-free loop)."""
+    var_sh, inv_dc, n, s0sq, alpha, cutoff = (shadow[0], shadow[1], shadow[2], shadow[3],
+                                               shadow[4], shadow[5])
+    gx0, gy0, gcell = shadow[6], shadow[7], shadow[8]
+    m, h_count, _ = pos.shape
+    for h in range(h_count):
+        for i in range(m):
+            xs[h * m + i] = pos[i, h, 0]
+            ys[h * m + i] = pos[i, h, 1]
+    for k in range(m * h_count):
+        h = k // m
+        i = k - h * m
+        x = xs[k]
+        y = ys[k]
+        near = 0.0
+        for j in range(k):
+            dx = x - xs[j]
+            dy = y - ys[j]
+            r = min(math.sqrt(dx * dx + dy * dy) * inv_dc, cutoff)
+            e = _exp_neg(r)
+            near += e if r < cutoff else 0.0
+        n_prev = _grid_value(grid, gx0, gy0, gcell, x, y) + n * near
+        tx = x - tmean[h, 0]
+        ty = y - tmean[h, 1]
+        d = math.sqrt(max(tx * tx + ty * ty + np.float64(alt2[i]), 1.0))
+        tau[i, h] = _group_weight(n_prev, n, s0sq * d ** alpha, var_sh)
+
+
 @nb.njit(**_JIT)
 def _particle_cost(
-    p, w_pos, w_posf, w_scr, w_k,
+    p, w_pos, w_posf, w_scr, w_k, w_tau, w_xy,
     u, pos0, vel0, alt2, rr, cr, ex, ey, tmean, fixed, obstacles, fence, cpar, connected,
-    info, consts, alpha_mode, unknown, single, accumulate, prior, decay_w, dt, penalty_w, cap,
-    sing_rtol,
+    info, consts, alpha_mode, unknown, single, accumulate, prior, decay_w, new_places, shadow,
+    grid, dt, penalty_w, cap, sing_rtol,
 ):  # fmt: skip
     """Objective of particle p (everything in the module docstring, for one row of u)."""
     p_count, m, h_count, _ = u.shape
@@ -335,6 +440,9 @@ def _particle_cost(
             pos[i, h, 1] = y
             posf[i, h, 0] = x
             posf[i, h, 1] = y
+    tau = w_tau[p]
+    if new_places:
+        _step_weights(pos, alt2, tmean, grid, shadow, tau, w_xy[p, 0], w_xy[p, 1])
     total = 0.0
     for h in range(h_count):
         if not accumulate:
@@ -345,6 +453,7 @@ def _particle_cost(
             ux = posf[i, h, 0]
             uy = posf[i, h, 1]
             a2 = alt2[i]
+            tw = tau[i, h] if new_places else one
             if alpha_mode == 1 and not unknown:
                 # the common case (alpha = 1, known p0) in one fused, branch-free loop
                 rr_h = rr[h]
@@ -356,7 +465,7 @@ def _particle_cost(
                     dy = ey_h[k] * ux - ex_h[k] * uy - cr_h[k]
                     dd = dx * dx + dy * dy + a2
                     dc = max(dd, one)
-                    w = (k32 / math.sqrt(dc) + ha32) / (dc * dc)
+                    w = tw * (k32 / math.sqrt(dc) + ha32) / (dc * dc)
                     w = zero if dd < one else w
                     wx = w * dx
                     acc_a[k] += wx * dx
@@ -388,7 +497,7 @@ def _particle_cost(
                     tq[k] = tdc[k] ** hal32
             for k in range(k_count):
                 dc = tdc[k]
-                w = (k32 / tq[k] + ha32) / (dc * dc)
+                w = tw * (k32 / tq[k] + ha32) / (dc * dc)
                 w = zero if tdd[k] < one else w
                 wx = w * tdx[k]
                 acc_a[k] += wx * tdx[k]
@@ -396,7 +505,7 @@ def _particle_cost(
                 acc_c[k] += w * tdy[k] * tdy[k]
             if unknown:
                 for k in range(k_count):
-                    iv = is32 / tq[k]
+                    iv = tw * is32 / tq[k]
                     acc_p[k] += iv
                     t = kp32 * iv / tdc[k]
                     t = zero if tdd[k] < one else t
@@ -436,26 +545,28 @@ def _particle_cost(
 @nb.njit(parallel=True, **_JIT)
 def cost_kernel_parallel(
     u, pos0, vel0, alt2, rr, cr, ex, ey, tmean, fixed, obstacles, fence, cpar, connected,
-    info, consts, alpha_mode, unknown, single, accumulate, prior, decay_w, dt, penalty_w, cap,
-    sing_rtol, out, w_pos, w_posf, w_scr, w_k,
+    info, consts, alpha_mode, unknown, single, accumulate, prior, decay_w, new_places, shadow,
+    grid, dt, penalty_w, cap, sing_rtol, out, w_pos, w_posf, w_scr, w_k, w_tau, w_xy,
 ):  # fmt: skip
     for p in nb.prange(u.shape[0]):
         out[p] = _particle_cost(
-            p, w_pos, w_posf, w_scr, w_k, u, pos0, vel0, alt2, rr, cr, ex, ey, tmean, fixed,
-            obstacles, fence, cpar, connected, info, consts, alpha_mode, unknown, single,
-            accumulate, prior, decay_w, dt, penalty_w, cap, sing_rtol,
+            p, w_pos, w_posf, w_scr, w_k, w_tau, w_xy, u, pos0, vel0, alt2, rr, cr, ex, ey, tmean,
+            fixed, obstacles, fence, cpar, connected, info, consts, alpha_mode, unknown, single,
+            accumulate, prior, decay_w, new_places, shadow, grid, dt, penalty_w, cap,
+            sing_rtol,
         )  # fmt: skip
 
 
 @nb.njit(**_JIT)
 def cost_kernel_serial(
     u, pos0, vel0, alt2, rr, cr, ex, ey, tmean, fixed, obstacles, fence, cpar, connected,
-    info, consts, alpha_mode, unknown, single, accumulate, prior, decay_w, dt, penalty_w, cap,
-    sing_rtol, out, w_pos, w_posf, w_scr, w_k,
+    info, consts, alpha_mode, unknown, single, accumulate, prior, decay_w, new_places, shadow,
+    grid, dt, penalty_w, cap, sing_rtol, out, w_pos, w_posf, w_scr, w_k, w_tau, w_xy,
 ):  # fmt: skip
     for p in range(u.shape[0]):
         out[p] = _particle_cost(
-            p, w_pos, w_posf, w_scr, w_k, u, pos0, vel0, alt2, rr, cr, ex, ey, tmean, fixed,
-            obstacles, fence, cpar, connected, info, consts, alpha_mode, unknown, single,
-            accumulate, prior, decay_w, dt, penalty_w, cap, sing_rtol,
+            p, w_pos, w_posf, w_scr, w_k, w_tau, w_xy, u, pos0, vel0, alt2, rr, cr, ex, ey, tmean,
+            fixed, obstacles, fence, cpar, connected, info, consts, alpha_mode, unknown, single,
+            accumulate, prior, decay_w, new_places, shadow, grid, dt, penalty_w, cap,
+            sing_rtol,
         )  # fmt: skip

@@ -62,7 +62,8 @@ def test_the_sweep_covers_the_issue_grid_and_its_missions_carry_the_channel() ->
     names = [c[0] for c in channel_configs()]
     assert len(names) == 20 and {"iid", "iid-rx", "sh3-dc20", "sh8-dc300-rx"} <= set(names)
     exp = get_experiment("channel")
-    assert len(exp.methods) == 2 * (2 * 2 + 18 * 3)  # no particle-iid where there is no shadowing
+    # particle-iid, particle-post and particle-np only where there is shadowing
+    assert len(exp.methods) == 2 * (2 * 2 + 18 * 5)
     m = mission_for(ExperimentOptions(), "paper/particle/sh6-dc100-rx")
     ch = m.scenario.channel
     assert (ch.shadowing.sigma_db, ch.shadowing.decorrelation_m) == (6.0, 100.0)
@@ -72,6 +73,13 @@ def test_the_sweep_covers_the_issue_grid_and_its_missions_carry_the_channel() ->
         "particle", 6.0, 100.0, 3.0)
     naive = mission_for(ExperimentOptions(), "paper/particle-iid/sh6-dc100")
     assert naive.estimator.shadowing_sd_db == 0.0 and naive.scenario.channel.antenna is None
+    for est, objective in (("particle", "a-criterion"), ("particle-post", "posterior"),
+                           ("particle-np", "new-places")):
+        m = mission_for(ExperimentOptions(), f"paper/{est}/sh6-dc300")
+        assert m.planner.objective == objective
+        assert (m.estimator.shadowing_sd_db, m.estimator.shadowing_decorrelation_m) == (6.0, 300.0)
+    with pytest.raises(ValueError, match="particle-np/iid"):
+        mission_for(ExperimentOptions(), "paper/particle-np/iid")
     base = mission_for(ExperimentOptions(), "single/ml-kalman/iid")
     assert base.estimator.method == "ml-kalman" and base.scenario.channel == Channel()
     assert len(base.vehicles) == 1
@@ -81,7 +89,8 @@ def test_methods_patterns_choose_and_a_pattern_matching_nothing_is_one_line(caps
     exp = get_experiment("channel")
     got = select_methods(exp.methods, "single/*/sh6-dc100, paper/ml-kalman/iid", exp.name)
     assert got == {"single/particle/sh6-dc100", "single/particle-iid/sh6-dc100",
-                   "single/ml-kalman/sh6-dc100", "paper/ml-kalman/iid"}
+                   "single/ml-kalman/sh6-dc100", "single/particle-post/sh6-dc100",
+                   "single/particle-np/sh6-dc100", "paper/ml-kalman/iid"}
     with pytest.raises(InputError, match="no method of experiment channel matches"):
         select_methods(exp.methods, "single/kalman/*", exp.name)
     assert main(["experiment", "channel", "--methods", "nothing*", "--out", "/nonexistent"]) == 2
@@ -93,19 +102,23 @@ def test_methods_patterns_choose_and_a_pattern_matching_nothing_is_one_line(caps
 def test_a_small_sweep_writes_its_table_runs_and_plots(tmp_path) -> None:
     out = tmp_path / "ch"
     run_experiment("channel", runs=2, out_dir=out, options=ExperimentOptions(ticks=8),
-                   progress=False, methods="single/*/iid,single/*/sh6-dc100")
+                   progress=False, methods="single/*/iid,single/particle/sh6-dc100,"
+                   "single/particle-iid/sh6-dc100,single/ml-kalman/sh6-dc100,"
+                   "single/particle-np/sh6-dc100")
     summary = json.loads((out / "summary.json").read_text())
     methods = summary["methods"]
     assert set(methods) == {"single/particle/iid", "single/ml-kalman/iid",
                             "single/particle/sh6-dc100", "single/particle-iid/sh6-dc100",
-                            "single/ml-kalman/sh6-dc100"}
+                            "single/ml-kalman/sh6-dc100", "single/particle-np/sh6-dc100"}
     assert all(s["n"] == 2 for s in methods.values())
     # the effective-samples fraction: 1 without shadowing, well below it with 6 dB
     assert methods["single/particle/iid"]["n_eff_fraction_median"] == 1.0
     assert 0.0 < methods["single/particle/sh6-dc100"]["n_eff_fraction_median"] < 0.5
+    # the new-places planner is paired with the A-criterion run by run
+    assert summary["paired"]["single/sh6-dc100 particle-np/particle rmse_m"]["n"] == 2
     with open(out / "runs.csv", newline="") as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == 10
+    assert len(rows) == 12
     table = (out / "table.md").read_text()
     assert "| single | sh6-dc100 |" in table and "| single | iid |" in table
     assert (out / "single.png").stat().st_size > 10_000

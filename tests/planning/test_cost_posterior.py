@@ -7,6 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from planning_helpers import posterior_case
 
 from gcs_loc.assembly import cost_spec_of
 from gcs_loc.errors import PlanningError
@@ -28,19 +29,6 @@ def _spec(model, unknown, c, accumulate=True):
                     constraints=c, penalty_weight=0.0, accumulate=accumulate)
 
 
-def _case(rng, m, h, k, p, g):
-    pos0 = rng.uniform(-300, 300, (m, 2))
-    vel0 = rng.uniform(-3, 3, (m, 2))
-    alt = rng.uniform(50, 150, m)
-    # K trajectories that move between steps (one frame per trajectory must follow them)
-    samples = rng.normal([1500.0, 800.0], 300.0, (1, k, 2)) + np.cumsum(
-        rng.normal(0.0, 60.0, (h, k, 2)), axis=0)
-    places = np.column_stack([rng.uniform(-800, 800, (g, 2)), rng.uniform(50, 150, g)])
-    weights = rng.uniform(0.1, 1.0, g)
-    u = rng.uniform(-1, 1, (p, m, h, 2))
-    return pos0, vel0, alt, samples, u, places, weights
-
-
 @pytest.mark.parametrize("dtype", [np.float32, np.float64], ids=["f32", "f64"])
 @pytest.mark.parametrize("unknown", [False, True], ids=["known-p0", "unknown-p0"])
 @pytest.mark.parametrize("model", MODELS.values(), ids=MODELS.keys())
@@ -52,7 +40,7 @@ def test_fast_matches_reference_posterior_objective(model, unknown, dtype, const
         # calls near-singular later steps singular below 1e-5, documented, the reference 1e-12)
         cases.append((1, 3, 8, 0))
     for m, h, k, g in cases:
-        pos0, vel0, alt, samples, u, places, w = _case(rng, m, h, k, 10, g)
+        pos0, vel0, alt, samples, u, places, w = posterior_case(rng, m, h, k, 10, g)
         spec = _spec(model, unknown, constraint_arrays)
         ref = CrlbReferenceCost(spec, pos0, vel0, alt, None, places, w)(u, samples)
         fast = CrlbNumbaCost(spec, pos0, vel0, alt, dtype=dtype, prior_uav_m=places,
@@ -70,7 +58,7 @@ def test_posterior_objective_is_the_crlb_of_every_place_at_once(unknown, constra
     model = MODELS["alpha1"]
     rng = np.random.default_rng(5)
     m, h, k, p, g = 2, 3, 6, 4, 7
-    pos0, vel0, alt, _, u, places, _ = _case(rng, m, h, k, p, g)
+    pos0, vel0, alt, _, u, places, _ = posterior_case(rng, m, h, k, p, g)
     places[:, 2] = alt[0]
     alt[:] = alt[0]
     target = rng.normal([900.0, -400.0], 300.0, (k, 2))
@@ -95,7 +83,7 @@ def test_one_drone_has_a_finite_posterior_bound(constraint_arrays):
     objective over a horizon of places is a true bound."""
     model = MODELS["alpha1"]
     rng = np.random.default_rng(2)
-    pos0, vel0, alt, samples, u, places, w = _case(rng, 1, 3, 8, 6, 4)
+    pos0, vel0, alt, samples, u, places, w = posterior_case(rng, 1, 3, 8, 6, 4)
     spec = _spec(model, True, constraint_arrays)
     a = CrlbNumbaCost(_spec(model, True, constraint_arrays, accumulate=False), pos0, vel0, alt,
                       dtype=np.float64)(u, samples)

@@ -18,7 +18,13 @@ dipole receiving antenna in the drone's body frame and per-drone receiver offset
   offset prior under ``-rx``);
 * ``particle-iid``: the same filter assuming independent samples (no shadowing term): what
   the correlation-aware likelihood is worth (not run on ``iid``, where the two are one);
-* ``ml-kalman``: the ML fix + Kalman baseline.
+* ``ml-kalman``: the ML fix + Kalman baseline;
+* ``particle-post``: ``particle``, with the planner on the posterior objective (the information
+  gathered so far plus the plan's, every sample independent);
+* ``particle-np``: ``particle``, with the planner on the new-places objective (the posterior
+  objective under the filter's correlated shadowing: a place near where samples were taken is
+  worth only what the shared shadowing leaves of it) — what valuing new places is worth
+  (issue 15, item 3). These two, like ``particle-iid``, run only where there is shadowing.
 
 A method is ``CASE/ESTIMATOR/CONFIG`` (``paper/particle/sh6-dc100-rx``); ``gcs-loc experiment
 channel --methods 'single/*'`` runs a subset. Common random numbers: run i of every method
@@ -55,7 +61,11 @@ SIGMAS_DB = (3.0, 6.0, 8.0)
 DECORRELATIONS_M = (20.0, 100.0, 300.0)
 OFFSET_DB = 3.0
 CASES = {"paper": "paper.yaml", "single": "single-static.yaml"}
-ESTIMATORS = ("particle", "particle-iid", "ml-kalman")
+ESTIMATORS = ("particle", "particle-iid", "ml-kalman", "particle-post", "particle-np")
+#: the estimators run only where there is shadowing
+SHADOWING_ONLY = ("particle-iid", "particle-post", "particle-np")
+#: the planner's objective of each estimator (the mission's, a-criterion, for the others)
+OBJECTIVES = {"particle-post": "posterior", "particle-np": "new-places"}
 
 
 def _finite_stat(fn: Any, x: NDArray[np.float64]) -> float:
@@ -79,7 +89,7 @@ def _methods() -> tuple[str, ...]:
     for case in CASES:
         for name, sd, _, _ in channel_configs():
             for est in ESTIMATORS:
-                if est == "particle-iid" and sd == 0.0:
+                if est in SHADOWING_ONLY and sd == 0.0:
                     continue
                 out.append(f"{case}/{est}/{name}")
     return tuple(out)
@@ -88,7 +98,8 @@ def _methods() -> tuple[str, ...]:
 def _parse(method: str) -> tuple[str, str, tuple[str, float, float, bool]]:
     case, est, cfg = method.split("/")
     conf = {c[0]: c for c in channel_configs()}
-    if case not in CASES or est not in ESTIMATORS or cfg not in conf:
+    if (case not in CASES or est not in ESTIMATORS or cfg not in conf
+            or (est in SHADOWING_ONLY and conf[cfg][1] == 0.0)):
         raise ValueError(f"unknown channel-sweep method {method!r}")
     return case, est, conf[cfg]
 
@@ -110,8 +121,9 @@ def mission_for(options: ExperimentOptions, method: str):
     scen = mission.scenario.model_copy(update={"channel": Channel(**ch)})
     e_upd: dict[str, Any] = {"method": "ml-kalman" if est == "ml-kalman" else "particle",
                              "receiver_offset_sd_db": OFFSET_DB if rx else 0.0,
-                             "shadowing_sd_db": sd if est == "particle" else 0.0}
-    if est == "particle" and sd > 0:
+                             "shadowing_sd_db": 0.0 if est in ("particle-iid", "ml-kalman")
+                             else sd}
+    if e_upd["shadowing_sd_db"] > 0:
         e_upd["shadowing_decorrelation_m"] = dc
     if est == "ml-kalman":  # the baseline knows no unknown γ or σ: the mission's values
         e_upd.update(gamma="known", sigma="known")
@@ -119,6 +131,8 @@ def mission_for(options: ExperimentOptions, method: str):
                            "estimator": mission.estimator.model_copy(update=e_upd)}
     p = mission.planner
     p_upd: dict[str, Any] = {}
+    if est in OBJECTIVES:
+        p_upd["objective"] = OBJECTIVES[est]
     if options.particles is not None:
         p_upd.update(particles=int(options.particles), groups=min(p.groups,
                                                                    int(options.particles)))
@@ -273,7 +287,11 @@ class ChannelSweep(Experiment):
                     continue
                 vs_ml = pair(key["particle"], key["ml-kalman"])
                 vs_iid = pair(key["particle"], key["particle-iid"])
-                for name, p in (("particle/ml-kalman", vs_ml), ("particle/particle-iid", vs_iid)):
+                np_vs_a = pair(key["particle-np"], key["particle"])
+                np_vs_post = pair(key["particle-np"], key["particle-post"])
+                for name, p in (("particle/ml-kalman", vs_ml), ("particle/particle-iid", vs_iid),
+                                ("particle-np/particle", np_vs_a),
+                                ("particle-np/particle-post", np_vs_post)):
                     if p is not None:
                         paired[f"{case}/{cfg} {name} rmse_m"] = p
 
@@ -297,7 +315,9 @@ class ChannelSweep(Experiment):
 
                 ps = methods.get(key["particle"], {})
                 rows.append([case, cfg, fe(key["particle"]), fe(key["particle-iid"]),
-                             fe(key["ml-kalman"]), ratio(vs_ml), ratio(vs_iid),
+                             fe(key["ml-kalman"]), fe(key["particle-post"]),
+                             fe(key["particle-np"]), ratio(vs_ml), ratio(vs_iid),
+                             ratio(np_vs_a), ratio(np_vs_post),
                              f"{ps.get('n_eff_fraction_median', math.nan):.3f}",
                              f"{ps.get('err_over_crlb_median', math.nan):.2f}",
                              f"{ps.get('err_over_crlb_eff_median', math.nan):.2f}"])
@@ -310,14 +330,18 @@ class ChannelSweep(Experiment):
             "information that correlated shadowing leaves (1: independent). err/CRLB: the "
             "particle filter's median over those ticks of its error over the tick's CRLB "
             "(independent samples), and over the effective-samples CRLB = CRLB / sqrt(N_eff).",
+            "particle-post / particle-np: the particle filter with the planner on the "
+            "posterior / new-places objective (the others plan on the paper's A-criterion).",
             "Configurations: iid = the channel off; shS-dcD = log-normal shadowing of S dB "
             "with decorrelation distance D m; -rx = a dipole antenna in the body frame and "
             f"receiver offsets uniform in ±{OFFSET_DB:g} dB.",
         ]
         write_markdown(out_dir / "table.md", self.title, [
             "case", "channel", "particle: final error (m)", "particle-iid", "ml-kalman",
-            "RMSE particle / ml-kalman", "RMSE particle / particle-iid", "N_eff",
-            "err / CRLB", "err / CRLB_eff"], rows, notes)
+            "particle-post", "particle-np", "RMSE particle / ml-kalman",
+            "RMSE particle / particle-iid", "RMSE particle-np / particle",
+            "RMSE particle-np / particle-post", "N_eff", "err / CRLB", "err / CRLB_eff"],
+            rows, notes)
         write_csv(out_dir / "runs.csv", [
             "method", "run", "rmse_m", "final_error_m", "cover95", "n_eff_fraction",
             "err_over_crlb", "err_over_crlb_eff"],
@@ -342,7 +366,7 @@ class ChannelSweep(Experiment):
                             cfg = ("iid" if sd == 0 else f"sh{sd:g}-dc{dc:g}") + \
                                 ("-rx" if rx else "")
                             m = f"{case}/{est}/{cfg}"
-                            if est == "particle-iid" and sd == 0:
+                            if est in SHADOWING_ONLY and sd == 0:
                                 m = f"{case}/particle/{cfg}"
                             s = methods.get(m)
                             pts.append(s["final_error_median_m"] if s else (math.nan,) * 3)
