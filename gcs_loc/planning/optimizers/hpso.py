@@ -31,7 +31,7 @@ from scipy.cluster.hierarchy import linkage
 from gcs_loc.errors import PlanningError
 from gcs_loc.planning.optimizers.base import Objective, SwarmOptimizer, update_personal_best
 
-__all__ = ["TimePeriodHpsoOptimizer", "cluster_groups"]
+__all__ = ["TimePeriodHpsoOptimizer", "GroupedSwarmOptimizer", "cluster_groups"]
 
 
 def cluster_groups(x: NDArray, groups: int) -> NDArray[np.intp]:
@@ -80,7 +80,33 @@ def group_best(f: NDArray, labels: NDArray, n_groups: int) -> NDArray[np.intp]:
     return order[first]
 
 
-class TimePeriodHpsoOptimizer(SwarmOptimizer):
+class GroupedSwarmOptimizer(SwarmOptimizer):
+    """A PSO whose particles are grouped by :func:`cluster_groups` (``hpso``, ``hpso8020``).
+
+    Parameters
+    ----------
+    groups : int
+        G, the most groups, in [1, particles].
+    """
+
+    def __init__(self, particles: int = 60, iterations: int = 100, groups: int = 6, **kw):
+        super().__init__(particles, iterations, **kw)
+        if not 1 <= groups <= particles:
+            raise PlanningError(f"groups must be in [1, particles], got {groups}")
+        self.groups = int(groups)
+
+    def _group(self, x: NDArray) -> tuple[NDArray[np.intp], int]:
+        """The rows of x (P, D) grouped: labels (P,) and the number of groups."""
+        labels = cluster_groups(x, self.groups)
+        return labels, int(labels.max()) + 1
+
+    def _start(self, fun: Objective, x: NDArray):
+        """The first evaluation: personal bests (P, D) and (P,), evaluations, and the groups."""
+        f = fun(x)
+        return (x.copy(), f.copy(), x.shape[0], *self._group(x))
+
+
+class TimePeriodHpsoOptimizer(GroupedSwarmOptimizer):
     """Hierarchical time-period PSO (the paper's method).
 
     Parameters
@@ -106,21 +132,14 @@ class TimePeriodHpsoOptimizer(SwarmOptimizer):
         social_scale: float = 2.0,
         **kw,
     ):
-        super().__init__(particles, iterations, **kw)
-        if not 1 <= groups <= particles:
-            raise PlanningError(f"groups must be in [1, particles], got {groups}")
+        super().__init__(particles, iterations, groups, **kw)
         if min(t_m, t_h, t_g) < 1:
             raise PlanningError("t_m, t_h and t_g must be >= 1")
-        self.groups = int(groups)
         self.t_m, self.t_h, self.t_g = int(t_m), int(t_h), int(t_g)
         self.social_scale = float(social_scale)
 
     def _run(self, fun: Objective, x: NDArray, v: NDArray, rng: np.random.Generator):
-        f = fun(x)
-        pbest_x, pbest_f = x.copy(), f.copy()
-        evals = x.shape[0]
-        labels = cluster_groups(x, self.groups)
-        n_groups = int(labels.max()) + 1
+        pbest_x, pbest_f, evals, labels, n_groups = self._start(fun, x)
         best = group_best(pbest_f, labels, n_groups)
         mid = pbest_x[best].copy()  # (G, D)
         mid_f = pbest_f[best].copy()
@@ -138,8 +157,7 @@ class TimePeriodHpsoOptimizer(SwarmOptimizer):
             update_personal_best(x, f, pbest_x, pbest_f)
             tt = t + 1
             if tt % self.t_g == 0:
-                labels = cluster_groups(x, self.groups)
-                n_groups = int(labels.max()) + 1
+                labels, n_groups = self._group(x)
             if tt % self.t_m == 0 or tt % self.t_g == 0:
                 gb = group_best(pbest_f, labels, n_groups)
                 mid, mid_f = pbest_x[gb].copy(), pbest_f[gb].copy()

@@ -16,13 +16,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs_loc.errors import PlanningError
-from gcs_loc.planning.optimizers.base import Objective, SwarmOptimizer, update_personal_best
-from gcs_loc.planning.optimizers.hpso import cluster_groups, group_best
+from gcs_loc.planning.optimizers.base import Objective, update_personal_best
+from gcs_loc.planning.optimizers.hpso import GroupedSwarmOptimizer, group_best
 
 __all__ = ["HolonicPsoOptimizer"]
 
 
-class HolonicPsoOptimizer(SwarmOptimizer):
+class HolonicPsoOptimizer(GroupedSwarmOptimizer):
     """Holonic PSO: holon-best guidance for 80 % of the iterations, global best after."""
 
     name = "hpso8020"
@@ -36,21 +36,14 @@ class HolonicPsoOptimizer(SwarmOptimizer):
         switch: float = 0.8,
         **kw,
     ):
-        super().__init__(particles, iterations, **kw)
-        if not 1 <= groups <= particles:
-            raise PlanningError(f"groups must be in [1, particles], got {groups}")
+        super().__init__(particles, iterations, groups, **kw)
         if not 0.0 <= switch <= 1.0:
             raise PlanningError(f"switch must be in [0, 1], got {switch}")
-        self.groups = int(groups)
         self.t_g = int(t_g)
         self.switch = float(switch)
 
     def _run(self, fun: Objective, x: NDArray, v: NDArray, rng: np.random.Generator):
-        f = fun(x)
-        pbest_x, pbest_f = x.copy(), f.copy()
-        evals = x.shape[0]
-        labels = cluster_groups(x, self.groups)
-        n_groups = int(labels.max()) + 1
+        pbest_x, pbest_f, evals, labels, n_groups = self._start(fun, x)
         history = [float(pbest_f.min())]
         t_switch = int(round(self.switch * self.iterations))
         for t in range(self.iterations):
@@ -63,7 +56,6 @@ class HolonicPsoOptimizer(SwarmOptimizer):
             evals += x.shape[0]
             update_personal_best(x, f, pbest_x, pbest_f)
             if (t + 1) % self.t_g == 0:
-                labels = cluster_groups(x, self.groups)
-                n_groups = int(labels.max()) + 1
+                labels, n_groups = self._group(x)
             history.append(float(pbest_f.min()))
         return pbest_x, pbest_f, history, evals
