@@ -11,9 +11,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs_loc.experiments.stats import median_ci, wilson_ci
+from gcs_loc.experiments.stats import median_ci, paired_median_ratio_ci, wilcoxon_p, wilson_ci
 
-__all__ = ["finished_runs", "column", "common_runs", "accuracy_summary"]
+__all__ = ["finished_runs", "column", "common_runs", "accuracy_summary", "paired_comparison"]
 
 Record = Mapping[str, Any]
 
@@ -56,3 +56,15 @@ def accuracy_summary(runs: Sequence[Record], n_records: int, rng: np.random.Gene
         "final_error_median_m": median_ci(fin, rng),
         "lost": [lost, *wilson_ci(lost, fin.size)[1:]],
     }
+
+
+def paired_comparison(ok: Mapping[str, Sequence[Record]], a: str, b: str, key: str,
+                      rng: np.random.Generator) -> dict[str, Any] | None:
+    """Method ``a`` against ``b`` on ``key``, run by run (common random numbers): ``n`` paired
+    runs, ``median_ratio`` (the median of a/b with its bootstrap 95 % interval, from ``rng``)
+    and ``wilcoxon_p``; None when either has no finished run."""
+    if not ok.get(a) or not ok.get(b):
+        return None
+    x, y = common_runs(ok[a], ok[b], key)
+    return {"n": len(x), "median_ratio": paired_median_ratio_ci(x, y, rng),
+            "wilcoxon_p": wilcoxon_p(x, y)}

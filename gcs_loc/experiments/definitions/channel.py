@@ -49,9 +49,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gcs_loc.experiments.base import Experiment, ExperimentOptions, RunTask, repo_root
-from gcs_loc.experiments.records import column, common_runs, finished_runs
+from gcs_loc.experiments.records import column, finished_runs, paired_comparison
 from gcs_loc.experiments.report import ci_text, plot_bands, write_csv, write_markdown
-from gcs_loc.experiments.stats import median_ci, paired_median_ratio_ci, wilcoxon_p
+from gcs_loc.experiments.stats import median_ci
 
 __all__ = ["ChannelSweep", "effective_sample_fraction", "channel_configs", "LOST_M"]
 
@@ -272,11 +272,7 @@ class ChannelSweep(Experiment):
             }
 
         def pair(a: str, b: str) -> dict[str, Any] | None:
-            if not ok.get(a) or not ok.get(b):
-                return None
-            x, y = common_runs(ok[a], ok[b], "rmse_m")
-            return {"n": len(x), "median_ratio": paired_median_ratio_ci(x, y, rng),
-                    "wilcoxon_p": wilcoxon_p(x, y)}
+            return paired_comparison(ok, a, b, "rmse_m", rng)
 
         paired: dict[str, Any] = {}
         rows = []

@@ -36,12 +36,16 @@ import numpy as np
 from gcs_loc.experiments.base import Experiment, ExperimentOptions, RunTask
 from gcs_loc.experiments.definitions.estimators import LOST_M, _ci
 from gcs_loc.experiments.definitions.missions import load_experiment_mission
-from gcs_loc.experiments.records import accuracy_summary, column, common_runs, finished_runs
+from gcs_loc.experiments.records import (
+    accuracy_summary,
+    column,
+    common_runs,
+    finished_runs,
+    paired_comparison,
+)
 from gcs_loc.experiments.report import plot_bands, write_csv, write_markdown
 from gcs_loc.experiments.stats import (
     paired_median_diff_ci,
-    paired_median_ratio_ci,
-    wilcoxon_p,
 )
 
 __all__ = ["BaselineComparison", "METHODS", "PAIRS", "LABELS", "CONVERGED_M", "time_below_s",
@@ -170,14 +174,13 @@ class BaselineComparison(Experiment):
             }
         paired: dict[str, Any] = {}
         for a, b in PAIRS:
-            if a not in ok or b not in ok:
-                continue
             for key in ("rmse_m", "final_error_m"):
+                got = paired_comparison(ok, a, b, key, rng)
+                if got is None:
+                    continue
                 x, y = common_runs(ok[a], ok[b], key)
                 paired[f"{a}/{b} {key}"] = {
-                    "n": len(x), "median_ratio": paired_median_ratio_ci(x, y, rng),
-                    "median_diff_m": paired_median_diff_ci(x, y, rng),
-                    "wilcoxon_p": wilcoxon_p(x, y),
+                    **got, "median_diff_m": paired_median_diff_ci(x, y, rng),
                     "first_better_runs": int(np.count_nonzero(x < y))}
         self._write(ok, methods, paired, out_dir)
         return {"methods": methods, "paired": paired, "lost_m": LOST_M,

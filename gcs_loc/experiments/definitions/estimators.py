@@ -27,12 +27,10 @@ import numpy as np
 
 from gcs_loc.experiments.base import Experiment, ExperimentOptions, RunTask
 from gcs_loc.experiments.definitions.missions import load_experiment_mission
-from gcs_loc.experiments.records import accuracy_summary, column, common_runs, finished_runs
+from gcs_loc.experiments.records import accuracy_summary, column, finished_runs, paired_comparison
 from gcs_loc.experiments.report import write_csv, write_markdown
 from gcs_loc.experiments.stats import (
     MIN_RUNS_FOR_CI,
-    paired_median_ratio_ci,
-    wilcoxon_p,
 )
 
 __all__ = ["EstimatorComparison", "LOST_M"]
@@ -133,12 +131,9 @@ class EstimatorComparison(Experiment):
         paired: dict[str, Any] = {}
 
         def pair(a: str, b: str, key: str) -> None:
-            if a not in ok or b not in ok:
-                return
-            x, y = common_runs(ok[a], ok[b], key)
-            paired[f"{a}/{b} {key}"] = {
-                "n": len(x), "median_ratio": paired_median_ratio_ci(x, y, rng),
-                "wilcoxon_p": wilcoxon_p(x, y)}
+            got = paired_comparison(ok, a, b, key, rng)
+            if got is not None:
+                paired[f"{a}/{b} {key}"] = got
 
         for key in ("rmse_m", "final_error_m"):
             pair("particle", "ml-kalman", key)
