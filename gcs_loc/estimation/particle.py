@@ -37,7 +37,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gcs_loc.estimation.base import TickBatch, TrackEstimate
-from gcs_loc.estimation.particle_kernels import accumulate_groups, shrink_resample
+from gcs_loc.estimation.particle_kernels import (
+    accumulate_groups,
+    normalise_weights,
+    propagate_cv,
+    shrink_resample,
+    take_columns,
+    tempered_ess,
+)
 from gcs_loc.estimation.pipeline import TickEstimate
 from gcs_loc.estimation.posterior import (
     ChannelEstimate,
@@ -418,9 +425,8 @@ class RaoBlackwellParticleEstimator:
             used = True
         else:
             why = "no RSS samples in this tick"
-        summary = self.summary(batch.t_end_s)
+        summary, track = self._report(batch.t_end_s)
         self.last = summary
-        track = self._track_at(batch.t_end_s)
         return TickEstimate(batch, None, used, track, why, posterior=summary)
 
     def crlb_rmse_m(self, batch: TickBatch, target_m: ArrayLike) -> float:
@@ -541,14 +547,18 @@ class RaoBlackwellParticleEstimator:
         dt = float(t_s) - float(self.t_s)  # type: ignore[arg-type]
         if dt > 0:
             n = self.state.shape[0]
-            a = self.rng.normal(0.0, self.settings.accel_sd_mps2, (n, 2))
-            a[self.static] = 0.0
-            self.state[:, :2] += self.state[:, 2:] * dt + 0.5 * a * dt * dt
-            self.state[:, 2:] = self._cap(self.state[:, 2:] + a * dt)
+            eps = self.rng.standard_normal((n, 2))
+            state = np.ascontiguousarray(self.state)
+            out = np.empty(n, dtype=bool)
+            # motion (white acceleration, none for static particles), speed cap and the
+            # region's test in one pass (:func:`propagate_cv`)
+            k = propagate_cv(state, np.ascontiguousarray(self.static), eps, dt,
+                             float(self.settings.accel_sd_mps2), float(self.settings.vmax_mps),
+                             np.ascontiguousarray(self.region.polygon_m), out)
+            self.state = state
             # the region is where the emitter may be: a particle that moved out of it has no
             # prior mass left (unless the whole cloud did: then the samples must decide)
-            out = ~self.region.contains(self.state[:, :2])
-            if out.any() and not out.all():
+            if 0 < k < n:
                 self.logw[out] = -np.inf
         self.t_s = float(t_s)
 
@@ -680,30 +690,32 @@ class RaoBlackwellParticleEstimator:
         """The largest tempering step ≤ ``left`` keeping ESS ≥ anneal_ess_fraction N
         (bisection to 2⁻⁸ of ``left``: a slightly smaller step only adds a stage)."""
         target = self.settings.anneal_ess_fraction * inc.shape[0]
-        if self._ess_of(self.logw + left * inc) >= target:
+        logw = np.ascontiguousarray(self.logw)
+        inc = np.ascontiguousarray(inc)
+        if tempered_ess(logw, inc, left) >= target:
             return left
         lo, hi = 0.0, left
         for _ in range(8):
             mid = 0.5 * (lo + hi)
-            if self._ess_of(self.logw + mid * inc) >= target:
+            if tempered_ess(logw, inc, mid) >= target:
                 lo = mid
             else:
                 hi = mid
         return max(lo, 1e-6 * left)
 
-    @staticmethod
-    def _ess_of(logw: NDArray) -> float:
-        w = np.exp(logw - logw.max())
-        return float(w.sum() ** 2 / np.sum(w * w))
+    def _weights_ess(self) -> tuple[NDArray[np.float64], float]:
+        """Normalised weights (N,) and their effective sample size, in one kernel call."""
+        w = np.empty(self.logw.shape[0])
+        ess = normalise_weights(np.ascontiguousarray(self.logw, dtype=np.float64), w)
+        return w, float(ess)
 
     def ess(self) -> float:
         """Effective sample size of the current weights."""
-        return self._ess_of(self.logw)
+        return self._weights_ess()[1]
 
     def weights(self) -> NDArray[np.float64]:
         """Normalised weights (N,)."""
-        w = np.exp(self.logw - self.logw.max())
-        return w / w.sum()
+        return self._weights_ess()[0]
 
     def _resample_move(self) -> NDArray[np.int64]:
         """Systematic resampling, then a shrinkage (Liu–West) regularisation kernel per mode.
@@ -740,10 +752,18 @@ class RaoBlackwellParticleEstimator:
             self.gamma = np.clip(a * self.gamma + (1.0 - a) * g_mean
                                  + h * g_sd * self.rng.normal(0.0, 1.0, n),
                                  self.channel.gamma_min, self.channel.gamma_max)
-        self.S, self.T, self.Q = (np.take(a_, idx, axis=1) for a_ in (self.S, self.T, self.Q))
+        self.S, self.T, self.Q = (self._take(a_, idx) for a_ in (self.S, self.T, self.Q))
         self.L = self.L[idx]
         self.logw = np.zeros(n)
         return idx
+
+    @staticmethod
+    def _take(a: NDArray, idx: NDArray[np.int64]) -> NDArray[np.float64]:
+        """``a[:, idx]`` of a (C, N) array (:func:`take_columns`: a third of ``np.take``'s)."""
+        a = np.ascontiguousarray(a, dtype=np.float64)
+        out = np.empty((a.shape[0], idx.shape[0]))
+        take_columns(a, np.ascontiguousarray(idx, dtype=np.int64), out)
+        return out
 
     # ------------------------------------------------------------------ rejuvenation
     def _remember_groups(self, groups: TickGroups) -> None:
@@ -853,24 +873,19 @@ class RaoBlackwellParticleEstimator:
         return self.state[:, :2] + self.state[:, 2:] * dt
 
     def _track_at(self, t_s: float) -> TrackEstimate:
-        w = self.weights()
-        st = self.state.copy()
-        st[:, :2] = self.particles_at(t_s)
-        mean, cov = weighted_moments(st, w)
-        return TrackEstimate(float(t_s), mean[:2].copy(), mean[2:].copy(), cov)
+        return self._report(t_s)[1]
 
     def sample_positions(self, t_s: float, k: int, rng: np.random.Generator) -> NDArray:
         """``k`` positions (k, 2) drawn from the posterior at ``t_s``."""
         idx = rng.choice(self.state.shape[0], size=int(k), p=self.weights())
         return self.particles_at(t_s)[idx]
 
-    def channel_estimate(self) -> ChannelEstimate:
+    def channel_estimate(self, w: NDArray | None = None) -> ChannelEstimate:
+        """The channel's posterior; ``w``: the normalised weights when the caller has them."""
         c = self.channel
-        w = self.weights()
+        w = self.weights() if w is None else w
         S, T = self.S, self.T
         lam = 1.0 / c.offset_sd_db ** 2 if c.offset_sd_db > 0 else np.inf
-        f = lam / (S + lam) if np.isfinite(lam) else np.ones_like(S)
-        A, B = np.sum(S * f, axis=0), np.sum(T * f, axis=0)
         if c.sigma_unknown:
             a0 = 0.5 * c.sigma_prior_dof
             _, R = self._log_evidence(self.S, self.T, self.Q, self.L, self.n_eff_total)
@@ -878,6 +893,11 @@ class RaoBlackwellParticleEstimator:
         else:
             s2 = np.ones(S.shape[1])
         if c.p0_sd_db > 0:
+            if np.isfinite(lam):
+                f = lam / (S + lam)
+                A, B = np.sum(S * f, axis=0), np.sum(T * f, axis=0)
+            else:
+                A, B = np.sum(S, axis=0), np.sum(T, axis=0)
             lam0 = 1.0 / c.p0_sd_db ** 2
             p0_i = (B + lam0 * c.p0_dbm) / (A + lam0)
             p0_var_i = s2 / (A + lam0)
@@ -902,9 +922,20 @@ class RaoBlackwellParticleEstimator:
 
     def summary(self, t_s: float) -> PosteriorSummary:
         """The posterior at ``t_s``: mean, covariance, 95 % ellipse, CEP50, modes, channel."""
-        w = self.weights()
+        return self._report(t_s)[0]
+
+    def _report(self, t_s: float) -> tuple[PosteriorSummary, TrackEstimate]:
+        """The posterior summary and the track at ``t_s``, from one normalisation of the
+        weights and one weighted mean and covariance of the state (its position block is the
+        summary's)."""
+        w, ess = self._weights_ess()
         xy = self.particles_at(t_s)
-        mean, cov = weighted_moments(xy, w)
-        return PosteriorSummary(float(t_s), mean, cov, ellipse_of(cov), cep50_m(xy, w, mean),
-                                find_modes(xy, w, self.settings.mode_cell_m),
-                                self.channel_estimate(), self.ess())
+        st = np.empty(self.state.shape)
+        st[:, :2] = xy
+        st[:, 2:] = self.state[:, 2:]
+        mean4, cov4 = weighted_moments(st, w)
+        mean, cov = mean4[:2].copy(), cov4[:2, :2].copy()
+        summary = PosteriorSummary(float(t_s), mean, cov, ellipse_of(cov), cep50_m(xy, w, mean),
+                                   find_modes(xy, w, self.settings.mode_cell_m),
+                                   self.channel_estimate(w), ess)
+        return summary, TrackEstimate(float(t_s), mean4[:2].copy(), mean4[2:].copy(), cov4)

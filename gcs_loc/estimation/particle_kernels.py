@@ -20,6 +20,12 @@ residual that must equal p0 + b_col + noise::
     T[i, col] += w (s1_g + n_g g)
     Q[i, col] += w (s2_g + 2 g s1_g + n_g g²)
     L[i]      += −½ τ_g n_g ln(2π var)
+
+The kernels over every particle are compiled with ``error_model="numpy"`` (a division by zero
+gives inf/nan instead of raising: the check would keep LLVM from vectorising the loop) and use
+:func:`_fast_ln` / :func:`_fast_exp`, branch-free polynomial logarithm and exponential that
+LLVM vectorises (numba has no vector ``log``/``exp`` without Intel's SVML: a ``math.log`` call
+per element keeps a loop scalar, 5–6× slower on AVX2).
 """
 
 from __future__ import annotations
@@ -28,14 +34,95 @@ import math
 
 import numba as nb
 import numpy as np
+from llvmlite import ir
+from numba.core import types
+from numba.extending import intrinsic
 
-__all__ = ["accumulate_groups", "shrink_resample", "grid_bin", "weighted_lower_median"]
+__all__ = ["accumulate_groups", "tempered_ess", "normalise_weights", "propagate_cv", "take_columns", "shrink_resample", "grid_bin", "label_moments",
+           "weighted_lower_median"]
 
 _LOG10E = 1.0 / math.log(10.0)
 _LN2PI = math.log(2.0 * math.pi)
+_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+_BLOCK = 512  # particles per block of accumulate_groups
 
 
-@nb.njit(cache=True, nogil=True, fastmath={"nsz", "arcp", "contract", "afn", "reassoc"})
+@intrinsic
+def _as_i64(typingctx, x):
+    """The bits of a float64 as an int64 (a bit cast, no conversion)."""
+    if x != types.float64:
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.IntType(64))
+
+    return types.int64(types.float64), codegen
+
+
+@intrinsic
+def _as_f64(typingctx, x):
+    """The bits of an int64 as a float64 (a bit cast, no conversion)."""
+    if x != types.int64:
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+
+    return types.float64(types.int64), codegen
+
+
+# ln: fdlibm's (musl's ``log.c``): x = 2^k (1 + f), 1 + f in [√½, √2), s = f / (2 + f),
+# ln(1 + f) = f − f²/2 + s (f²/2 + R(s²)) with a degree-14 minimax R (error < 1 ulp there)
+_LG1, _LG2 = 6.666666666666735130e-01, 3.999999999940941908e-01
+_LG3, _LG4 = 2.857142874366239149e-01, 2.222219843214978396e-01
+_LG5, _LG6 = 1.818357216161805012e-01, 1.531383769920937332e-01
+_LG7 = 1.479819860511658591e-01
+_LN2_HI, _LN2_LO = 6.93147180369123816490e-01, 1.90821492927058770002e-10
+_LN_SHIFT = (0x3FF00000 - 0x3FE6A09E) << 32  # moves the exponent's step from 1 to √½
+_MANT_MASK = 0x000FFFFFFFFFFFFF
+_SQRT_HALF_HI = 0x3FE6A09E << 32
+
+
+@nb.njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
+def _fast_ln(x: float) -> float:
+    """ln x for a positive normal float64 (within 2 ulp of ``math.log``; no checks: x ≤ 0,
+    subnormal, inf or nan give garbage). Branch-free, so a loop of it vectorises."""
+    ix = _as_i64(x) + _LN_SHIFT
+    # the exponent as an int32 before the float conversion: AVX2 converts int32 lanes, not
+    # int64 (and a 2⁵² magic-number conversion would be undone by ``reassoc``)
+    dk = float(np.int32((ix >> 52) - 1023))
+    f = _as_f64((ix & _MANT_MASK) + _SQRT_HALF_HI) - 1.0
+    hfsq = 0.5 * f * f
+    s = f / (2.0 + f)
+    z = s * s
+    w = z * z
+    r = z * (_LG1 + w * (_LG3 + w * (_LG5 + w * _LG7))) + w * (_LG2 + w * (_LG4 + w * _LG6))
+    return s * (hfsq + r) + dk * _LN2_LO - hfsq + f + dk * _LN2_HI
+
+
+_INV_LN2 = 1.0 / math.log(2.0)
+_ROUND_BITS = 0x4338000000000000  # the bits of 1.5 · 2⁵²: k + 1.5 · 2⁵² holds k in its low bits
+_EXP_LO = -708.0  # below: 0 (e^−708 ≈ 3e−308, the smallest normal's order)
+
+
+@nb.njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
+def _fast_exp(x: float) -> float:
+    """e^x for x ≤ 709 (relative error ≲ 3e−14, most of it from ``reassoc`` merging the
+    two-part ln 2 of the reduction; 0 for x < −708, −inf included; nan gives garbage).
+    Branch-free, so a loop of it vectorises: x = k ln 2 + r, |r| ≤ ½ ln 2, e^r by its Taylor
+    polynomial of degree 12 (truncation < 2e−16), 2^k from its exponent bits."""
+    xc = min(max(x, _EXP_LO), 709.0)
+    kf = math.floor(xc * _INV_LN2 + 0.5)
+    r = xc - kf * _LN2_HI - kf * _LN2_LO
+    p = 1.0 + r * (1.0 + r * (1.0 / 2 + r * (1.0 / 6 + r * (1.0 / 24 + r * (
+        1.0 / 120 + r * (1.0 / 720 + r * (1.0 / 5040 + r * (1.0 / 40320 + r * (
+            1.0 / 362880 + r * (1.0 / 3628800 + r * (1.0 / 39916800 + r * (
+                1.0 / 479001600))))))))))))
+    scale = _as_f64((_as_i64(kf + 6755399441055744.0) - _ROUND_BITS + 1023) << 52)
+    return p * scale if x >= _EXP_LO else 0.0
+
+
+@nb.njit(cache=True, nogil=True, fastmath=_FASTMATH, error_model="numpy")
 def accumulate_groups(state: np.ndarray, gamma: np.ndarray, t_ref: float,
                       ux: np.ndarray, uy: np.ndarray, h2: np.ndarray, tg: np.ndarray,
                       n: np.ndarray, s1: np.ndarray, s2: np.ndarray, tau: np.ndarray,
@@ -61,35 +148,198 @@ def accumulate_groups(state: np.ndarray, gamma: np.ndarray, t_ref: float,
         The group's drone column.
     sigma0_sq, alpha : float
         σ0² (dB²) and α of the noise model.
+    S, T, Q : ndarray, shape (C, N)
+        Added to: the groups' precision, precision-weighted residual sum and its square sum.
+    L : ndarray, shape (N,)
+        Added to: the groups' log normalising constants.
     """
     n_p = state.shape[1]
     ln_s0 = math.log(sigma0_sq)
-    for g in range(ux.shape[0]):
-        c = col[g]
-        dt = tg[g] - t_ref
-        ng = n[g]
-        a1 = s1[g]
-        a2 = s2[g]
-        tau_g = tau[g]
-        l_coef = -0.5 * tau_g * ng
-        for i in range(n_p):
-            dx = state[0, i] + state[2, i] * dt - ux[g]
-            dy = state[1, i] + state[3, i] * dt - uy[g]
-            d2 = dx * dx + dy * dy + h2[g]
-            if d2 < 1.0:
-                d2 = 1.0
-            lnd = 0.5 * math.log(d2)
-            pl = 10.0 * _LOG10E * gamma[i] * lnd
-            if alpha == 1.0:
-                w = tau_g / (sigma0_sq * math.sqrt(d2))
-            elif alpha == 0.0:
-                w = tau_g / sigma0_sq
-            else:
-                w = tau_g * math.exp(-alpha * lnd) / sigma0_sq
-            S[c, i] += ng * w
-            T[c, i] += w * (a1 + ng * pl)
-            Q[c, i] += w * (a2 + 2.0 * pl * a1 + ng * pl * pl)
-            L[i] += l_coef * (_LN2PI + ln_s0 + alpha * lnd)
+    # blocks of particles, every group over a block: the block's state and statistics stay
+    # in L1 across the groups (a pass per group over all N streams ~2 MB from L3 each time).
+    # The inner loops run over views from index 0 (numba then knows the index is not negative
+    # and emits no wrap-around test) and read no array element that a store could alias:
+    # both are what lets LLVM vectorise them.
+    for i0 in range(0, n_p, _BLOCK):
+        i1 = min(i0 + _BLOCK, n_p)
+        x, y, vx, vy = state[0, i0:i1], state[1, i0:i1], state[2, i0:i1], state[3, i0:i1]
+        gam = gamma[i0:i1]
+        l_b = L[i0:i1]
+        for g in range(ux.shape[0]):
+            c = col[g]
+            s_b, t_b, q_b = S[c, i0:i1], T[c, i0:i1], Q[c, i0:i1]
+            dt = tg[g] - t_ref
+            ng = n[g]
+            a1 = s1[g]
+            a2 = s2[g]
+            tau_g = tau[g]
+            l_coef = -0.5 * tau_g * ng
+            ux_g = ux[g]
+            uy_g = uy[g]
+            h2_g = h2[g]
+            for k in range(i1 - i0):
+                dx = x[k] + vx[k] * dt - ux_g
+                dy = y[k] + vy[k] * dt - uy_g
+                d2 = max(dx * dx + dy * dy + h2_g, 1.0)
+                lnd = 0.5 * _fast_ln(d2)
+                pl = 10.0 * _LOG10E * gam[k] * lnd
+                if alpha == 1.0:
+                    w = tau_g / (sigma0_sq * math.sqrt(d2))
+                elif alpha == 0.0:
+                    w = tau_g / sigma0_sq
+                else:
+                    w = tau_g * _fast_exp(-alpha * lnd) / sigma0_sq
+                s_b[k] += ng * w
+                t_b[k] += w * (a1 + ng * pl)
+                q_b[k] += w * (a2 + 2.0 * pl * a1 + ng * pl * pl)
+                l_b[k] += l_coef * (_LN2PI + ln_s0 + alpha * lnd)
+
+
+@nb.njit(cache=True, nogil=True, fastmath=_FASTMATH, error_model="numpy")
+def tempered_ess(logw: np.ndarray, inc: np.ndarray, beta: float) -> float:
+    """Effective sample size ``(Σ w)² / Σ w²`` of the weights ``w ∝ exp(logw + β·inc)``, in
+    two passes (the maximum, then exponential, sum and sum of squares together).
+
+    Parameters
+    ----------
+    logw : ndarray, shape (N,)
+        Log weights (−inf: no weight), any offset.
+    inc : ndarray, shape (N,)
+        Log-likelihood increment, finite.
+    beta : float
+        Tempering exponent of the increment, ≥ 0.
+
+    Returns
+    -------
+    float
+        The ESS, in [1, N] (nan when no particle has weight).
+    """
+    n = logw.shape[0]
+    m = -np.inf
+    for i in range(n):
+        m = max(m, logw[i] + beta * inc[i])
+    s1 = 0.0
+    s2 = 0.0
+    for i in range(n):
+        w = _fast_exp(logw[i] + beta * inc[i] - m)
+        s1 += w
+        s2 += w * w
+    return s1 * s1 / s2
+
+
+@nb.njit(cache=True, nogil=True, fastmath=_FASTMATH, error_model="numpy")
+def normalise_weights(logw: np.ndarray, out: np.ndarray) -> float:
+    """Normalised weights ``exp(logw − max) / Σ`` into ``out`` and their effective sample size.
+
+    Parameters
+    ----------
+    logw : ndarray, shape (N,)
+        Log weights (−inf: no weight), any offset.
+    out : ndarray, shape (N,)
+        Written: the weights, summing to 1 (nan when no particle has weight).
+
+    Returns
+    -------
+    float
+        The ESS ``1 / Σ w²`` of the normalised weights, in [1, N].
+    """
+    n = logw.shape[0]
+    m = -np.inf
+    for i in range(n):
+        m = max(m, logw[i])
+    s1 = 0.0
+    for i in range(n):
+        w = _fast_exp(logw[i] - m)
+        out[i] = w
+        s1 += w
+    inv = 1.0 / s1
+    s2 = 0.0
+    for i in range(n):
+        w = out[i] * inv
+        out[i] = w
+        s2 += w * w
+    return 1.0 / s2
+
+
+@nb.njit(cache=True, nogil=True, fastmath=_FASTMATH, error_model="numpy")
+def propagate_cv(state: np.ndarray, static: np.ndarray, eps: np.ndarray, dt: float,
+                 accel_sd: float, vmax: float, poly: np.ndarray, outside: np.ndarray) -> int:
+    """Move every particle by the constant-velocity model with white acceleration, cap its
+    speed and test it against the region, in one pass.
+
+    ``a = σ_a ε`` (0 for static particles); ``p += v dt + ½ a dt²``, ``v += a dt``, then
+    ``v`` is scaled down to ``vmax`` when faster; the moved position is outside when the
+    even-odd (crossing-number) test of the polygon says so.
+
+    Parameters
+    ----------
+    state : ndarray, shape (N, 4)
+        x, y (m), vx, vy (m/s): moved in place.
+    static : ndarray of bool, shape (N,)
+        Particles of the static model (no acceleration: their zero velocity stays zero).
+    eps : ndarray, shape (N, 2)
+        Standard normal draws.
+    dt : float
+        Time step, s.
+    accel_sd : float
+        σ_a, m/s².
+    vmax : float
+        Speed cap, m/s.
+    poly : ndarray, shape (V, 2)
+        The region's vertices, m (not repeated at the end).
+    outside : ndarray of bool, shape (N,)
+        Written: the particle is outside the region after the move.
+
+    Returns
+    -------
+    int
+        The number of particles outside.
+    """
+    n = state.shape[0]
+    nv = poly.shape[0]
+    half_dt2 = 0.5 * dt * dt
+    count = 0
+    for i in range(n):
+        ax = 0.0 if static[i] else accel_sd * eps[i, 0]
+        ay = 0.0 if static[i] else accel_sd * eps[i, 1]
+        x = state[i, 0] + state[i, 2] * dt + ax * half_dt2
+        y = state[i, 1] + state[i, 3] * dt + ay * half_dt2
+        vx = state[i, 2] + ax * dt
+        vy = state[i, 3] + ay * dt
+        sp = math.sqrt(vx * vx + vy * vy)
+        f = vmax / sp if sp > vmax else 1.0
+        state[i, 0] = x
+        state[i, 1] = y
+        state[i, 2] = vx * f
+        state[i, 3] = vy * f
+        inside = False
+        xj, yj = poly[nv - 1, 0], poly[nv - 1, 1]
+        for v in range(nv):
+            xv, yv = poly[v, 0], poly[v, 1]
+            if (yv > y) != (yj > y):
+                if x < (xj - xv) * (y - yv) / (yj - yv) + xv:
+                    inside = not inside
+            xj, yj = xv, yv
+        outside[i] = not inside
+        count += 0 if inside else 1
+    return count
+
+
+@nb.njit(cache=True, nogil=True)
+def take_columns(a: np.ndarray, idx: np.ndarray, out: np.ndarray) -> None:
+    """``out[:, i] = a[:, idx[i]]``: the columns (particles) of a row-major (R, N) array.
+
+    Parameters
+    ----------
+    a : ndarray, shape (R, N)
+    idx : ndarray of int64, shape (M,)
+        Column indices, each in 0 .. N − 1 (not checked).
+    out : ndarray, shape (R, M)
+        Written.
+    """
+    for r in range(a.shape[0]):
+        for i in range(idx.shape[0]):
+            out[r, i] = a[r, idx[i]]
 
 
 @nb.njit(cache=True, nogil=True)
@@ -234,6 +484,57 @@ def grid_bin(xy: np.ndarray, w: np.ndarray, cell_m: float, max_cells: int
         flat[i] = ix * ny + iy
         hist[ix, iy] += w[i]
     return flat, hist
+
+
+@nb.njit(cache=True, nogil=True, error_model="numpy")
+def label_moments(x: np.ndarray, w: np.ndarray, labels: np.ndarray, n_lab: int,
+                  wsum: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> None:
+    """Each label's weight, weighted mean and weighted covariance of points, in two passes
+    (sums of w and w·x, then of w·(x − μ)(x − μ)ᵀ about the label's mean: no cancellation
+    for a tight cloud far from the origin).
+
+    Parameters
+    ----------
+    x : ndarray, shape (N, D)
+        Points (m, m/s: any units).
+    w : ndarray, shape (N,)
+        Non-negative weights, any scale.
+    labels : ndarray of int64, shape (N,)
+        Each point's label, 0 .. n_lab − 1.
+    n_lab : int
+    wsum : ndarray, shape (n_lab,)
+        Written: each label's summed weight.
+    mean : ndarray, shape (n_lab, D)
+        Written: ``Σ w x / Σ w`` over the label's points (nan for a label without weight).
+    cov : ndarray, shape (n_lab, D, D)
+        Written: ``Σ w (x − μ)(x − μ)ᵀ / Σ w`` (symmetric; nan for a label without weight).
+    """
+    n, d = x.shape
+    wsum[:] = 0.0
+    mean[:] = 0.0
+    cov[:] = 0.0
+    for i in range(n):
+        lab = labels[i]
+        wi = w[i]
+        wsum[lab] += wi
+        for a in range(d):
+            mean[lab, a] += wi * x[i, a]
+    for lab in range(n_lab):
+        for a in range(d):
+            mean[lab, a] /= wsum[lab]
+    for i in range(n):
+        lab = labels[i]
+        wi = w[i]
+        for a in range(d):
+            da = x[i, a] - mean[lab, a]
+            for b in range(a + 1):
+                cov[lab, a, b] += wi * da * (x[i, b] - mean[lab, b])
+    for lab in range(n_lab):
+        for a in range(d):
+            for b in range(a + 1):
+                v = cov[lab, a, b] / wsum[lab]
+                cov[lab, a, b] = v
+                cov[lab, b, a] = v
 
 
 @nb.njit(cache=True, nogil=True)

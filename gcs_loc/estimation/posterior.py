@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 
-from gcs_loc.estimation.particle_kernels import grid_bin, weighted_lower_median
+from gcs_loc.estimation.particle_kernels import grid_bin, label_moments, weighted_lower_median
 
 __all__ = ["Ellipse", "Mode", "ChannelEstimate", "PosteriorSummary", "ellipse_of",
            "weighted_moments", "cep50_m", "find_modes", "mode_labels", "CHI2_2DOF_95"]
@@ -119,14 +119,16 @@ class PosteriorSummary:
 
 
 def weighted_moments(xy: ArrayLike, w: ArrayLike) -> tuple[NDArray, NDArray]:
-    """Weighted mean (D,) and covariance (D, D) of points (N, D) with weights (N,) (any scale)."""
-    pts = np.asarray(xy, dtype=np.float64)
-    wt = np.asarray(w, dtype=np.float64)
-    wt = wt / wt.sum()
-    mean = wt @ pts
-    dev = pts - mean
-    cov = (dev * wt[:, None]).T @ dev
-    return mean, 0.5 * (cov + cov.T)
+    """Weighted mean (D,) and covariance (D, D) of points (N, D) with weights (N,) (any scale;
+    numba :func:`label_moments` with one label)."""
+    pts = np.ascontiguousarray(xy, dtype=np.float64)
+    if pts.ndim != 2:
+        pts = pts.reshape(pts.shape[0], -1)
+    wt = np.ascontiguousarray(w, dtype=np.float64)
+    d = pts.shape[1]
+    wsum, mean, cov = np.empty(1), np.empty((1, d)), np.empty((1, d, d))
+    label_moments(pts, wt, np.zeros(pts.shape[0], dtype=np.int64), 1, wsum, mean, cov)
+    return mean[0], cov[0]
 
 
 def ellipse_of(cov_m2: ArrayLike, chi2: float = CHI2_2DOF_95) -> Ellipse:
@@ -194,10 +196,13 @@ def find_modes(xy: ArrayLike, w: ArrayLike, cell_m: float, min_weight: float = 0
     if not chosen:
         chosen = [int(order[0])] if lab_w[order[0]] > 0 else []
     modes: list[Mode] = []
-    for k in chosen:
-        sel = lab_of == k
-        mean, cov = weighted_moments(pts[sel], wt[sel])
-        modes.append(Mode(float(lab_w[k]), mean, cov))
+    if chosen:  # every label's moments in one pass (numba), the chosen ones kept
+        n_lab = lab_w.shape[0]
+        d = pts.shape[1]
+        wsum, mean, cov = np.empty(n_lab), np.empty((n_lab, d)), np.empty((n_lab, d, d))
+        label_moments(np.ascontiguousarray(pts), np.ascontiguousarray(wt), lab_of, n_lab,
+                      wsum, mean, cov)
+        modes = [Mode(float(lab_w[k]), mean[k].copy(), cov[k].copy()) for k in chosen]
     if not modes:  # every cell below the threshold: the whole cloud is one mode
         mean, cov = weighted_moments(pts, wt)
         modes.append(Mode(1.0, mean, cov))
