@@ -39,6 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 from gcs_loc.estimation.base import TickBatch, TrackEstimate
 from gcs_loc.estimation.particle_kernels import (
     accumulate_groups,
+    log_evidence,
     normalise_weights,
     propagate_cv,
     shrink_resample,
@@ -268,6 +269,15 @@ class TickGroups:
         return int(self.n.shape[0])
 
 
+def _median(x: NDArray[np.float64]) -> float:
+    """``np.median`` of a non-empty finite 1-D array (the same value: the middle of the sorted
+    array, or the mean of the two middles), without its overhead on the few samples of a
+    group."""
+    s = np.sort(x)
+    k = s.shape[0] // 2
+    return float(s[k]) if s.shape[0] % 2 else float((s[k - 1] + s[k]) / 2.0)
+
+
 def group_batch(batch: TickBatch, chunk_samples: int, outlier_mad: float,
                 span_m: Mapping[int, float] | float = math.inf) -> TickGroups:
     """Group a tick's samples: each drone's samples in time order, at most ``chunk_samples`` per
@@ -304,12 +314,12 @@ def group_batch(batch: TickBatch, chunk_samples: int, outlier_mad: float,
         for a, b in spans:
             ok = ok_all[a:b]
             if ok.any():
-                dev[a:b] = r_all[a:b] - np.median(r_all[a:b][ok])
+                dev[a:b] = r_all[a:b] - _median(r_all[a:b][ok])
         # one robust scale per drone and tick (pooled over its groups: a MAD of a few samples
         # is too noisy a yardstick, and drops clean samples)
         finite = np.isfinite(dev) & ok_all
         n_fin = int(finite.sum())
-        scale = 1.4826 * float(np.median(np.abs(dev[finite]))) if n_fin >= 5 else np.inf
+        scale = 1.4826 * _median(np.abs(dev[finite])) if n_fin >= 5 else np.inf
         # a few samples' median and MAD are themselves noisy: widen the yardstick for them
         # (clean Gaussian samples dropped: 3e-5 at 10, 2e-6 at 20 samples at outlier_mad = 5)
         scale *= 1.0 + SMALL_SAMPLE_WIDENING / max(n_fin, 1)
@@ -324,8 +334,10 @@ def group_batch(batch: TickBatch, chunk_samples: int, outlier_mad: float,
             if not keep.any():
                 continue
             r, u, t = r[keep], u[keep], batch.t_s[idx][keep]
-            h2 = float(np.mean(u[:, 2] ** 2)) if u.shape[1] > 2 else 0.0
-            rows.append((float(u[:, 0].mean()), float(u[:, 1].mean()), h2, float(t.mean()),
+            k_r = r.size  # x.sum() / k is np.mean's own arithmetic, without its overhead
+            h2 = float((u[:, 2] ** 2).sum()) / k_r if u.shape[1] > 2 else 0.0
+            rows.append((float(u[:, 0].sum()) / k_r, float(u[:, 1].sum()) / k_r, h2,
+                         float(t.sum()) / k_r,
                          float(r.size), float(r.sum()), float(np.sum(r * r))))
             sysids.append(int(sid))
     arr = np.array(rows, dtype=np.float64).reshape(-1, 7)
@@ -441,7 +453,10 @@ class RaoBlackwellParticleEstimator:
     _CLOUD = ("state", "static", "gamma", "logw", "S", "T", "Q", "L")
 
     def _snapshot(self) -> dict[str, object]:
-        snap: dict[str, object] = {k: getattr(self, k).copy() for k in self._CLOUD}
+        """The cloud before :meth:`_update`, for :meth:`_restore`: references, not copies
+        (saves copying ~3 MB a tick), which holds because ``_update`` and what it calls
+        replace these arrays and never write into them (keep it so)."""
+        snap: dict[str, object] = {k: getattr(self, k) for k in self._CLOUD}
         snap["n_eff_total"] = self.n_eff_total
         return snap
 
@@ -602,29 +617,17 @@ class RaoBlackwellParticleEstimator:
         """Log marginal likelihood of each particle's history (up to a constant shared by all
         particles) and the residual quadratic form R (N,)."""
         c = self.channel
-        if c.offset_sd_db > 0:
-            lam = 1.0 / c.offset_sd_db ** 2
-            f = lam / (S + lam)
-            A = np.sum(S * f, axis=0)
-            B = np.sum(T * f, axis=0)
-            C = np.sum(Q - T * T / (S + lam), axis=0)
-            logdet = np.sum(np.log1p(S / lam), axis=0)
-        else:
-            A, B, C = S.sum(axis=0), T.sum(axis=0), Q.sum(axis=0)
-            logdet = np.zeros(S.shape[1])
-        mu0 = float(c.p0_dbm)
-        if c.p0_sd_db > 0:
-            lam0 = 1.0 / c.p0_sd_db ** 2
-            R = C + lam0 * mu0 * mu0 - (B + lam0 * mu0) ** 2 / (A + lam0)
-            logdet = logdet + np.log1p(A / lam0)
-        else:
-            R = C - 2.0 * mu0 * B + mu0 * mu0 * A
-        R = np.maximum(R, 0.0)
+        lam = 1.0 / c.offset_sd_db ** 2 if c.offset_sd_db > 0 else math.inf
+        lam0 = 1.0 / c.p0_sd_db ** 2 if c.p0_sd_db > 0 else 0.0
+        shape, b0 = 0.0, 0.0
         if c.sigma_unknown:
-            a0 = 0.5 * c.sigma_prior_dof
-            b0 = a0  # E[1/s²] = 1: the guess σ0 is the prior's scale
-            return -0.5 * logdet - (a0 + 0.5 * n_eff) * np.log(b0 + 0.5 * R) + L, R
-        return -0.5 * R - 0.5 * logdet + L, R
+            b0 = 0.5 * c.sigma_prior_dof  # a0 = b0: E[1/s²] = 1, the guess σ0 is the scale
+            shape = b0 + 0.5 * n_eff
+        n = S.shape[1]
+        ev, R = np.empty(n), np.empty(n)
+        log_evidence(*(np.ascontiguousarray(a, dtype=np.float64) for a in (S, T, Q, L)),
+                     float(lam), float(c.p0_dbm), float(lam0), float(shape), float(b0), ev, R)
+        return ev, R
 
     def _tau(self, groups: TickGroups) -> NDArray:
         m = self.settings.n_eff_max
@@ -663,7 +666,7 @@ class RaoBlackwellParticleEstimator:
             self.stages += 1
             left = 1.0 - beta
             step = left if stage == int(s.max_stages) - 1 else self._next_step(inc, left)
-            self.logw += step * inc
+            self.logw = self.logw + step * inc  # a new array: see _snapshot
             beta += step
             if beta >= 1.0 - 1e-12:
                 break

@@ -38,7 +38,7 @@ from llvmlite import ir
 from numba.core import types
 from numba.extending import intrinsic
 
-__all__ = ["accumulate_groups", "tempered_ess", "normalise_weights", "propagate_cv", "take_columns", "shrink_resample", "grid_bin", "label_moments",
+__all__ = ["accumulate_groups", "log_evidence", "tempered_ess", "normalise_weights", "propagate_cv", "take_columns", "shrink_resample", "grid_bin", "label_moments",
            "weighted_lower_median"]
 
 _LOG10E = 1.0 / math.log(10.0)
@@ -193,6 +193,77 @@ def accumulate_groups(state: np.ndarray, gamma: np.ndarray, t_ref: float,
                 t_b[k] += w * (a1 + ng * pl)
                 q_b[k] += w * (a2 + 2.0 * pl * a1 + ng * pl * pl)
                 l_b[k] += l_coef * (_LN2PI + ln_s0 + alpha * lnd)
+
+
+@nb.njit(cache=True, nogil=True, fastmath=_FASTMATH, error_model="numpy")
+def log_evidence(S: np.ndarray, T: np.ndarray, Q: np.ndarray, L: np.ndarray, lam: float,
+                 mu0: float, lam0: float, shape: float, b0: float, ev: np.ndarray,
+                 R: np.ndarray) -> None:
+    """Each particle's log marginal likelihood (evidence, up to a constant shared by all
+    particles) and residual quadratic form from its statistics.
+
+    With per-drone offsets of prior precision λ (``lam``; inf: no offsets) integrated out::
+
+        A = Σ_c S λ/(S + λ),  B = Σ_c T λ/(S + λ),  C = Σ_c (Q − T²/(S + λ)),
+        log det = Σ_c ln(1 + S/λ)                       (λ = inf: A, B, C = Σ S, Σ T, Σ Q; 0)
+
+    then p0 ~ N(μ0, 1/λ0) (``lam0``; 0: p0 = μ0 known)::
+
+        R = C + λ0 μ0² − (B + λ0 μ0)² / (A + λ0),  log det += ln(1 + A/λ0)
+        R = C − 2 μ0 B + μ0² A                          (λ0 = 0)
+
+    R is floored at 0 and the evidence is ``−½ R − ½ log det + L`` (Gaussian noise of known
+    scale, ``shape = 0``) or ``−½ log det − shape · ln(b0 + ½ R) + L`` (an inverse-gamma
+    noise scale IG(a0, b0): a Student-t, ``shape = a0 + ½ n_eff``).
+
+    Parameters
+    ----------
+    S, T, Q : ndarray, shape (C, N)
+        Statistics per drone column (see :func:`accumulate_groups`).
+    L : ndarray, shape (N,)
+    lam : float
+        λ, the offsets' prior precision (1/dB²), or inf.
+    mu0, lam0 : float
+        p0's prior mean (dBm) and precision (1/dB², 0: known).
+    shape, b0 : float
+        ``a0 + ½ n_eff`` and ``b0`` of the noise scale's posterior (shape 0: known scale).
+    ev, R : ndarray, shape (N,)
+        Written: the log evidence and R.
+    """
+    n_c, n = S.shape
+    A = np.zeros(n)
+    B = np.zeros(n)
+    C = np.zeros(n)
+    ld = np.zeros(n)
+    offsets = lam < np.inf
+    for c in range(n_c):
+        s_c, t_c, q_c = S[c], T[c], Q[c]
+        if offsets:
+            for i in range(n):
+                sl = s_c[i] + lam
+                f = lam / sl
+                A[i] += s_c[i] * f
+                B[i] += t_c[i] * f
+                C[i] += q_c[i] - t_c[i] * t_c[i] / sl
+                ld[i] += math.log1p(s_c[i] / lam)
+        else:
+            for i in range(n):
+                A[i] += s_c[i]
+                B[i] += t_c[i]
+                C[i] += q_c[i]
+    for i in range(n):
+        if lam0 > 0.0:
+            m = B[i] + lam0 * mu0
+            r = C[i] + lam0 * mu0 * mu0 - m * m / (A[i] + lam0)
+            ld[i] += math.log1p(A[i] / lam0)
+        else:
+            r = C[i] - 2.0 * mu0 * B[i] + mu0 * mu0 * A[i]
+        r = max(r, 0.0)
+        R[i] = r
+        if shape > 0.0:
+            ev[i] = -0.5 * ld[i] - shape * math.log(b0 + 0.5 * r) + L[i]
+        else:
+            ev[i] = -0.5 * r - 0.5 * ld[i] + L[i]
 
 
 @nb.njit(cache=True, nogil=True, fastmath=_FASTMATH, error_model="numpy")

@@ -168,7 +168,7 @@ def mode_labels(xy: ArrayLike, w: ArrayLike, cell_m: float,
     label_weight : ndarray, shape (L + 1,)
         Normalised weight of each label (index 0: the unlabelled points).
     """
-    pts = np.ascontiguousarray(xy, dtype=np.float64)
+    pts = np.asarray(xy, dtype=np.float64)  # a strided view is fine: no copy for the kernel
     wt = np.asarray(w, dtype=np.float64)
     wt = wt / wt.sum()
     flat, hist = grid_bin(pts, wt, float(cell_m), int(max_cells))

@@ -14,12 +14,13 @@ import math
 import numpy as np
 import pytest
 
-from gcs_loc.estimation.particle import Region
+from gcs_loc.estimation.particle import Region, _median
 from gcs_loc.estimation.particle_kernels import (
     _fast_exp,
     _fast_ln,
     accumulate_groups,
     label_moments,
+    log_evidence,
     normalise_weights,
     propagate_cv,
     take_columns,
@@ -169,3 +170,60 @@ def test_label_moments_are_each_labels_weighted_mean_and_covariance() -> None:
         np.testing.assert_allclose(cov[k], np.cov(x[sel].T, aweights=w[sel], bias=True),
                                    rtol=1e-9, atol=1e-12)
     assert wsum[-1] == 0.0 and np.all(np.isnan(mean[-1])) and np.all(np.isnan(cov[-1]))
+
+
+def _log_evidence_reference(S, T, Q, L, n_eff, offset_sd, p0_sd, mu0, sigma_unknown, dof):
+    """The estimator's former numpy ``_log_evidence``."""
+    if offset_sd > 0:
+        lam = 1.0 / offset_sd ** 2
+        f = lam / (S + lam)
+        A, B = np.sum(S * f, axis=0), np.sum(T * f, axis=0)
+        C = np.sum(Q - T * T / (S + lam), axis=0)
+        logdet = np.sum(np.log1p(S / lam), axis=0)
+    else:
+        A, B, C = S.sum(axis=0), T.sum(axis=0), Q.sum(axis=0)
+        logdet = np.zeros(S.shape[1])
+    if p0_sd > 0:
+        lam0 = 1.0 / p0_sd ** 2
+        R = C + lam0 * mu0 * mu0 - (B + lam0 * mu0) ** 2 / (A + lam0)
+        logdet = logdet + np.log1p(A / lam0)
+    else:
+        R = C - 2.0 * mu0 * B + mu0 * mu0 * A
+    R = np.maximum(R, 0.0)
+    if sigma_unknown:
+        a0 = b0 = 0.5 * dof
+        return -0.5 * logdet - (a0 + 0.5 * n_eff) * np.log(b0 + 0.5 * R) + L, R
+    return -0.5 * R - 0.5 * logdet + L, R
+
+
+@pytest.mark.parametrize("offset_sd", [0.0, 3.0])
+@pytest.mark.parametrize("p0_sd", [0.0, 10.0])
+@pytest.mark.parametrize("sigma_unknown", [False, True])
+def test_log_evidence_is_the_numpy_formula(offset_sd, p0_sd, sigma_unknown) -> None:
+    rng = np.random.default_rng(10)
+    c, n, mu0, n_eff, dof = 4, 3000, 30.0, 240.0, 4.0
+    # statistics of real residuals: S = Σ w, T = Σ w x, Q = Σ w x² with x ≈ p0 + offset
+    S = rng.uniform(0.0, 20.0, (c, n))
+    S[:, :3] = 0.0  # a drone not heard yet
+    x = rng.normal(28.0, 2.0, (c, n))
+    T = S * x
+    Q = S * x * x + rng.uniform(0.0, 50.0, (c, n))
+    L = rng.normal(-500.0, 10.0, n)
+    lam = 1.0 / offset_sd ** 2 if offset_sd > 0 else np.inf
+    lam0 = 1.0 / p0_sd ** 2 if p0_sd > 0 else 0.0
+    shape, b0 = (0.5 * dof + 0.5 * n_eff, 0.5 * dof) if sigma_unknown else (0.0, 0.0)
+    ev, R = np.empty(n), np.empty(n)
+    log_evidence(S, T, Q, L, lam, mu0, lam0, shape, b0, ev, R)
+    ev_ref, r_ref = _log_evidence_reference(S, T, Q, L, n_eff, offset_sd, p0_sd, mu0,
+                                            sigma_unknown, dof)
+    scale = np.abs(Q).sum(axis=0)  # R is a difference of terms this large
+    assert np.all(np.abs(R - r_ref) <= 1e-12 * scale)
+    assert np.all(np.abs(ev - ev_ref) <= 1e-12 * (scale + np.abs(ev_ref)))
+
+
+def test_median_is_numpys() -> None:
+    rng = np.random.default_rng(11)
+    for k in (1, 2, 3, 10, 59, 60):
+        x = rng.normal(-60.0, 5.0, k)
+        x[: k // 3] = np.round(x[: k // 3])  # ties
+        assert _median(x) == float(np.median(x))
