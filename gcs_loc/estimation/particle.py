@@ -43,6 +43,7 @@ from gcs_loc.estimation.particle_kernels import (
     normalise_weights,
     propagate_cv,
     shrink_resample,
+    sq_dist_rows,
     take_columns,
     tempered_ess,
 )
@@ -484,8 +485,8 @@ class RaoBlackwellParticleEstimator:
             h2.append(float(np.mean(u[:, 2] ** 2)) if u.shape[1] > 2 else 0.0)
         if sids:
             c = np.array(centres)  # (D, 2): every drone against every particle at once
-            d2 = ((self.state[None, :, 0] - c[:, None, 0]) ** 2
-                  + (self.state[None, :, 1] - c[:, None, 1]) ** 2)
+            d2 = np.empty((c.shape[0], n))
+            sq_dist_rows(np.ascontiguousarray(self.state), c, d2)
             near = np.partition(d2, k, axis=1)[:, k]
             typical = d2 @ self.weights() if self.channel.shadowing_sd_db > 0 else near
             for sid, nr, hh, ty in zip(sids, near, h2, typical, strict=True):
@@ -932,10 +933,11 @@ class RaoBlackwellParticleEstimator:
         weights and one weighted mean and covariance of the state (its position block is the
         summary's)."""
         w, ess = self._weights_ess()
-        xy = self.particles_at(t_s)
-        st = np.empty(self.state.shape)
-        st[:, :2] = xy
-        st[:, 2:] = self.state[:, 2:]
+        dt = float(t_s) - float(self.t_s)  # type: ignore[arg-type]
+        st = self.state.copy()  # moved to t_s (particles_at), velocities kept
+        st[:, 0] += st[:, 2] * dt
+        st[:, 1] += st[:, 3] * dt
+        xy = st[:, :2]
         mean4, cov4 = weighted_moments(st, w)
         mean, cov = mean4[:2].copy(), cov4[:2, :2].copy()
         summary = PosteriorSummary(float(t_s), mean, cov, ellipse_of(cov), cep50_m(xy, w, mean),

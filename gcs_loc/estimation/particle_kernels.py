@@ -38,7 +38,8 @@ from llvmlite import ir
 from numba.core import types
 from numba.extending import intrinsic
 
-__all__ = ["accumulate_groups", "log_evidence", "tempered_ess", "normalise_weights", "propagate_cv", "take_columns", "shrink_resample", "grid_bin", "label_moments",
+__all__ = ["accumulate_groups", "log_evidence", "tempered_ess", "normalise_weights", "propagate_cv", "take_columns",
+           "sq_dist_rows", "shrink_resample", "grid_bin", "label_moments",
            "weighted_lower_median"]
 
 _LOG10E = 1.0 / math.log(10.0)
@@ -394,6 +395,33 @@ def propagate_cv(state: np.ndarray, static: np.ndarray, eps: np.ndarray, dt: flo
         outside[i] = not inside
         count += 0 if inside else 1
     return count
+
+
+@nb.njit(cache=True, nogil=True, error_model="numpy")
+def sq_dist_rows(state: np.ndarray, centres: np.ndarray, out: np.ndarray) -> None:
+    """Squared horizontal distance of every particle from every centre.
+
+    Compiled without fastmath: the same arithmetic (and rounding) as the numpy
+    ``(x − cx)² + (y − cy)²`` it replaces.
+
+    Parameters
+    ----------
+    state : ndarray, shape (N, ≥ 2)
+        x, y (m) in the first two columns.
+    centres : ndarray, shape (D, 2)
+        m.
+    out : ndarray, shape (D, N)
+        Written: m².
+    """
+    n = state.shape[0]
+    for d in range(centres.shape[0]):
+        cx = centres[d, 0]
+        cy = centres[d, 1]
+        row = out[d]
+        for i in range(n):
+            dx = state[i, 0] - cx
+            dy = state[i, 1] - cy
+            row[i] = dx * dx + dy * dy
 
 
 @nb.njit(cache=True, nogil=True)

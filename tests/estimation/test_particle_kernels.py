@@ -23,6 +23,7 @@ from gcs_loc.estimation.particle_kernels import (
     log_evidence,
     normalise_weights,
     propagate_cv,
+    sq_dist_rows,
     take_columns,
     tempered_ess,
 )
@@ -227,3 +228,13 @@ def test_median_is_numpys() -> None:
         x = rng.normal(-60.0, 5.0, k)
         x[: k // 3] = np.round(x[: k // 3])  # ties
         assert _median(x) == float(np.median(x))
+
+
+def test_sq_dist_rows_is_numpys_bit_for_bit() -> None:
+    rng = np.random.default_rng(12)
+    state = rng.uniform(-4000.0, 6000.0, (3000, 4))
+    c = rng.uniform(0.0, 3000.0, (5, 2))
+    out = np.empty((5, 3000))
+    sq_dist_rows(state, c, out)
+    ref = (state[None, :, 0] - c[:, None, 0]) ** 2 + (state[None, :, 1] - c[:, None, 1]) ** 2
+    np.testing.assert_array_equal(out, ref)
