@@ -39,7 +39,8 @@ from numba.core import types
 from numba.extending import intrinsic
 
 __all__ = ["accumulate_groups", "log_evidence", "tempered_ess", "normalise_weights", "propagate_cv", "take_columns",
-           "sq_dist_rows", "shrink_resample", "grid_bin", "label_moments",
+           "sq_dist_rows", "shrink_resample", "grid_bin", "label_points",
+           "label_moments",
            "weighted_lower_median"]
 
 _LOG10E = 1.0 / math.log(10.0)
@@ -583,6 +584,32 @@ def grid_bin(xy: np.ndarray, w: np.ndarray, cell_m: float, max_cells: int
         flat[i] = ix * ny + iy
         hist[ix, iy] += w[i]
     return flat, hist
+
+
+@nb.njit(cache=True, nogil=True)
+def label_points(flat: np.ndarray, cell_label: np.ndarray, w: np.ndarray, lab_of: np.ndarray,
+                 lab_w: np.ndarray) -> None:
+    """Each point's label from its cell's, and each label's summed weight, in one pass
+    (``cell_label[flat]`` and ``np.bincount(…, weights=w)``).
+
+    Parameters
+    ----------
+    flat : ndarray of int64, shape (N,)
+        Each point's cell (see :func:`grid_bin`).
+    cell_label : ndarray of int, shape (K,)
+        Each cell's label, 0 .. L.
+    w : ndarray, shape (N,)
+        The points' weights.
+    lab_of : ndarray of int64, shape (N,)
+        Written: each point's label.
+    lab_w : ndarray, shape (L + 1,)
+        Written: each label's summed weight.
+    """
+    lab_w[:] = 0.0
+    for i in range(flat.shape[0]):
+        lab = np.int64(cell_label[flat[i]])
+        lab_of[i] = lab
+        lab_w[lab] += w[i]
 
 
 @nb.njit(cache=True, nogil=True, error_model="numpy")

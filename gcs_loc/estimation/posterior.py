@@ -11,7 +11,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 
-from gcs_loc.estimation.particle_kernels import grid_bin, label_moments, weighted_lower_median
+from gcs_loc.estimation.particle_kernels import (
+    grid_bin,
+    label_moments,
+    label_points,
+    weighted_lower_median,
+)
 
 __all__ = ["Ellipse", "Mode", "ChannelEstimate", "PosteriorSummary", "ellipse_of",
            "weighted_moments", "cep50_m", "find_modes", "mode_labels", "CHI2_2DOF_95"]
@@ -173,8 +178,11 @@ def mode_labels(xy: ArrayLike, w: ArrayLike, cell_m: float,
     wt = wt / wt.sum()
     flat, hist = grid_bin(pts, wt, float(cell_m), int(max_cells))
     labels, n_lab = ndimage.label(hist >= 1e-4, structure=np.ones((3, 3), bool))
-    lab_of = labels.ravel()[flat].astype(np.int64)
-    return lab_of, np.bincount(lab_of, weights=wt, minlength=n_lab + 1)
+    lab_of = np.empty(flat.shape[0], dtype=np.int64)
+    lab_w = np.empty(n_lab + 1)
+    label_points(flat, np.ascontiguousarray(labels.ravel()), np.ascontiguousarray(wt), lab_of,
+                 lab_w)
+    return lab_of, lab_w
 
 
 def find_modes(xy: ArrayLike, w: ArrayLike, cell_m: float, min_weight: float = 0.02,

@@ -20,6 +20,7 @@ from gcs_loc.estimation.particle_kernels import (
     _fast_ln,
     accumulate_groups,
     label_moments,
+    label_points,
     log_evidence,
     normalise_weights,
     propagate_cv,
@@ -238,3 +239,15 @@ def test_sq_dist_rows_is_numpys_bit_for_bit() -> None:
     sq_dist_rows(state, c, out)
     ref = (state[None, :, 0] - c[:, None, 0]) ** 2 + (state[None, :, 1] - c[:, None, 1]) ** 2
     np.testing.assert_array_equal(out, ref)
+
+
+def test_label_points_is_a_lookup_and_a_bincount() -> None:
+    rng = np.random.default_rng(13)
+    cell_label = rng.integers(0, 4, 50).astype(np.int32)  # ndimage.label's dtype
+    flat = rng.integers(0, 50, 3000).astype(np.int64)
+    w = rng.uniform(0.0, 1.0, 3000)
+    lab_of, lab_w = np.empty(3000, dtype=np.int64), np.empty(5)
+    label_points(flat, cell_label, w, lab_of, lab_w)
+    np.testing.assert_array_equal(lab_of, cell_label[flat])
+    np.testing.assert_allclose(lab_w, np.bincount(cell_label[flat], weights=w, minlength=5),
+                               rtol=1e-13)
