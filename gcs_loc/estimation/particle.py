@@ -604,13 +604,15 @@ class RaoBlackwellParticleEstimator:
 
     # ------------------------------------------------------------------ likelihood
     def _stats_after(self, groups: TickGroups, tau: NDArray) -> tuple[NDArray, ...]:
-        S, T, Q, L = self.S.copy(), self.T.copy(), self.Q.copy(), self.L.copy()
+        before = [np.ascontiguousarray(a, dtype=np.float64)
+                  for a in (self.S, self.T, self.Q, self.L)]
+        S, T, Q, L = (np.empty(a.shape) for a in before)  # the kernel copies `before` in
         col = np.array([self._cols[int(s)] for s in groups.sysid], dtype=np.int64)
         accumulate_groups(np.ascontiguousarray(self.state.T), np.ascontiguousarray(self.gamma),
                           float(self.t_s), groups.ux_m, groups.uy_m, groups.h2_m2, groups.t_s,
                           groups.n, groups.s1_dbm, groups.s2_dbm2, tau, col,
                           float(self.channel.sigma0_db) ** 2, float(self.channel.alpha),
-                          S, T, Q, L)
+                          *before, S, T, Q, L)
         return S, T, Q, L
 
     def _log_evidence(self, S: NDArray, T: NDArray, Q: NDArray, L: NDArray,
@@ -789,7 +791,7 @@ class RaoBlackwellParticleEstimator:
                                                                   for r in h[:8]),
                           np.ascontiguousarray(h[8].astype(np.int64)),
                           float(self.channel.sigma0_db) ** 2, float(self.channel.alpha),
-                          S, T, Q, L)
+                          S, T, Q, L, S, T, Q, L)
         return S, T, Q, L
 
     def _log_target(self, stats: tuple[NDArray, ...], gamma: NDArray) -> NDArray:

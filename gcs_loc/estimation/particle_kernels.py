@@ -38,10 +38,9 @@ from llvmlite import ir
 from numba.core import types
 from numba.extending import intrinsic
 
-__all__ = ["accumulate_groups", "log_evidence", "tempered_ess", "normalise_weights", "propagate_cv", "take_columns",
-           "sq_dist_rows", "shrink_resample", "grid_bin", "label_points",
-           "label_moments",
-           "weighted_lower_median"]
+__all__ = ["accumulate_groups", "log_evidence", "tempered_ess", "normalise_weights",
+           "propagate_cv", "take_columns", "sq_dist_rows", "shrink_resample", "grid_bin",
+           "label_points", "label_moments", "weighted_lower_median"]
 
 _LOG10E = 1.0 / math.log(10.0)
 _LN2PI = math.log(2.0 * math.pi)
@@ -129,8 +128,12 @@ def accumulate_groups(state: np.ndarray, gamma: np.ndarray, t_ref: float,
                       ux: np.ndarray, uy: np.ndarray, h2: np.ndarray, tg: np.ndarray,
                       n: np.ndarray, s1: np.ndarray, s2: np.ndarray, tau: np.ndarray,
                       col: np.ndarray, sigma0_sq: float, alpha: float,
+                      S0: np.ndarray, T0: np.ndarray, Q0: np.ndarray, L0: np.ndarray,
                       S: np.ndarray, T: np.ndarray, Q: np.ndarray, L: np.ndarray) -> None:
-    """Add the groups' statistics to ``S``, ``T``, ``Q`` (C, N) and ``L`` (N,) in place.
+    """``S, T, Q, L = S0, T0, Q0, L0 +`` the groups' statistics: (C, N) and (N,).
+
+    The copy is taken block by block with the sums (one pass over memory instead of a copy
+    and then the sums); the inputs may be the outputs themselves (then: added in place).
 
     Parameters
     ----------
@@ -150,10 +153,14 @@ def accumulate_groups(state: np.ndarray, gamma: np.ndarray, t_ref: float,
         The group's drone column.
     sigma0_sq, alpha : float
         σ0² (dB²) and α of the noise model.
+    S0, T0, Q0 : ndarray, shape (C, N)
+        The statistics before: precision, precision-weighted residual sum and its square sum.
+    L0 : ndarray, shape (N,)
+        The log normalising constants before.
     S, T, Q : ndarray, shape (C, N)
-        Added to: the groups' precision, precision-weighted residual sum and its square sum.
+        Written: ``S0, T0, Q0`` plus the groups'.
     L : ndarray, shape (N,)
-        Added to: the groups' log normalising constants.
+        Written: ``L0`` plus the groups'.
     """
     n_p = state.shape[1]
     ln_s0 = math.log(sigma0_sq)
@@ -167,6 +174,11 @@ def accumulate_groups(state: np.ndarray, gamma: np.ndarray, t_ref: float,
         x, y, vx, vy = state[0, i0:i1], state[1, i0:i1], state[2, i0:i1], state[3, i0:i1]
         gam = gamma[i0:i1]
         l_b = L[i0:i1]
+        l_b[:] = L0[i0:i1]
+        for c in range(S.shape[0]):
+            S[c, i0:i1] = S0[c, i0:i1]
+            T[c, i0:i1] = T0[c, i0:i1]
+            Q[c, i0:i1] = Q0[c, i0:i1]
         for g in range(ux.shape[0]):
             c = col[g]
             s_b, t_b, q_b = S[c, i0:i1], T[c, i0:i1], Q[c, i0:i1]

@@ -88,10 +88,14 @@ def test_accumulate_groups_is_the_docstrings_sum(alpha) -> None:
     g[0][0], g[1][0] = 0.0, 0.0
     ref = _accumulate_reference(state, gamma, 5.0, g, 0.0169, alpha, c)
     base = [rng.normal(size=(c, n_p)) for _ in range(3)] + [rng.normal(size=n_p)]
-    got = [b.copy() for b in base]
-    accumulate_groups(state, gamma, 5.0, *g, 0.0169, alpha, *got)
-    for r, a, b in zip(ref, got, base, strict=True):  # the kernel adds to what is there
+    got = [np.full_like(b, np.nan) for b in base]
+    accumulate_groups(state, gamma, 5.0, *g, 0.0169, alpha, *base, *got)
+    for r, a, b in zip(ref, got, base, strict=True):  # the kernel adds to what was there
         np.testing.assert_allclose(a - b, r, rtol=1e-10, atol=1e-9 * np.abs(r).max())
+    same = [b.copy() for b in base]  # inputs as outputs: added in place
+    accumulate_groups(state, gamma, 5.0, *g, 0.0169, alpha, *same, *same)
+    for a, b in zip(same, got, strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 def _ess_reference(logw):
