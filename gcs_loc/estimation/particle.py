@@ -37,7 +37,16 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gcs_loc.estimation.base import TickBatch, TrackEstimate
-from gcs_loc.estimation.particle_kernels import accumulate_groups, shrink_resample
+from gcs_loc.estimation.particle_kernels import (
+    accumulate_groups,
+    log_evidence,
+    normalise_weights,
+    propagate_cv,
+    shrink_resample,
+    sq_dist_rows,
+    take_columns,
+    tempered_ess,
+)
 from gcs_loc.estimation.pipeline import TickEstimate
 from gcs_loc.estimation.posterior import (
     ChannelEstimate,
@@ -262,6 +271,15 @@ class TickGroups:
         return int(self.n.shape[0])
 
 
+def _median(x: NDArray[np.float64]) -> float:
+    """``np.median`` of a non-empty finite 1-D array (the same value: the middle of the sorted
+    array, or the mean of the two middles), without its overhead on the few samples of a
+    group."""
+    s = np.sort(x)
+    k = s.shape[0] // 2
+    return float(s[k]) if s.shape[0] % 2 else float((s[k - 1] + s[k]) / 2.0)
+
+
 def group_batch(batch: TickBatch, chunk_samples: int, outlier_mad: float,
                 span_m: Mapping[int, float] | float = math.inf) -> TickGroups:
     """Group a tick's samples: each drone's samples in time order, at most ``chunk_samples`` per
@@ -298,12 +316,12 @@ def group_batch(batch: TickBatch, chunk_samples: int, outlier_mad: float,
         for a, b in spans:
             ok = ok_all[a:b]
             if ok.any():
-                dev[a:b] = r_all[a:b] - np.median(r_all[a:b][ok])
+                dev[a:b] = r_all[a:b] - _median(r_all[a:b][ok])
         # one robust scale per drone and tick (pooled over its groups: a MAD of a few samples
         # is too noisy a yardstick, and drops clean samples)
         finite = np.isfinite(dev) & ok_all
         n_fin = int(finite.sum())
-        scale = 1.4826 * float(np.median(np.abs(dev[finite]))) if n_fin >= 5 else np.inf
+        scale = 1.4826 * _median(np.abs(dev[finite])) if n_fin >= 5 else np.inf
         # a few samples' median and MAD are themselves noisy: widen the yardstick for them
         # (clean Gaussian samples dropped: 3e-5 at 10, 2e-6 at 20 samples at outlier_mad = 5)
         scale *= 1.0 + SMALL_SAMPLE_WIDENING / max(n_fin, 1)
@@ -318,8 +336,10 @@ def group_batch(batch: TickBatch, chunk_samples: int, outlier_mad: float,
             if not keep.any():
                 continue
             r, u, t = r[keep], u[keep], batch.t_s[idx][keep]
-            h2 = float(np.mean(u[:, 2] ** 2)) if u.shape[1] > 2 else 0.0
-            rows.append((float(u[:, 0].mean()), float(u[:, 1].mean()), h2, float(t.mean()),
+            k_r = r.size  # x.sum() / k is np.mean's own arithmetic, without its overhead
+            h2 = float((u[:, 2] ** 2).sum()) / k_r if u.shape[1] > 2 else 0.0
+            rows.append((float(u[:, 0].sum()) / k_r, float(u[:, 1].sum()) / k_r, h2,
+                         float(t.sum()) / k_r,
                          float(r.size), float(r.sum()), float(np.sum(r * r))))
             sysids.append(int(sid))
     arr = np.array(rows, dtype=np.float64).reshape(-1, 7)
@@ -419,9 +439,8 @@ class RaoBlackwellParticleEstimator:
             used = True
         else:
             why = "no RSS samples in this tick"
-        summary = self.summary(batch.t_end_s)
+        summary, track = self._report(batch.t_end_s)
         self.last = summary
-        track = self._track_at(batch.t_end_s)
         return TickEstimate(batch, None, used, track, why, posterior=summary)
 
     def crlb_rmse_m(self, batch: TickBatch, target_m: ArrayLike) -> float:
@@ -436,7 +455,10 @@ class RaoBlackwellParticleEstimator:
     _CLOUD = ("state", "static", "gamma", "logw", "S", "T", "Q", "L")
 
     def _snapshot(self) -> dict[str, object]:
-        snap: dict[str, object] = {k: getattr(self, k).copy() for k in self._CLOUD}
+        """The cloud before :meth:`_update`, for :meth:`_restore`: references, not copies
+        (saves copying ~3 MB a tick), which holds because ``_update`` and what it calls
+        replace these arrays and never write into them (keep it so)."""
+        snap: dict[str, object] = {k: getattr(self, k) for k in self._CLOUD}
         snap["n_eff_total"] = self.n_eff_total
         return snap
 
@@ -464,8 +486,8 @@ class RaoBlackwellParticleEstimator:
             h2.append(float(np.mean(u[:, 2] ** 2)) if u.shape[1] > 2 else 0.0)
         if sids:
             c = np.array(centres)  # (D, 2): every drone against every particle at once
-            d2 = ((self.state[None, :, 0] - c[:, None, 0]) ** 2
-                  + (self.state[None, :, 1] - c[:, None, 1]) ** 2)
+            d2 = np.empty((c.shape[0], n))
+            sq_dist_rows(np.ascontiguousarray(self.state), c, d2)
             near = np.partition(d2, k, axis=1)[:, k]
             typical = d2 @ self.weights() if self.channel.shadowing_sd_db > 0 else near
             for sid, nr, hh, ty in zip(sids, near, h2, typical, strict=True):
@@ -541,14 +563,18 @@ class RaoBlackwellParticleEstimator:
         dt = float(t_s) - float(self.t_s)  # type: ignore[arg-type]
         if dt > 0:
             n = self.state.shape[0]
-            a = self.rng.normal(0.0, self.settings.accel_sd_mps2, (n, 2))
-            a[self.static] = 0.0
-            self.state[:, :2] += self.state[:, 2:] * dt + 0.5 * a * dt * dt
-            self.state[:, 2:] = self._cap(self.state[:, 2:] + a * dt)
+            eps = self.rng.standard_normal((n, 2))
+            state = np.ascontiguousarray(self.state)
+            out = np.empty(n, dtype=bool)
+            # motion (white acceleration, none for static particles), speed cap and the
+            # region's test in one pass (:func:`propagate_cv`)
+            k = propagate_cv(state, np.ascontiguousarray(self.static), eps, dt,
+                             float(self.settings.accel_sd_mps2), float(self.settings.vmax_mps),
+                             np.ascontiguousarray(self.region.polygon_m), out)
+            self.state = state
             # the region is where the emitter may be: a particle that moved out of it has no
             # prior mass left (unless the whole cloud did: then the samples must decide)
-            out = ~self.region.contains(self.state[:, :2])
-            if out.any() and not out.all():
+            if 0 < k < n:
                 self.logw[out] = -np.inf
         self.t_s = float(t_s)
 
@@ -578,13 +604,15 @@ class RaoBlackwellParticleEstimator:
 
     # ------------------------------------------------------------------ likelihood
     def _stats_after(self, groups: TickGroups, tau: NDArray) -> tuple[NDArray, ...]:
-        S, T, Q, L = self.S.copy(), self.T.copy(), self.Q.copy(), self.L.copy()
+        before = [np.ascontiguousarray(a, dtype=np.float64)
+                  for a in (self.S, self.T, self.Q, self.L)]
+        S, T, Q, L = (np.empty(a.shape) for a in before)  # the kernel copies `before` in
         col = np.array([self._cols[int(s)] for s in groups.sysid], dtype=np.int64)
         accumulate_groups(np.ascontiguousarray(self.state.T), np.ascontiguousarray(self.gamma),
                           float(self.t_s), groups.ux_m, groups.uy_m, groups.h2_m2, groups.t_s,
                           groups.n, groups.s1_dbm, groups.s2_dbm2, tau, col,
                           float(self.channel.sigma0_db) ** 2, float(self.channel.alpha),
-                          S, T, Q, L)
+                          *before, S, T, Q, L)
         return S, T, Q, L
 
     def _log_evidence(self, S: NDArray, T: NDArray, Q: NDArray, L: NDArray,
@@ -592,29 +620,17 @@ class RaoBlackwellParticleEstimator:
         """Log marginal likelihood of each particle's history (up to a constant shared by all
         particles) and the residual quadratic form R (N,)."""
         c = self.channel
-        if c.offset_sd_db > 0:
-            lam = 1.0 / c.offset_sd_db ** 2
-            f = lam / (S + lam)
-            A = np.sum(S * f, axis=0)
-            B = np.sum(T * f, axis=0)
-            C = np.sum(Q - T * T / (S + lam), axis=0)
-            logdet = np.sum(np.log1p(S / lam), axis=0)
-        else:
-            A, B, C = S.sum(axis=0), T.sum(axis=0), Q.sum(axis=0)
-            logdet = np.zeros(S.shape[1])
-        mu0 = float(c.p0_dbm)
-        if c.p0_sd_db > 0:
-            lam0 = 1.0 / c.p0_sd_db ** 2
-            R = C + lam0 * mu0 * mu0 - (B + lam0 * mu0) ** 2 / (A + lam0)
-            logdet = logdet + np.log1p(A / lam0)
-        else:
-            R = C - 2.0 * mu0 * B + mu0 * mu0 * A
-        R = np.maximum(R, 0.0)
+        lam = 1.0 / c.offset_sd_db ** 2 if c.offset_sd_db > 0 else math.inf
+        lam0 = 1.0 / c.p0_sd_db ** 2 if c.p0_sd_db > 0 else 0.0
+        shape, b0 = 0.0, 0.0
         if c.sigma_unknown:
-            a0 = 0.5 * c.sigma_prior_dof
-            b0 = a0  # E[1/s²] = 1: the guess σ0 is the prior's scale
-            return -0.5 * logdet - (a0 + 0.5 * n_eff) * np.log(b0 + 0.5 * R) + L, R
-        return -0.5 * R - 0.5 * logdet + L, R
+            b0 = 0.5 * c.sigma_prior_dof  # a0 = b0: E[1/s²] = 1, the guess σ0 is the scale
+            shape = b0 + 0.5 * n_eff
+        n = S.shape[1]
+        ev, R = np.empty(n), np.empty(n)
+        log_evidence(*(np.ascontiguousarray(a, dtype=np.float64) for a in (S, T, Q, L)),
+                     float(lam), float(c.p0_dbm), float(lam0), float(shape), float(b0), ev, R)
+        return ev, R
 
     def _tau(self, groups: TickGroups) -> NDArray:
         m = self.settings.n_eff_max
@@ -653,7 +669,7 @@ class RaoBlackwellParticleEstimator:
             self.stages += 1
             left = 1.0 - beta
             step = left if stage == int(s.max_stages) - 1 else self._next_step(inc, left)
-            self.logw += step * inc
+            self.logw = self.logw + step * inc  # a new array: see _snapshot
             beta += step
             if beta >= 1.0 - 1e-12:
                 break
@@ -680,30 +696,32 @@ class RaoBlackwellParticleEstimator:
         """The largest tempering step ≤ ``left`` keeping ESS ≥ anneal_ess_fraction N
         (bisection to 2⁻⁸ of ``left``: a slightly smaller step only adds a stage)."""
         target = self.settings.anneal_ess_fraction * inc.shape[0]
-        if self._ess_of(self.logw + left * inc) >= target:
+        logw = np.ascontiguousarray(self.logw)
+        inc = np.ascontiguousarray(inc)
+        if tempered_ess(logw, inc, left) >= target:
             return left
         lo, hi = 0.0, left
         for _ in range(8):
             mid = 0.5 * (lo + hi)
-            if self._ess_of(self.logw + mid * inc) >= target:
+            if tempered_ess(logw, inc, mid) >= target:
                 lo = mid
             else:
                 hi = mid
         return max(lo, 1e-6 * left)
 
-    @staticmethod
-    def _ess_of(logw: NDArray) -> float:
-        w = np.exp(logw - logw.max())
-        return float(w.sum() ** 2 / np.sum(w * w))
+    def _weights_ess(self) -> tuple[NDArray[np.float64], float]:
+        """Normalised weights (N,) and their effective sample size, in one kernel call."""
+        w = np.empty(self.logw.shape[0])
+        ess = normalise_weights(np.ascontiguousarray(self.logw, dtype=np.float64), w)
+        return w, float(ess)
 
     def ess(self) -> float:
         """Effective sample size of the current weights."""
-        return self._ess_of(self.logw)
+        return self._weights_ess()[1]
 
     def weights(self) -> NDArray[np.float64]:
         """Normalised weights (N,)."""
-        w = np.exp(self.logw - self.logw.max())
-        return w / w.sum()
+        return self._weights_ess()[0]
 
     def _resample_move(self) -> NDArray[np.int64]:
         """Systematic resampling, then a shrinkage (Liu–West) regularisation kernel per mode.
@@ -740,10 +758,18 @@ class RaoBlackwellParticleEstimator:
             self.gamma = np.clip(a * self.gamma + (1.0 - a) * g_mean
                                  + h * g_sd * self.rng.normal(0.0, 1.0, n),
                                  self.channel.gamma_min, self.channel.gamma_max)
-        self.S, self.T, self.Q = (np.take(a_, idx, axis=1) for a_ in (self.S, self.T, self.Q))
+        self.S, self.T, self.Q = (self._take(a_, idx) for a_ in (self.S, self.T, self.Q))
         self.L = self.L[idx]
         self.logw = np.zeros(n)
         return idx
+
+    @staticmethod
+    def _take(a: NDArray, idx: NDArray[np.int64]) -> NDArray[np.float64]:
+        """``a[:, idx]`` of a (C, N) array (:func:`take_columns`: a third of ``np.take``'s)."""
+        a = np.ascontiguousarray(a, dtype=np.float64)
+        out = np.empty((a.shape[0], idx.shape[0]))
+        take_columns(a, np.ascontiguousarray(idx, dtype=np.int64), out)
+        return out
 
     # ------------------------------------------------------------------ rejuvenation
     def _remember_groups(self, groups: TickGroups) -> None:
@@ -765,7 +791,7 @@ class RaoBlackwellParticleEstimator:
                                                                   for r in h[:8]),
                           np.ascontiguousarray(h[8].astype(np.int64)),
                           float(self.channel.sigma0_db) ** 2, float(self.channel.alpha),
-                          S, T, Q, L)
+                          S, T, Q, L, S, T, Q, L)
         return S, T, Q, L
 
     def _log_target(self, stats: tuple[NDArray, ...], gamma: NDArray) -> NDArray:
@@ -853,24 +879,19 @@ class RaoBlackwellParticleEstimator:
         return self.state[:, :2] + self.state[:, 2:] * dt
 
     def _track_at(self, t_s: float) -> TrackEstimate:
-        w = self.weights()
-        st = self.state.copy()
-        st[:, :2] = self.particles_at(t_s)
-        mean, cov = weighted_moments(st, w)
-        return TrackEstimate(float(t_s), mean[:2].copy(), mean[2:].copy(), cov)
+        return self._report(t_s)[1]
 
     def sample_positions(self, t_s: float, k: int, rng: np.random.Generator) -> NDArray:
         """``k`` positions (k, 2) drawn from the posterior at ``t_s``."""
         idx = rng.choice(self.state.shape[0], size=int(k), p=self.weights())
         return self.particles_at(t_s)[idx]
 
-    def channel_estimate(self) -> ChannelEstimate:
+    def channel_estimate(self, w: NDArray | None = None) -> ChannelEstimate:
+        """The channel's posterior; ``w``: the normalised weights when the caller has them."""
         c = self.channel
-        w = self.weights()
+        w = self.weights() if w is None else w
         S, T = self.S, self.T
         lam = 1.0 / c.offset_sd_db ** 2 if c.offset_sd_db > 0 else np.inf
-        f = lam / (S + lam) if np.isfinite(lam) else np.ones_like(S)
-        A, B = np.sum(S * f, axis=0), np.sum(T * f, axis=0)
         if c.sigma_unknown:
             a0 = 0.5 * c.sigma_prior_dof
             _, R = self._log_evidence(self.S, self.T, self.Q, self.L, self.n_eff_total)
@@ -878,6 +899,11 @@ class RaoBlackwellParticleEstimator:
         else:
             s2 = np.ones(S.shape[1])
         if c.p0_sd_db > 0:
+            if np.isfinite(lam):
+                f = lam / (S + lam)
+                A, B = np.sum(S * f, axis=0), np.sum(T * f, axis=0)
+            else:
+                A, B = np.sum(S, axis=0), np.sum(T, axis=0)
             lam0 = 1.0 / c.p0_sd_db ** 2
             p0_i = (B + lam0 * c.p0_dbm) / (A + lam0)
             p0_var_i = s2 / (A + lam0)
@@ -902,9 +928,21 @@ class RaoBlackwellParticleEstimator:
 
     def summary(self, t_s: float) -> PosteriorSummary:
         """The posterior at ``t_s``: mean, covariance, 95 % ellipse, CEP50, modes, channel."""
-        w = self.weights()
-        xy = self.particles_at(t_s)
-        mean, cov = weighted_moments(xy, w)
-        return PosteriorSummary(float(t_s), mean, cov, ellipse_of(cov), cep50_m(xy, w, mean),
-                                find_modes(xy, w, self.settings.mode_cell_m),
-                                self.channel_estimate(), self.ess())
+        return self._report(t_s)[0]
+
+    def _report(self, t_s: float) -> tuple[PosteriorSummary, TrackEstimate]:
+        """The posterior summary and the track at ``t_s``, from one normalisation of the
+        weights and one weighted mean and covariance of the state (its position block is the
+        summary's)."""
+        w, ess = self._weights_ess()
+        dt = float(t_s) - float(self.t_s)  # type: ignore[arg-type]
+        st = self.state.copy()  # moved to t_s (particles_at), velocities kept
+        st[:, 0] += st[:, 2] * dt
+        st[:, 1] += st[:, 3] * dt
+        xy = st[:, :2]
+        mean4, cov4 = weighted_moments(st, w)
+        mean, cov = mean4[:2].copy(), cov4[:2, :2].copy()
+        summary = PosteriorSummary(float(t_s), mean, cov, ellipse_of(cov), cep50_m(xy, w, mean),
+                                   find_modes(xy, w, self.settings.mode_cell_m),
+                                   self.channel_estimate(w), ess)
+        return summary, TrackEstimate(float(t_s), mean4[:2].copy(), mean4[2:].copy(), cov4)
