@@ -91,6 +91,8 @@ def write_json(path: Path, obj: Any) -> Path:
 
 
 def _cell(v: Any) -> str:
+    if v is None:  # a NaN read back from a run's JSON record
+        return ""
     if isinstance(v, float | np.floating):
         return "" if not math.isfinite(float(v)) else f"{float(v):.6g}"
     return str(v)

@@ -18,6 +18,7 @@ from gcs_loc.experiments.definitions.channel import (
     channel_configs,
     effective_sample_fraction,
     mission_for,
+    swarm_geometry,
 )
 from gcs_loc.experiments.runner import run_experiment, select_methods
 from gcs_loc.mission.channel import Channel
@@ -85,6 +86,18 @@ def test_the_sweep_covers_the_issue_grid_and_its_missions_carry_the_channel() ->
     assert len(base.vehicles) == 1
 
 
+def test_swarm_geometry_is_the_distance_to_the_truth_and_between_the_drones() -> None:
+    # two ticks, three drones: on a 30-40-50 triangle, then all at the emitter
+    rec = {"uav_m": [[[0.0, 0.0], [30.0, 0.0], [0.0, 40.0]], [[5.0, 5.0]] * 3],
+           "true_x_m": [0.0, 5.0], "true_y_m": [0.0, 5.0]}
+    to_truth, spread = swarm_geometry(rec)
+    np.testing.assert_allclose(to_truth, [70.0 / 3.0, 0.0])
+    np.testing.assert_allclose(spread, [40.0, 0.0])
+    one = swarm_geometry({"uav_m": [[[3.0, 4.0]]], "true_x_m": [0.0], "true_y_m": [0.0]})
+    assert one[0].tolist() == [5.0] and math.isnan(one[1][0])
+    assert [a.size for a in swarm_geometry({"uav_m": [], "true_x_m": [], "true_y_m": []})] == [0, 0]
+
+
 def test_methods_patterns_choose_and_a_pattern_matching_nothing_is_one_line(capsys) -> None:
     exp = get_experiment("channel")
     got = select_methods(exp.methods, "single/*/sh6-dc100, paper/ml-kalman/iid", exp.name)
@@ -119,6 +132,9 @@ def test_a_small_sweep_writes_its_table_runs_and_plots(tmp_path) -> None:
     with open(out / "runs.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 12
+    # where the planner took the drone: a distance to the truth, no spread with one drone
+    assert all(math.isfinite(float(r["truth_distance_final_m"])) for r in rows)
+    assert all(r["spread_median_m"] == "" for r in rows)  # NaN cells are empty
     table = (out / "table.md").read_text()
     assert "| single | sh6-dc100 |" in table and "| single | iid |" in table
     assert (out / "single.png").stat().st_size > 10_000

@@ -30,6 +30,10 @@ A method is ``CASE/ESTIMATOR/CONFIG`` (``paper/particle/sh6-dc100-rx``); ``gcs-l
 channel --methods 'single/*'`` runs a subset. Common random numbers: run i of every method
 has the same seeds (emitter path, noise streams, start), so methods compare run by run.
 
+Each run also reports where the planner took the swarm (:func:`swarm_geometry`): the drones'
+mean distance to the true emitter at the end, and the median over ticks after the fifth of
+their mean pairwise distance.
+
 Besides the errors, each run reports how far its error sits above the CRLB of the tick's
 flown geometry (``crlb_rmse_m``, independent samples) and above an *effective-samples* CRLB:
 under shadowing with covariance σ_sh² exp(−Δ/d) between samples Δ apart, the tick's samples
@@ -53,7 +57,8 @@ from gcs_loc.experiments.records import column, finished_runs, paired_comparison
 from gcs_loc.experiments.report import ci_text, plot_bands, write_csv, write_markdown
 from gcs_loc.experiments.stats import median_ci
 
-__all__ = ["ChannelSweep", "effective_sample_fraction", "channel_configs", "LOST_M"]
+__all__ = ["ChannelSweep", "effective_sample_fraction", "channel_configs", "swarm_geometry",
+           "LOST_M"]
 
 #: a run whose final error exceeds this (m) has lost the emitter
 LOST_M = 500.0
@@ -178,6 +183,22 @@ def effective_sample_fraction(pos_m: ArrayLike, sigma_db: ArrayLike, shadowing_s
     return info / float(np.sum(1.0 / s2))
 
 
+def swarm_geometry(rec: dict[str, Any]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Per tick (T,): the drones' mean distance to the true emitter (m) and their mean pairwise
+    distance (m; NaN with one drone), from a lockstep record's ``uav_m`` (T, M, 2) and
+    ``true_x_m`` / ``true_y_m`` (T,) — where the planner took the swarm."""
+    uav = np.asarray(rec["uav_m"], dtype=np.float64)
+    if uav.ndim != 3 or uav.shape[0] == 0:
+        return np.zeros(0), np.zeros(0)
+    truth = np.column_stack([rec["true_x_m"], rec["true_y_m"]]).astype(np.float64)
+    to_truth = np.hypot(*(uav - truth[:, None]).transpose(2, 0, 1)).mean(axis=1)
+    m = uav.shape[1]
+    if m < 2:
+        return to_truth, np.full(uav.shape[0], math.nan)
+    pair = np.hypot(*(uav[:, :, None] - uav[:, None]).transpose(3, 0, 1, 2))  # (T, M, M)
+    return to_truth, pair.sum(axis=(1, 2)) / (m * (m - 1))
+
+
 def tick_sample_fractions(mission: Any, rec: dict[str, Any]) -> NDArray[np.float64]:
     """:func:`effective_sample_fraction` of every tick after the first (T − 1,): the samples'
     positions at the mission's RSS rate on straight lines between the drones' tick-end
@@ -207,7 +228,7 @@ class ChannelSweep(Experiment):
     """The estimators over the channel sweep (module docstring)."""
 
     name = "channel"
-    version = 1
+    version = 2
     title = "Channel sweep: estimators against shadowing, antenna pattern and receiver offsets"
     methods = _methods()
     default_runs = 30
@@ -232,7 +253,10 @@ class ChannelSweep(Experiment):
         ok = np.isfinite(e) & np.isfinite(c) & (c > 0) & np.isfinite(f) & (f > 0)
         nees = np.asarray(rec["nees"], dtype=np.float64)[5:]
         nees = nees[~np.isnan(nees)]
+        to_truth, spread = swarm_geometry(rec)
         return {
+            "truth_distance_final_m": float(to_truth[-1]) if to_truth.size else math.nan,
+            "spread_median_m": _finite_stat(np.median, spread[5:]),
             "method": task.method, "index": task.index,
             "rmse_m": rec["rmse_m"], "final_error_m": rec["final_error_m"],
             "cover95": float(np.mean(nees <= 5.991)) if nees.size else math.nan,
@@ -269,6 +293,9 @@ class ChannelSweep(Experiment):
                 "err_over_crlb_median": _finite_stat(np.median, col(m, "err_over_crlb")),
                 "err_over_crlb_eff_median": _finite_stat(np.median,
                                                          col(m, "err_over_crlb_eff")),
+                "truth_distance_final_median_m": _finite_stat(
+                    np.median, col(m, "truth_distance_final_m")),
+                "spread_median_m": _finite_stat(np.median, col(m, "spread_median_m")),
             }
 
         def pair(a: str, b: str) -> dict[str, Any] | None:
@@ -340,9 +367,10 @@ class ChannelSweep(Experiment):
             rows, notes)
         write_csv(out_dir / "runs.csv", [
             "method", "run", "rmse_m", "final_error_m", "cover95", "n_eff_fraction",
-            "err_over_crlb", "err_over_crlb_eff"],
+            "err_over_crlb", "err_over_crlb_eff", "truth_distance_final_m", "spread_median_m"],
             [[m, r["index"], r["rmse_m"], r["final_error_m"], r["cover95"],
-              r["n_eff_fraction"], r["err_over_crlb"], r["err_over_crlb_eff"]]
+              r["n_eff_fraction"], r["err_over_crlb"], r["err_over_crlb_eff"],
+              r["truth_distance_final_m"], r["spread_median_m"]]
              for m in ok for r in ok[m]])
         self._plot(methods, out_dir)
         return {"methods": methods, "paired": paired}
