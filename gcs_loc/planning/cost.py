@@ -27,9 +27,10 @@ with ``p_h`` the drone positions at the end of step h (rolled forward from the c
   the plan's earlier steps, step-major, drones in order within a step; correlation counted out
   to ``CORRELATION_CUTOFF`` d_c; the gathered places' part read from a grid,
   :class:`gcs_loc.planning.shadowing.CountField`), with the noise variance at the range from
-  the place to the step's mean sample (a gathered place: the first step's). A step that re-measures where the
-  swarm has been, or where another drone of the plan measures, is worth ever less — the swarm
-  goes to new places, as the particle filter (which weighs its samples the same way) can use.
+  the place to the step's mean sample (a gathered place: the first step's). A step that
+  re-measures where the swarm has been, or where another drone of the plan measures, is worth
+  ever less — the swarm goes to new places, as the particle filter (which weighs its samples
+  the same way) can use.
   The objective is multiplied by the weight of a first visit from the swarm's centre
   (:meth:`_CostBase.objective_scale`, one constant per tick) so that it reads on the CRLB's
   scale and the penalties keep their weight against it;
