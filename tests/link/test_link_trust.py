@@ -156,10 +156,16 @@ def test_a_signed_frame_replayed_onto_another_connection_is_refused_by_signing(t
                     signing_key=KEY) as hub, \
             socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as atk:
         hub.wait_ready(5.0)
-        hub.flush_tlog()
-        # genuine signed frames of vehicle 1, as they were on its own link
-        captured = [r.raw for r in read_tlog(tlog)
-                    if r.msg is not None and r.msg.get_srcSystem() == 1]
+        # genuine signed frames of vehicle 1, as they were on its own link: at least 4 of them
+        # (wait_ready needs only 2: take more frames as they arrive, each wait on the hub)
+        captured: list = []
+        deadline = time.monotonic() + 5.0
+        while len(captured) < 4 and time.monotonic() < deadline:
+            rx = hub.counters["messages_rx"]
+            hub.registry.wait_for(lambda rx=rx: hub.counters["messages_rx"] > rx, 1.0)
+            hub.flush_tlog()
+            captured = [r.raw for r in read_tlog(tlog)
+                        if r.msg is not None and r.msg.get_srcSystem() == 1]
         assert len(captured) >= 4 and all(raw[2] & 0x01 for raw in captured)
         before = hub.counters
         for raw in captured:
