@@ -150,13 +150,14 @@ def test_fast_matches_reference_new_places_objective(alpha, unknown, dtype,
 
 def test_the_objective_prefers_the_plan_that_leaves_the_measured_places(
         constraint_arrays) -> None:
-    """Two drones and the same geometry to the emitter: staying where many ticks were gathered
-    costs more than flying off, under the new-places objective; without shadowing the
-    gathered information rewards staying (a step there adds as much as anywhere)."""
-    pos0 = np.array([[0.0, 0.0], [0.0, 400.0]])
+    """Two drones, the emitter 1.5 km north: staying where five ticks were gathered costs more
+    than flying east, and the new-places objective prefers flying off much more strongly than
+    the posterior objective counting every sample as independent (hold / fly 1.37 against
+    1.12 here): the margin is the shadowing weights', not the geometry's."""
+    pos0 = np.array([[0.0, 0.0], [400.0, 0.0]])
     vel0 = np.zeros((2, 2))
     alt = np.array([100.0, 100.0])
-    samples = np.tile([[[1500.0, 200.0]]], (3, 4, 1))
+    samples = np.tile([[[0.0, 1500.0]]], (3, 4, 1))
     places = np.column_stack([np.repeat(pos0, 5, axis=0), np.full(10, 100.0)])
     ticks = np.ones(10)
     # candidate 0: hold (minimum speed, no turn); candidate 1: full speed, no turn, drones
@@ -167,6 +168,10 @@ def test_the_objective_prefers_the_plan_that_leaves_the_measured_places(
     on = CrlbReferenceCost(_spec(constraint_arrays), pos0, vel0, alt, None, places, ticks)
     hold, fly = on(u, samples)
     assert fly < hold
+    plain = CrlbReferenceCost(_spec(constraint_arrays, sh=0.0), pos0, vel0, alt, None, places,
+                              ticks)
+    hold0, fly0 = plain(u, samples)
+    assert hold / fly > 1.15 * (hold0 / fly0)
     fast = CrlbNumbaCost(_spec(constraint_arrays), pos0, vel0, alt, dtype=np.float32,
                          prior_uav_m=places, prior_ticks=ticks)(u, samples)
     np.testing.assert_allclose(fast, [hold, fly], rtol=1e-5)
