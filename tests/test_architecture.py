@@ -15,7 +15,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-CORE = ["gcs_loc/rss", "gcs_loc/estimation", "gcs_loc/prediction", "gcs_loc/planning"]
+CORE = ["gcs_loc/rss", "gcs_loc/estimation", "gcs_loc/prediction", "gcs_loc/planning",
+        "gcs_loc/numerics"]
 FORBIDDEN = {
     "socket", "selectors", "asyncio", "threading", "multiprocessing", "subprocess", "time",
     "pymavlink", "mavsdk", "gcs_loc.link", "gcs_loc.service", "sitl_sim", "random",

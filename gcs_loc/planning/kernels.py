@@ -61,8 +61,8 @@ Helpers (``inline="always"`` but ``_particle_cost``, which the entry points call
   approach (m²) of two drones flying straight segments in step;
 - ``_fence_violation(x, y, fence)``: 0 inside the polygon, else distance to it (m);
 - ``_violations(pos (M, H, 2), h, ...)``: summed violation (m) of one particle at step h;
-- ``_exp_neg`` / ``_group_weight`` / ``_grid_value`` / ``_step_weights``: the new-places objective's
-  shadowing weights; ``count_grid_kernel`` (an entry point of its own) fills the count grid;
+- ``_group_weight`` / ``_grid_value`` / ``_step_weights``: the new-places objective's
+  shadowing weights (the pair correlations by :func:`gcs_loc.numerics.fastmath.fast_exp`); ``count_grid_kernel`` (an entry point of its own) fills the count grid;
 - ``_particle_cost(p, ...)``: the objective of particle p (the entry points' loop body).
 """
 
@@ -73,6 +73,7 @@ import math
 import numba as nb
 import numpy as np
 
+from gcs_loc.numerics.fastmath import fast_exp
 from gcs_loc.planning.constraints import V_EPS_MPS
 
 __all__ = ["cost_kernel_parallel", "cost_kernel_serial", "count_grid_kernel", "sincos"]
@@ -343,22 +344,6 @@ def _grid_value(grid, x0, y0, cell, x, y):
             + ty * ((1.0 - tx) * grid[iy + 1, ix] + tx * grid[iy + 1, ix + 1]))
 
 
-@nb.njit(inline="always", **_JIT)
-def _exp_neg(r):
-    """``exp(−r)`` for 0 ≤ r ≤ 6.4 as ``(e^(−r/64))^64``, the inner one by its Taylor series to
-    degree 7: relative error < 3e-11, only multiplications (a loop of them vectorises; numba
-    has no vector ``exp`` without SVML)."""
-    y = r * (1.0 / 64.0)
-    e = 1.0 - y * (1.0 - y * (1.0 / 2.0) * (1.0 - y * (1.0 / 3.0) * (1.0 - y * (1.0 / 4.0) * (
-        1.0 - y * (1.0 / 5.0) * (1.0 - y * (1.0 / 6.0) * (1.0 - y * (1.0 / 7.0)))))))
-    e = e * e
-    e = e * e
-    e = e * e
-    e = e * e
-    e = e * e
-    return e * e
-
-
 @nb.njit(**_JIT)
 def _step_weights(pos, alt2, tmean, grid, shadow, tau, xs, ys):
     """New-places objective: each drone-step's shadowing weight of one particle, into ``tau``
@@ -383,7 +368,7 @@ def _step_weights(pos, alt2, tmean, grid, shadow, tau, xs, ys):
             dx = x - xs[j]
             dy = y - ys[j]
             r = min(math.sqrt(dx * dx + dy * dy) * inv_dc, cutoff)
-            e = _exp_neg(r)
+            e = fast_exp(-r)
             near += e if r < cutoff else 0.0
         n_prev = _grid_value(grid, gx0, gy0, gcell, x, y) + n * near
         tx = x - tmean[h, 0]

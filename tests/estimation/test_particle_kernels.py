@@ -16,8 +16,6 @@ import pytest
 
 from gcs_loc.estimation.particle import Region, _median
 from gcs_loc.estimation.particle_kernels import (
-    _fast_exp,
-    _fast_ln,
     accumulate_groups,
     label_moments,
     label_points,
@@ -30,24 +28,6 @@ from gcs_loc.estimation.particle_kernels import (
 )
 
 LN2PI = math.log(2.0 * math.pi)
-
-
-def test_fast_ln_is_within_two_ulp_of_numpys() -> None:
-    rng = np.random.default_rng(1)
-    x = np.concatenate([np.exp(rng.uniform(-700.0, 700.0, 2000)),
-                        [1.0, 2.0, 0.5, math.sqrt(0.5), math.sqrt(2.0), 1e8, 2.2250738585072014e-308]])
-    got = np.array([_fast_ln(float(v)) for v in x])
-    ref = np.log(x)
-    assert np.all(np.abs(got - ref) <= 2.0 * np.spacing(np.abs(ref)) + 1e-300)
-
-
-def test_fast_exp_matches_numpys_and_underflows_to_zero() -> None:
-    rng = np.random.default_rng(2)
-    x = np.concatenate([rng.uniform(-708.0, 709.0, 2000), rng.uniform(-40.0, 0.0, 2000),
-                        [0.0, -1e-300, 1e-12, 709.0]])
-    got = np.array([_fast_exp(float(v)) for v in x])
-    np.testing.assert_allclose(got, np.exp(x), rtol=5e-14)
-    assert _fast_exp(-708.5) == 0.0 and _fast_exp(-np.inf) == 0.0 and _fast_exp(0.0) == 1.0
 
 
 def _accumulate_reference(state, gamma, t_ref, g, sigma0_sq, alpha, c):

@@ -202,10 +202,3 @@ def test_the_spec_checks_its_shadowing_and_the_mission_needs_it(constraint_array
     with pytest.raises(MissionError, match="new-places needs .*estimator.shadowing_sd_db"):
         load_mission(f)
 
-
-def test_the_kernels_exponential_is_accurate_over_the_cutoff() -> None:
-    from gcs_loc.planning.kernels import _exp_neg
-
-    r = np.linspace(0.0, 6.4, 4001)
-    got = np.array([_exp_neg(float(x)) for x in r])
-    np.testing.assert_allclose(got, np.exp(-r), rtol=3e-11, atol=0.0)
