@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 export NUMBA_NUM_THREADS ?= 2
 
-.PHONY: demo test lint unit unit-fast bench soak clean results
+.PHONY: demo test lint unit unit-fast bench soak clean results $(addprefix results-,$(RESULTS_PARTS))
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -39,18 +39,46 @@ test: lint unit
 bench: $(VENV)/.stamp-dev
 	$(BIN)/python -m benchmarks
 
-# `make results`: the published comparisons (not part of `make test`; ~50 min on 2 cores): the
-# method against every baseline (30 paired runs) and the four optimisers (fig14, 30 runs), on
-# the held-back seeds, written into docs/RESULTS.md's generated blocks (docs/RESULTS.md "Seeds").
+# `make results`: every published comparison (not part of `make test`; ~3 h on 2 cores), each
+# on the held-back seeds (docs/RESULTS.md "Seeds") and written into docs/RESULTS.md's generated
+# block of its name from its stored runs (runs/results/NAME: a rerun resumes them). One part:
+# `make results-fig13`. Order: the quick ones first, tables after the fig13/fig14 runs it reuses.
 RESULTS_RUNS ?= 30
 RESULTS_WORKERS ?= 2
-results: $(VENV)/.stamp-run
-	$(BIN)/gcs-loc experiment baselines --runs $(RESULTS_RUNS) --seeds heldout \
-		--workers $(RESULTS_WORKERS) --out runs/results/baselines
-	$(BIN)/python -m gcs_loc.experiments.publish runs/results/baselines docs/RESULTS.md
-	$(BIN)/gcs-loc experiment fig14 --runs $(RESULTS_RUNS) --seeds heldout \
-		--workers $(RESULTS_WORKERS) --out runs/results/fig14
-	$(BIN)/python -m gcs_loc.experiments.publish runs/results/fig14 docs/RESULTS.md
+RESULTS_OUT ?= runs/results
+RESULTS_PARTS := fig10 fig11 fig13 fig14 tables estimators pursuit baselines channel-single \
+	channel-paper
+EXPERIMENT = $(BIN)/gcs-loc experiment
+PUBLISH = $(BIN)/python -m gcs_loc.experiments.publish
+HELDOUT = --seeds heldout --workers $(RESULTS_WORKERS)
+# the channel sweep's whole grid is ~10 h here: the single-drone case with 10 runs of every
+# channel, the paper mission with 8 runs of 8 channels (docs/RESULTS.md "Channel sweep")
+CHANNEL_PAPER_1 = paper/*/iid,paper/*/iid-rx,paper/*/sh3-dc100,paper/*/sh6-dc20
+CHANNEL_PAPER = $(CHANNEL_PAPER_1),paper/*/sh6-dc100,paper/*/sh6-dc300,paper/*/sh8-dc100,paper/*/sh6-dc100-rx
+
+results: $(addprefix results-,$(RESULTS_PARTS))
+
+results-fig10 results-fig11 results-fig13 results-fig14 results-tables results-estimators \
+results-baselines: results-%: $(VENV)/.stamp-run
+	$(EXPERIMENT) $* --runs $(RESULTS_RUNS) $(HELDOUT) --out $(RESULTS_OUT)/$*
+	$(PUBLISH) $(RESULTS_OUT)/$* docs/RESULTS.md
+
+results-tables: results-fig13 results-fig14
+
+results-pursuit: $(VENV)/.stamp-run
+	$(EXPERIMENT) baselines --mission missions/pursuit.yaml --methods 'ours,imm,mpc-cv' \
+		--runs $(RESULTS_RUNS) $(HELDOUT) --out $(RESULTS_OUT)/pursuit
+	$(PUBLISH) $(RESULTS_OUT)/pursuit docs/RESULTS.md --block pursuit
+
+results-channel-single: $(VENV)/.stamp-run
+	$(EXPERIMENT) channel --methods 'single/*' --runs 10 $(HELDOUT) \
+		--out $(RESULTS_OUT)/channel-single
+	$(PUBLISH) $(RESULTS_OUT)/channel-single docs/RESULTS.md --block channel-single
+
+results-channel-paper: $(VENV)/.stamp-run
+	$(EXPERIMENT) channel --methods '$(CHANNEL_PAPER)' --runs 8 $(HELDOUT) \
+		--out $(RESULTS_OUT)/channel-paper
+	$(PUBLISH) $(RESULTS_OUT)/channel-paper docs/RESULTS.md --block channel-paper
 
 soak: $(VENV)/.stamp-dev
 	$(BIN)/python -m benchmarks.bench_soak --hours 6

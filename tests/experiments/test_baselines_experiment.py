@@ -128,6 +128,15 @@ def test_a_small_comparison_writes_files_whose_statistics_are_those_of_its_runs(
     bare.write_text("no markers\n")
     with pytest.raises(InputError, match="block"):
         publish(out, bare)
+    # --block: the same runs into another block (the pursuit case is experiment baselines);
+    # the baselines block and its figure stay as they were
+    results.write_text(text + "<!-- generated: pursuit begin -->\n<!-- generated: pursuit end -->\n")
+    publish(out, results, block="pursuit")
+    both = results.read_text()
+    assert both.startswith(text) and both.count("experiment `baselines`") == 2
+    assert (tmp_path / "figures" / "pursuit_error_over_time_median.png").is_file()
+    with pytest.raises(InputError, match="'<!-- generated: fig10 begin -->'"):
+        publish(out, results, block="fig10")
 
 
 def test_the_command_line_refuses_an_unknown_seed_split(capsys) -> None:
