@@ -26,7 +26,11 @@ __all__ = ["provenance", "publish", "main"]
 
 
 def provenance(root: Path | None = None) -> dict[str, Any]:
-    """Commit (``None`` outside a git checkout), ``dirty`` flag and weights hash of the tree."""
+    """Commit (``None`` outside a git checkout), ``dirty`` flag and weights hash of the tree.
+
+    ``dirty``: a tracked file other than ``docs/`` differs from the commit (the docs are left
+    out: ``make results`` writes docs/RESULTS.md between its experiments).
+    """
     from gcs_loc.experiments.base import repo_root
     from gcs_loc.prediction import default_weights_path
 
@@ -36,8 +40,8 @@ def provenance(root: Path | None = None) -> dict[str, Any]:
         commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], check=True,
                                 capture_output=True, text=True).stdout.strip()
         status = subprocess.run(["git", "-C", str(root), "status", "--porcelain",
-                                 "--untracked-files=no"], check=True, capture_output=True,
-                                text=True).stdout
+                                 "--untracked-files=no", "--", ".", ":(exclude)docs"],
+                                check=True, capture_output=True, text=True).stdout
         dirty = bool(status.strip())
     except (OSError, subprocess.CalledProcessError):
         pass

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -145,3 +146,24 @@ def test_the_command_line_refuses_an_unknown_seed_split(capsys) -> None:
     assert main(["experiment", "baselines", "--seeds", "test"]) == 2
     err = capsys.readouterr().err
     assert "--seeds" in err and "heldout" in err and len(err.strip().splitlines()) == 1
+
+
+def test_provenance_is_dirty_for_code_changes_only(tmp_path) -> None:
+    """make results writes docs/RESULTS.md between experiments: that is not a dirty tree."""
+    from gcs_loc.experiments.publish import provenance
+
+    def git(*args: str) -> None:
+        subprocess.run(["git", "-C", str(tmp_path), *args], check=True, capture_output=True)
+
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "RESULTS.md").write_text("r\n")
+    (tmp_path / "a.py").write_text("x = 1\n")
+    git("init", "-q")
+    git("add", "-A")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "c")
+    assert provenance(tmp_path)["dirty"] is False
+    (tmp_path / "docs" / "RESULTS.md").write_text("published\n")
+    assert provenance(tmp_path)["dirty"] is False
+    (tmp_path / "a.py").write_text("x = 2\n")
+    prov = provenance(tmp_path)
+    assert prov["dirty"] is True and len(prov["commit"]) == 40
