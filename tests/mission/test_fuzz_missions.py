@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 
 import pytest
@@ -70,15 +71,18 @@ def test_mutated_missions_give_a_mission_or_precise_errors(muts):
         text = yaml.safe_dump(doc, allow_unicode=True)
     except yaml.YAMLError:
         return
+    t0 = time.perf_counter()
     try:
         mission = parse_mission(text, "fuzz.yaml")
     except MissionError as exc:
+        assert time.perf_counter() - t0 < 5.0
         assert exc.problems
         for key, msg in exc.problems:
             assert isinstance(key, str) and isinstance(msg, str) and msg
             assert "\n" not in msg
         assert str(exc).startswith("fuzz.yaml: ")
         return
+    assert time.perf_counter() - t0 < 5.0
     # accepted: every number in it is finite
     for v in mission.model_dump().values():
         if isinstance(v, float):

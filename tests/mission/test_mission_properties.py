@@ -2,7 +2,7 @@
 
 Generated mutations of the shipped missions (weird values, deleted and mistyped keys, repeated
 keys, bad connections, signing keys and weights, moved starts, obstacles and fences, numbers at
-the edges of float) must give exit 0 or 2, never a traceback or exit 1, each problem on its own
+the edges of float) must give exit 0 or 2 within 5 s, never a traceback or exit 1, each problem on its own
 ``FILE: key.path: message`` line; and a mission that validate accepts must get through
 everything fly and sim build before they wait for the drones (so every mission fly or sim would
 refuse is refused by validate first).
@@ -15,6 +15,7 @@ import copy
 import functools
 import io
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -179,8 +180,11 @@ def _validate(text: str) -> tuple[int, str, Path]:
         path = Path(tmp) / "mutant.yaml"
         path.write_text(text, encoding="utf-8")
         out, err = io.StringIO(), io.StringIO()
+        t0 = time.perf_counter()
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
             rc = main(["validate", str(path)])
+        wall_s = time.perf_counter() - t0
+        assert wall_s < 5.0, (wall_s, err.getvalue())  # the bound on every run
         if rc == 0:
             what_fly_and_sim_build(load_mission(path))
         return rc, err.getvalue(), path
