@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 export NUMBA_NUM_THREADS ?= 2
 
-.PHONY: demo test lint unit unit-fast bench soak clean results $(addprefix results-,$(RESULTS_PARTS))
+.PHONY: demo test lint unit unit-fast bench soak clean results
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -39,7 +39,7 @@ test: lint unit
 bench: $(VENV)/.stamp-dev
 	$(BIN)/python -m benchmarks
 
-# `make results`: every published comparison (not part of `make test`; ~3 h on 2 cores), each
+# `make results`: every published comparison (not part of `make test`; 1 h 43 min on 2 cores), each
 # on the held-back seeds (docs/RESULTS.md "Seeds") and written into docs/RESULTS.md's generated
 # block of its name from its stored runs (runs/results/NAME: a rerun resumes them). One part:
 # `make results-fig13`. Order: the quick ones first, tables after the fig13/fig14 runs it reuses.
@@ -55,6 +55,7 @@ HELDOUT = --seeds heldout --workers $(RESULTS_WORKERS)
 # channel, the paper mission with 8 runs of 8 channels (docs/RESULTS.md "Channel sweep")
 CHANNEL_PAPER_1 = paper/*/iid,paper/*/iid-rx,paper/*/sh3-dc100,paper/*/sh6-dc20
 CHANNEL_PAPER = $(CHANNEL_PAPER_1),paper/*/sh6-dc100,paper/*/sh6-dc300,paper/*/sh8-dc100,paper/*/sh6-dc100-rx
+.PHONY: results $(addprefix results-,$(RESULTS_PARTS))
 
 results: $(addprefix results-,$(RESULTS_PARTS))
 

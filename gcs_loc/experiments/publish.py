@@ -2,9 +2,9 @@
 
 ``python -m gcs_loc.experiments.publish OUT_DIR [RESULTS_MD] [--block NAME]`` replaces the block
 between ``<!-- generated: NAME begin -->`` and ``<!-- generated: NAME end -->`` (``NAME`` the
-experiment's, from ``OUT_DIR/summary.json``, unless ``--block`` names another: the pursuit case is
-experiment ``baselines`` on another mission, published as block ``pursuit``) with the experiment's ``table.md`` and
-``paired.md``, a stamp (the commit of the tree that aggregated the runs, whether it had
+experiment's, from ``OUT_DIR/summary.json``, unless ``--block`` names another: the pursuit case
+is experiment ``baselines`` on another mission, published as block ``pursuit``) with the
+experiment's ``table.md`` and ``paired.md``, a stamp (the commit of the tree that aggregated the runs, whether it had
 uncommitted changes, the shipped predictor weights' SHA-256, the seed split and the number of
 runs) and the median-error figure, copied to ``docs/figures/<NAME>_error_over_time_median.png``.
 Nothing else in the file changes; a file without the markers is refused (exit 2).
