@@ -62,7 +62,8 @@ Helpers (``inline="always"`` but ``_particle_cost``, which the entry points call
 - ``_fence_violation(x, y, fence)``: 0 inside the polygon, else distance to it (m);
 - ``_violations(pos (M, H, 2), h, ...)``: summed violation (m) of one particle at step h;
 - ``_group_weight`` / ``_grid_value`` / ``_step_weights``: the new-places objective's
-  shadowing weights (the pair correlations by :func:`gcs_loc.numerics.fastmath.fast_exp`); ``count_grid_kernel`` (an entry point of its own) fills the count grid;
+  shadowing weights (the pair correlations by :func:`gcs_loc.numerics.fastmath.fast_exp`);
+  ``count_grid_kernel`` (an entry point of its own) fills the count grid;
 - ``_particle_cost(p, ...)``: the objective of particle p (the entry points' loop body).
 """
 
