@@ -36,7 +36,7 @@ import math
 import numba as nb
 import numpy as np
 
-from gcs_loc.numerics.fastmath import fast_exp, fast_ln
+from gcs_loc.numerics.fastmath import FASTMATH_FLAGS, fast_exp, fast_ln
 
 __all__ = ["accumulate_groups", "log_evidence", "tempered_ess", "normalise_weights",
            "propagate_cv", "take_columns", "sq_dist_rows", "shrink_resample", "grid_bin",
@@ -44,7 +44,7 @@ __all__ = ["accumulate_groups", "log_evidence", "tempered_ess", "normalise_weigh
 
 _LOG10E = 1.0 / math.log(10.0)
 _LN2PI = math.log(2.0 * math.pi)
-_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+_FASTMATH = FASTMATH_FLAGS
 _BLOCK = 512  # particles per block of accumulate_groups
 
 

@@ -22,9 +22,11 @@ from llvmlite import ir
 from numba.core import types
 from numba.extending import intrinsic
 
-__all__ = ["fast_ln", "fast_exp"]
+__all__ = ["FASTMATH_FLAGS", "fast_ln", "fast_exp"]
 
-_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+#: the LLVM fast-math flags of the core's kernels: no ``nnan``/``ninf`` (inf and nan are
+#: meaningful there: an impossible step's cost, a zero weight's log)
+FASTMATH_FLAGS = {"nsz", "arcp", "contract", "afn", "reassoc"}  # numba takes a set, not a frozenset
 
 
 @intrinsic
@@ -63,7 +65,7 @@ _MANT_MASK = 0x000FFFFFFFFFFFFF
 _SQRT_HALF_HI = 0x3FE6A09E << 32
 
 
-@nb.njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
+@nb.njit(inline="always", fastmath=FASTMATH_FLAGS, error_model="numpy")
 def fast_ln(x: float) -> float:
     """ln x for a positive normal float64 (within 2 ulp of ``math.log``; no checks: x ≤ 0,
     subnormal, inf or nan give garbage). Branch-free, so a loop of it vectorises."""
@@ -85,7 +87,7 @@ _ROUND_BITS = 0x4338000000000000  # the bits of 1.5 · 2⁵²: k + 1.5 · 2⁵²
 _EXP_LO = -708.0  # below: 0 (e^−708 ≈ 3e−308, the smallest normal's order)
 
 
-@nb.njit(inline="always", fastmath=_FASTMATH, error_model="numpy")
+@nb.njit(inline="always", fastmath=FASTMATH_FLAGS, error_model="numpy")
 def fast_exp(x: float) -> float:
     """e^x for x ≤ 709 (relative error ≲ 3e−14, most of it from ``reassoc`` merging the
     two-part ln 2 of the reduction; 0 for x < −708, −inf included; nan gives garbage).

@@ -74,12 +74,12 @@ import math
 import numba as nb
 import numpy as np
 
-from gcs_loc.numerics.fastmath import fast_exp
+from gcs_loc.numerics.fastmath import FASTMATH_FLAGS, fast_exp
 from gcs_loc.planning.constraints import V_EPS_MPS
 
 __all__ = ["cost_kernel_parallel", "cost_kernel_serial", "count_grid_kernel", "sincos"]
 
-_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}  # no nnan/ninf: inf is meaningful here
+_FASTMATH = FASTMATH_FLAGS  # no nnan/ninf: inf is meaningful here
 _JIT = {"cache": True, "error_model": "numpy", "fastmath": _FASTMATH, "nogil": True}
 
 

@@ -2,8 +2,8 @@
 
 Generated mutations of the shipped missions (weird values, deleted and mistyped keys, repeated
 keys, bad connections, signing keys and weights, moved starts, obstacles and fences, numbers at
-the edges of float) must give exit 0 or 2 within 5 s, never a traceback or exit 1, each problem on its own
-``FILE: key.path: message`` line; and a mission that validate accepts must get through
+the edges of float) must give exit 0 or 2 within 5 s, never a traceback or exit 1, each problem
+on its own ``FILE: key.path: message`` line; and a mission that validate accepts must get through
 everything fly and sim build before they wait for the drones (so every mission fly or sim would
 refuse is refused by validate first).
 """
